@@ -17,6 +17,13 @@ pub fn default_trajectories() -> PathBuf {
     default_dir().join("valid_seen.jsonl.gz")
 }
 
+/// The bundled Scene-LLM checkpoint (`data/model`), overridable with `SCENE_LLM_MODEL`.
+pub fn default_checkpoint() -> PathBuf {
+    std::env::var_os("SCENE_LLM_MODEL")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/model"))
+}
+
 /// Layouts and constants, which every simulated episode needs.
 pub struct StaticData {
     pub layouts: Arc<Layouts>,

@@ -7,13 +7,12 @@ use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
 use anyhow::{Context, Result};
-use candle_core::{IndexOp, Tensor};
+use candle_core::{Device, Tensor};
 use envs::alfred::{ground_truth_plan, plans_match, read_records, Constants, Trajectory};
 use envs::Simulator;
 use indicatif::{ProgressBar, ProgressStyle};
-use planner::data::{describe_frame, planning_pairs, PlanningPair};
-use planner::decode::{valid_steps, StepGrammar};
-use planner::model::{Cache, LlamaConfig, Ops};
+use planner::data::{describe_frame, frame_pair, planning_pairs, PlanningPair};
+use planner::model::LlamaConfig;
 use planner::train::{Example, Stage, TrainConfig, Trainer};
 use planner::vocab;
 use rayon::prelude::*;
@@ -21,6 +20,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::pictures;
 use agent::data::StaticData;
+use agent::planning::{bundled_tokenizer_3d, ModelPlanner};
 
 fn bar(len: usize, what: &str) -> Result<ProgressBar> {
     let bar = ProgressBar::new(len as u64);
@@ -33,8 +33,33 @@ fn bar(len: usize, what: &str) -> Result<ProgressBar> {
     Ok(bar)
 }
 
-/// Per trajectory: the trajectory, its initial frame's description and its initial state.
-type EpisodeInput = (Trajectory, String, envs::WorldState);
+/// What static planning starts from, per trajectory.
+struct EpisodeInput {
+    trajectory: Trajectory,
+    /// The initial frame's "I saw" text.
+    description: String,
+    /// The true initial state (for the symbolic planner only).
+    state: envs::WorldState,
+    /// Scene tokens of the look-around at the start.
+    scene: Vec<f32>,
+    /// Frame tokens (camera coordinates) and descriptions of two look-around frames.
+    frames: Vec<(Vec<f32>, String)>,
+}
+
+/// The look-around at the start pose: four quarter turns at the start horizon, then four
+/// more 30° higher (a refused look is just the same frame again).
+fn look_around(sim: &mut Simulator) -> Result<Vec<envs::Observation>> {
+    let mut frames = Vec::with_capacity(8);
+    for _ in 0..2 {
+        for _ in 0..4 {
+            frames.push(sim.observe()?);
+            envs::Env::step(sim, &envs::Action::RotateRight)?;
+        }
+        envs::Env::step(sim, &envs::Action::LookUp)?;
+        envs::Env::step(sim, &envs::Action::LookUp)?;
+    }
+    Ok(frames)
+}
 
 fn episode_inputs(
     records_path: &Path,
@@ -47,18 +72,42 @@ fn episode_inputs(
         records.truncate(n);
     }
     let sim = Simulator::new(statics.layouts.clone(), statics.constants.clone());
-    let progress = bar(records.len(), "trajectories described")?;
+    let tokens = bundled_tokenizer_3d()?;
+    let progress = bar(records.len(), "trajectories looked around")?;
     let out: Vec<Result<EpisodeInput>> = records
         .par_iter()
+        .enumerate()
         .map_init(
-            || sim.clone(),
-            |sim, r| {
+            || (sim.clone(), tokens.clone()),
+            |(sim, tokens), (i, r)| {
                 let t = r.parse()?;
                 sim.reset_trajectory(&t)?;
-                let description = describe_frame(&sim.observe()?);
                 let state = envs::Env::world_state(sim)?;
+                let frames = look_around(sim)?;
+                let mut memory = tokens.memory()?;
+                for f in &frames {
+                    memory.update(&tokens.frame_voxels(f)?)?;
+                }
+                let description = describe_frame(&frames[0]);
+                // The start frame and one other, varied by trajectory.
+                let other = 1 + i % (frames.len() - 1);
+                let frame_pairs = [0, other]
+                    .iter()
+                    .map(|&k| {
+                        Ok((
+                            tokens.frame_features(&frames[k])?,
+                            describe_frame(&frames[k]),
+                        ))
+                    })
+                    .collect::<Result<Vec<_>>>()?;
                 progress.inc(1);
-                Ok((t, description, state))
+                Ok(EpisodeInput {
+                    scene: tokens.scene_features(&memory),
+                    trajectory: t,
+                    description,
+                    state,
+                    frames: frame_pairs,
+                })
             },
         )
         .collect();
@@ -66,10 +115,18 @@ fn episode_inputs(
     out.into_iter().collect()
 }
 
-fn pairs_of(inputs: &[EpisodeInput], constants: &Constants) -> Result<Vec<PlanningPair>> {
+/// Planning and frame pairs, and the feature blocks they point at (scene tokens of trajectory
+/// i at 3i, its two frames at 3i + 1 and 3i + 2).
+fn pairs_of(
+    inputs: &[EpisodeInput],
+    constants: &Constants,
+) -> Result<(Vec<PlanningPair>, Vec<Vec<f32>>)> {
     let mut pairs = Vec::new();
-    for (t, description, _) in inputs {
+    let mut features = Vec::with_capacity(inputs.len() * 3);
+    for (i, input) in inputs.iter().enumerate() {
+        let t = &input.trajectory;
         let plan = ground_truth_plan(t, constants)?;
+        features.push(input.scene.clone());
         for (k, ann) in t.turk_annotations.anns.iter().enumerate() {
             let task_type = t.task_type.clone().unwrap_or_default();
             pairs.extend(planning_pairs(
@@ -77,32 +134,66 @@ fn pairs_of(inputs: &[EpisodeInput], constants: &Constants) -> Result<Vec<Planni
                 k,
                 &task_type,
                 &ann.task_desc,
-                description,
+                &input.description,
                 &plan,
+                Some(3 * i),
             ));
         }
+        for (j, (f, description)) in input.frames.iter().enumerate() {
+            features.push(f.clone());
+            pairs.push(frame_pair(&t.task, 3 * i + 1 + j, description));
+        }
     }
-    Ok(pairs)
+    Ok((pairs, features))
 }
 
-/// Every step the grammar allows: ALFRED's classes (and slices) as objects, receptacles by the
-/// names plans use (`Sink`, `Bathtub` for the basins).
-fn grammar_steps(constants: &Constants) -> Vec<String> {
-    let mut objects: Vec<String> = constants.objects.clone();
-    objects.extend(
-        [
-            "AppleSliced",
-            "BreadSliced",
-            "LettuceSliced",
-            "PotatoSliced",
-            "TomatoSliced",
-            "Faucet",
-        ]
-        .map(String::from),
-    );
-    let mut receptacles: Vec<String> = constants.receptacles.clone();
-    receptacles.extend(["Sink", "Bathtub"].map(String::from));
-    valid_steps(&objects, &receptacles)
+fn save_features(path: &Path, features: &[Vec<f32>], dim: usize) -> Result<()> {
+    let map = features
+        .iter()
+        .enumerate()
+        .map(|(i, f)| {
+            let rows = f.len() / dim;
+            Ok((
+                format!("f{i}"),
+                Tensor::from_slice(f, (rows, dim), &Device::Cpu)?,
+            ))
+        })
+        .collect::<Result<std::collections::HashMap<_, _>>>()?;
+    candle_core::safetensors::save(&map, path)
+        .with_context(|| format!("writing {}", path.display()))
+}
+
+fn load_features(path: &Path, dim: usize) -> Result<Vec<Vec<f32>>> {
+    let map = candle_core::safetensors::load(path, &Device::Cpu)
+        .with_context(|| format!("reading {}", path.display()))?;
+    let mut out = vec![Vec::new(); map.len()];
+    for (name, t) in map {
+        let i: usize = name
+            .strip_prefix('f')
+            .and_then(|n| n.parse().ok())
+            .filter(|&i| i < out.len())
+            .with_context(|| format!("{}: unexpected tensor {name}", path.display()))?;
+        let (_, d) = t.dims2()?;
+        anyhow::ensure!(
+            d == dim,
+            "{}: {name} has {d} columns, expected {dim}",
+            path.display()
+        );
+        out[i] = t.flatten_all()?.to_vec1()?;
+    }
+    Ok(out)
+}
+
+fn read_pairs(path: &Path) -> Result<Vec<PlanningPair>> {
+    let file = std::fs::File::open(path).with_context(|| format!("opening {}", path.display()))?;
+    std::io::BufReader::new(file)
+        .lines()
+        .enumerate()
+        .map(|(i, l)| {
+            let l = l?;
+            serde_json::from_str(&l).with_context(|| format!("{}: line {}", path.display(), i + 1))
+        })
+        .collect()
 }
 
 pub struct TrainArgs {
@@ -115,6 +206,8 @@ pub struct TrainArgs {
     pub seed: u64,
     pub limit: Option<usize>,
     pub checkpoint_every: usize,
+    /// Start from these weights (stage 2 after stage 1).
+    pub init: Option<PathBuf>,
 }
 
 pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
@@ -134,45 +227,68 @@ pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
         clip_norm: 1.0,
         weight_decay: 0.01,
     };
-    let pairs: Vec<PlanningPair> = if pairs_path.exists() {
-        let file = std::fs::File::open(&pairs_path)?;
-        std::io::BufReader::new(file)
-            .lines()
-            .enumerate()
-            .map(|(i, l)| {
-                let l = l?;
-                serde_json::from_str(&l)
-                    .with_context(|| format!("{}: line {}", pairs_path.display(), i + 1))
-            })
-            .collect::<Result<_>>()?
+    let features_path = args.out.join("features.safetensors");
+    let dim = bundled_tokenizer_3d()?.feature_dim();
+    let (pairs, features) = if pairs_path.exists() && features_path.exists() {
+        (
+            read_pairs(&pairs_path)?,
+            load_features(&features_path, dim)?,
+        )
     } else {
         let inputs = episode_inputs(&args.data, statics, args.limit)?;
-        let pairs = pairs_of(&inputs, &statics.constants)?;
+        let (pairs, features) = pairs_of(&inputs, &statics.constants)?;
+        save_features(&features_path, &features, dim)?;
         let mut w = std::io::BufWriter::new(std::fs::File::create(&pairs_path)?);
         for p in &pairs {
             writeln!(w, "{}", serde_json::to_string(p)?)?;
         }
         w.flush()?;
-        pairs
+        (pairs, features)
     };
+    if let Some(bad) = pairs
+        .iter()
+        .filter_map(|p| p.features)
+        .find(|&i| i >= features.len())
+    {
+        anyhow::bail!(
+            "{} points at feature block {bad}, but {} holds {}",
+            pairs_path.display(),
+            features_path.display(),
+            features.len()
+        );
+    }
+    let mean_tokens =
+        features.iter().map(|f| f.len() / dim).sum::<usize>() as f64 / features.len().max(1) as f64;
+    eprintln!(
+        "{} pairs, {} feature blocks of {mean_tokens:.1} tokens on average",
+        pairs.len(),
+        features.len()
+    );
+    let (frame_pairs, plan_pairs): (Vec<&PlanningPair>, Vec<&PlanningPair>) = pairs
+        .iter()
+        .partition(|p| p.task_type == planner::data::FRAME_PAIR);
     anyhow::ensure!(
-        !pairs.is_empty(),
-        "no planning pairs from {}",
+        !plan_pairs.is_empty() && !frame_pairs.is_empty(),
+        "no planning or frame pairs from {}",
         args.data.display()
     );
     let mut trainer = if args.out.join("state.json").exists() {
         let t = Trainer::resume(&args.out, Some(config.clone()))?;
         eprintln!("resuming {} at step {}", args.out.display(), t.step_count());
         t
+    } else if let Some(init) = &args.init {
+        Trainer::load_weights(init)
+            .with_context(|| format!("loading {}", init.display()))?
+            .restart(config.clone())
     } else {
-        let steps = grammar_steps(&statics.constants);
+        let steps = agent::planning::grammar_steps(&statics.constants);
         let corpus = pairs
             .iter()
             .flat_map(|p| [p.prompt.as_str(), p.answer.as_str()])
             .chain(steps.iter().map(String::as_str));
         let tokenizer = vocab::word_level_tokenizer(corpus, 1)?;
         let model = LlamaConfig::tiny(tokenizer.get_vocab_size(true));
-        Trainer::new(model, 390, tokenizer, config, args.seed)?
+        Trainer::new(model, dim, tokenizer, config, args.seed)?
     };
     let log_path = args.out.join("loss.csv");
     let mut log = std::fs::OpenOptions::new()
@@ -189,14 +305,15 @@ pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
         // A deterministic pseudo-random batch per step (resumable: depends on the step only).
         let batch: Vec<Example> = (0..args.batch)
             .map(|i| {
-                let h = (step as u64 * 1_000_003 + i as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15)
-                    ^ args.seed;
-                let p = &pairs[(h % pairs.len() as u64) as usize];
-                Example {
-                    features: Vec::new(),
-                    prompt: p.prompt.clone(),
-                    answer: p.answer.clone(),
-                }
+                sample(
+                    step,
+                    i,
+                    args.seed,
+                    stage,
+                    &plan_pairs,
+                    &frame_pairs,
+                    &features,
+                )
             })
             .collect();
         let loss = trainer.step(&batch)?;
@@ -221,6 +338,41 @@ pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
         args.out.display()
     );
     Ok(())
+}
+
+/// Share of frame pairs in a stage-2 batch (stage 1 trains on frame pairs only).
+const FRAME_SHARE_PERCENT: u64 = 15;
+/// Share of planning pairs whose 3D tokens are dropped, so one checkpoint also serves the
+/// text-only ablation.
+const TEXT_ONLY_PERCENT: u64 = 20;
+
+/// A deterministic pseudo-random example per (step, slot): a resumed run draws the same ones.
+fn sample(
+    step: usize,
+    slot: usize,
+    seed: u64,
+    stage: Stage,
+    plan_pairs: &[&PlanningPair],
+    frame_pairs: &[&PlanningPair],
+    features: &[Vec<f32>],
+) -> Example {
+    let h = (step as u64 * 1_000_003 + slot as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ seed;
+    let h2 = h.rotate_left(29).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    let frame = stage == Stage::One || h2 % 100 < FRAME_SHARE_PERCENT;
+    let p = if frame {
+        frame_pairs[(h % frame_pairs.len() as u64) as usize]
+    } else {
+        plan_pairs[(h % plan_pairs.len() as u64) as usize]
+    };
+    let drop = !frame && (h2 / 100) % 100 < TEXT_ONLY_PERCENT;
+    Example {
+        features: match p.features {
+            Some(i) if !drop => features[i].clone(),
+            _ => Vec::new(),
+        },
+        prompt: p.prompt.clone(),
+        answer: p.answer.clone(),
+    }
 }
 
 /// A PNG line plot of loss.csv (step on x, loss on y).
@@ -269,45 +421,12 @@ pub struct HlpReport {
 /// Which planner `scene-llm plan` runs.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum PlannerKind {
-    /// The trained model (text-only so far), with grammar-constrained decoding.
+    /// The trained model reading the look-around's 3D tokens, with grammar-constrained decoding.
     SceneLlm,
+    /// The same model without 3D tokens (the paper's ablation).
+    TextOnly,
     /// Templates over the task parameters and the true initial scene: the ceiling.
     Symbolic,
-}
-
-/// The model side of `plan`: the checkpoint and its step grammar.
-struct ModelPlanner {
-    trainer: Trainer,
-    grammar: StepGrammar,
-}
-
-impl ModelPlanner {
-    fn plan(&self, description: &str, goal: &str) -> Result<Vec<String>> {
-        let tok = self.trainer.tokenizer();
-        let llama = &self.trainer.llama;
-        let mut done: Vec<String> = Vec::new();
-        while done.len() < 40 {
-            let prompt = planner::prompt::planning_query(description, goal, &done).after;
-            let ids = vocab::encode(tok, &prompt)?;
-            let mut cache = Cache::default();
-            let (step, _) = self.grammar.decode(|so_far| {
-                let (input, pos) = match so_far.last() {
-                    None => (ids.clone(), 0),
-                    Some(&t) => (vec![t], ids.len() + so_far.len() - 1),
-                };
-                let x = llama.embed_ids(
-                    &Tensor::new(input.as_slice(), &candle_core::Device::Cpu)?.unsqueeze(0)?,
-                )?;
-                let logits = llama.forward_embeds(&x, pos, Some(&mut cache), Ops::Fused)?;
-                Ok(logits.i((0, input.len() - 1))?.to_vec1::<f32>()?)
-            })?;
-            if step == "Stop" {
-                break;
-            }
-            done.push(step);
-        }
-        Ok(done)
-    }
 }
 
 /// Static HLP: each episode's whole plan from the initial state, completed steps fed back, no
@@ -322,15 +441,9 @@ pub fn plan(
     verbose: bool,
 ) -> Result<()> {
     let model = match kind {
-        PlannerKind::SceneLlm => {
-            let dir = checkpoint.context("--checkpoint is needed for --planner scene-llm")?;
-            let trainer =
-                Trainer::load_weights(dir).with_context(|| format!("loading {}", dir.display()))?;
-            let steps = grammar_steps(&statics.constants);
-            let grammar = StepGrammar::new(steps, trainer.eos(), |s| {
-                vocab::encode(trainer.tokenizer(), s)
-            })?;
-            Some(ModelPlanner { trainer, grammar })
+        PlannerKind::SceneLlm | PlannerKind::TextOnly => {
+            let dir = checkpoint.context("--checkpoint is needed for a model planner")?;
+            Some(ModelPlanner::load(dir, &statics.constants)?)
         }
         PlannerKind::Symbolic => None,
     };
@@ -338,19 +451,26 @@ pub fn plan(
     let episodes: Vec<(usize, usize)> = inputs
         .iter()
         .enumerate()
-        .flat_map(|(i, (t, _, _))| (0..t.turk_annotations.anns.len()).map(move |k| (i, k)))
+        .flat_map(|(i, e)| (0..e.trajectory.turk_annotations.anns.len()).map(move |k| (i, k)))
         .collect();
     let progress = bar(episodes.len(), "episodes planned")?;
     let results: Mutex<Vec<(String, bool)>> = Mutex::new(Vec::new());
     episodes.par_iter().try_for_each(|&(i, k)| -> Result<()> {
-        let (t, description, state) = &inputs[i];
+        let input = &inputs[i];
+        let t = &input.trajectory;
         let goal = &t.turk_annotations.anns[k].task_desc;
         let gt = ground_truth_plan(t, &statics.constants)?.to_plan_string();
         let done: Vec<String> = match &model {
-            Some(m) => m.plan(description, goal)?,
+            Some(m) => {
+                let scene: &[f32] = match kind {
+                    PlannerKind::SceneLlm => &input.scene,
+                    _ => &[],
+                };
+                m.static_plan(scene, &input.description, goal)?
+            }
             None => {
                 let g = envs::alfred::Goal::from_trajectory(t)?;
-                planner::symbolic::plan(&g, state)
+                planner::symbolic::plan(&g, &input.state)
                     .map(|p| p.steps().map(ToString::to_string).collect())
                     .unwrap_or_default()
             }
@@ -394,9 +514,8 @@ pub fn plan(
             .map(|(k, (n, h))| (k, (n, h as f64 / n as f64)))
             .collect(),
         planner: match (kind, checkpoint) {
-            (PlannerKind::SceneLlm, Some(dir)) => {
-                format!("scene-llm (text-only, {})", dir.display())
-            }
+            (PlannerKind::SceneLlm, Some(dir)) => format!("scene-llm ({})", dir.display()),
+            (PlannerKind::TextOnly, Some(dir)) => format!("text-only ({})", dir.display()),
             _ => "symbolic".to_string(),
         },
     };

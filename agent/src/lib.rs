@@ -1,5 +1,9 @@
-//! `agent`: what users run on top of `envs` — today the expert replay; the Scene-LLM loop,
-//! controller and evaluation build on the same pieces.
+//! `agent`: what users run on top of `envs` and `planner` — the Scene-LLM loop, the low-level
+//! controller, ALFRED evaluation, and the expert replay.
 
+pub mod controller;
 pub mod data;
+pub mod episode;
+pub mod eval;
+pub mod planning;
 pub mod replay;

@@ -11,6 +11,7 @@ use agent::replay;
 use envs::alfred::{expert_actions, read_records};
 use envs::{Env, Simulator};
 
+mod evaluate_cmd;
 mod learning;
 mod pictures;
 
@@ -48,8 +49,9 @@ enum Command {
         #[arg(long, default_value = "rendered")]
         visibility: VisibilityArg,
     },
-    /// Train the `tiny` backbone on static-planning pairs from expert data (text-only so far);
-    /// resumes when OUT already holds a checkpoint.
+    /// Train the `tiny` backbone: stage 1 (projection only) on frame–language pairs, stage 2
+    /// (everything) on planning and frame pairs from expert data; resumes when OUT already holds
+    /// a checkpoint.
     Train {
         /// Training trajectories (e.g. ../shared/alfred/train.jsonl.gz).
         #[arg(long)]
@@ -72,6 +74,9 @@ enum Command {
         limit: Option<usize>,
         #[arg(long, default_value_t = 200)]
         checkpoint_every: usize,
+        /// Start from this checkpoint's weights (stage 2 after stage 1).
+        #[arg(long)]
+        init: Option<PathBuf>,
     },
     /// Static high-level planning: each episode's whole plan from the initial state, scored by
     /// exact match (HLP) against the ground truth.
@@ -91,6 +96,50 @@ enum Command {
         /// Print every predicted plan beside the expected one.
         #[arg(long)]
         verbose: bool,
+    },
+    /// Run ALFRED episodes with the agent loop (Scene-LLM or the oracle plan) and the
+    /// low-level controller; every finished episode is appended to the results file at once.
+    Eval {
+        /// Episodes (default: the bundled valid_seen).
+        #[arg(long)]
+        data: Option<PathBuf>,
+        /// Only the first N episodes.
+        #[arg(long)]
+        episodes: Option<usize>,
+        #[arg(long, value_enum, default_value = "scene-llm")]
+        planner: evaluate_cmd::LoopPlanner,
+        /// Checkpoint folder (default: the bundled data/model).
+        #[arg(long)]
+        checkpoint: Option<PathBuf>,
+        #[arg(long, default_value_t = 2)]
+        workers: usize,
+        /// Run only episodes i, i + n, i + 2n, … (`i/n`).
+        #[arg(long, value_parser = evaluate_cmd::parse_shard)]
+        shard: Option<(usize, usize)>,
+        /// Results file (JSON lines; a header, then one line per episode).
+        #[arg(long, default_value = "runs/eval/results.jsonl")]
+        results: PathBuf,
+        /// Continue a results file written by the same run.
+        #[arg(long)]
+        resume: bool,
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// Ablation: keep the start frame's "I saw" instead of re-describing every step.
+        #[arg(long)]
+        no_egocentric_update: bool,
+        /// Ablation: keep the start look-around's scene tokens instead of the updated memory.
+        #[arg(long)]
+        no_scene_update: bool,
+    },
+    /// Merge the results files of shards of one evaluation and print the summary.
+    Merge {
+        /// Shard results files.
+        #[arg(required = true)]
+        inputs: Vec<PathBuf>,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long)]
+        json: Option<PathBuf>,
     },
     /// Write PNGs (RGB, depth, instance segmentation) of what the agent sees at a step of a
     /// trajectory's expert replay.
@@ -135,6 +184,7 @@ fn main() -> Result<()> {
             seed,
             limit,
             checkpoint_every,
+            init,
         } => {
             let statics = StaticData::load(&data_dir)?;
             let args = learning::TrainArgs {
@@ -147,6 +197,7 @@ fn main() -> Result<()> {
                 seed,
                 limit,
                 checkpoint_every,
+                init,
             };
             learning::train(&statics, &args)?;
         }
@@ -169,6 +220,41 @@ fn main() -> Result<()> {
                 json.as_deref(),
                 verbose,
             )?;
+        }
+        Command::Eval {
+            data,
+            episodes,
+            planner,
+            checkpoint,
+            workers,
+            shard,
+            results,
+            resume,
+            json,
+            no_egocentric_update,
+            no_scene_update,
+        } => {
+            let statics = StaticData::load(&data_dir)?;
+            let args = evaluate_cmd::EvalArgs {
+                data: data.unwrap_or_else(data::default_trajectories),
+                episodes,
+                planner,
+                checkpoint,
+                workers,
+                shard,
+                results,
+                resume,
+                json,
+                options: agent::episode::LoopOptions {
+                    egocentric_update: !no_egocentric_update,
+                    scene_update: !no_scene_update,
+                    ..Default::default()
+                },
+            };
+            evaluate_cmd::eval(&statics, &args)?;
+        }
+        Command::Merge { inputs, out, json } => {
+            evaluate_cmd::merge_cmd(&inputs, &out, json.as_deref())?;
         }
         Command::Render {
             data,

@@ -109,4 +109,6 @@ pub trait Env {
     fn step(&mut self, action: &Action) -> Result<StepOutcome>;
     /// The state goal conditions read.
     fn world_state(&self) -> Result<WorldState>;
+    /// What the agent sees now: the frame, its camera and the instance table.
+    fn observe(&self) -> Result<crate::Observation>;
 }

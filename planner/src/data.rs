@@ -3,6 +3,7 @@
 //!
 //! - `describe_frame`: the "I saw" text of a frame — the visible objects, largest first, with a
 //!   coarse direction and distance.
+//! - `frame_pair`: frame tokens → that description (the egocentric query).
 //! - `planning_pairs`: static planning, as HLP scores it — from the initial frame's description,
 //!   the goal instruction and the completed ground-truth steps, the next step (or `Stop`).
 
@@ -68,14 +69,33 @@ pub fn describe_frame(obs: &Observation) -> String {
     }
 }
 
-/// One planning example.
+/// The task type of frame–language pairs.
+pub const FRAME_PAIR: &str = "frame";
+
+/// One training example: the prompt after the 3D tokens, the answer, and which cached feature
+/// block (scene or frame tokens) goes before the prompt.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct PlanningPair {
     pub task: String,
     pub repeat_idx: usize,
+    /// ALFRED's task type, or [`FRAME_PAIR`].
     pub task_type: String,
     pub prompt: String,
     pub answer: String,
+    #[serde(default)]
+    pub features: Option<usize>,
+}
+
+/// A frame–language pair: frame tokens, then " I saw" → the frame's description.
+pub fn frame_pair(task: &str, features: usize, description: &str) -> PlanningPair {
+    PlanningPair {
+        task: task.to_string(),
+        repeat_idx: 0,
+        task_type: FRAME_PAIR.to_string(),
+        prompt: prompt::frame_query().after,
+        answer: description.to_string(),
+        features: Some(features),
+    }
 }
 
 /// The static-planning pairs of one episode: for k = 0..=n, the first k ground-truth steps done,
@@ -87,6 +107,7 @@ pub fn planning_pairs(
     goal: &str,
     frame_description: &str,
     plan: &Plan,
+    features: Option<usize>,
 ) -> Vec<PlanningPair> {
     let steps: Vec<String> = plan.steps().map(|s| s.to_string()).collect();
     (0..=steps.len())
@@ -96,6 +117,7 @@ pub fn planning_pairs(
             task_type: task_type.to_string(),
             prompt: prompt::planning_query(frame_description, goal, &steps[..k]).after,
             answer: steps.get(k).cloned().unwrap_or_else(|| "Stop".to_string()),
+            features,
         })
         .collect()
 }
@@ -126,6 +148,7 @@ mod tests {
             "Put a mug in the sink.",
             "a mug ahead, near",
             &plan,
+            Some(7),
         );
         assert_eq!(pairs.len(), 4);
         assert_eq!(pairs[0].answer, "Navigation countertop");
@@ -135,5 +158,6 @@ mod tests {
             .prompt
             .contains("Completed steps: Navigation countertop, PickupObject mug."));
         assert_eq!(pairs[3].answer, "Stop");
+        assert!(pairs.iter().all(|p| p.features == Some(7)));
     }
 }

@@ -12,6 +12,7 @@ pub mod prompt;
 pub mod semantic;
 pub mod symbolic;
 pub mod text_encoder;
+pub mod tokens;
 pub mod train;
 pub mod vocab;
 pub mod voxels;

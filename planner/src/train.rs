@@ -88,7 +88,7 @@ impl Trainer {
         train: TrainConfig,
         seed: u64,
     ) -> Result<Trainer> {
-        let device = Device::Cpu;
+        let device = crate::model::device()?;
         let (llm, proj) = (VarMap::new(), VarMap::new());
         let llama = Llama::load(VarBuilder::from_varmap(&llm, DType::F32, &device), &model)?;
         let projector = Projector::new(
@@ -126,6 +126,10 @@ impl Trainer {
         &self.tokenizer
     }
 
+    pub fn device(&self) -> &Device {
+        &self.device
+    }
+
     pub fn eos(&self) -> u32 {
         self.eos
     }
@@ -160,10 +164,11 @@ impl Trainer {
 
     /// Mean next-token cross-entropy over the answer (and its end token).
     pub fn loss(&self, ex: &Example) -> Result<Tensor> {
-        let prompt = vocab::encode(&self.tokenizer, &ex.prompt)?;
-        let mut answer = vocab::encode(&self.tokenizer, &ex.answer)?;
-        answer.push(self.eos);
-        let ids = |v: &[u32]| -> Result<Tensor> { Ok(Tensor::new(v, &self.device)?.unsqueeze(0)?) };
+        self.batch_loss(std::slice::from_ref(ex))
+    }
+
+    /// `[3D] tokens [/3D]` (when there are features) followed by the text, as (T, H).
+    fn sequence(&self, ex: &Example, text: &[u32]) -> Result<Tensor> {
         let mut parts = Vec::new();
         if !ex.features.is_empty() {
             let rows = ex.features.len() / self.state.feature_dim;
@@ -174,34 +179,70 @@ impl Trainer {
             )?;
             parts.push(self.projector.scene_block(&f)?);
         }
-        let text: Vec<u32> = prompt.iter().chain(&answer).copied().collect();
-        parts.push(self.llama.embed_ids(&ids(&text)?)?.squeeze(0)?);
-        let x = Tensor::cat(&parts, 0)?.unsqueeze(0)?;
+        let ids = Tensor::new(text, &self.device)?.unsqueeze(0)?;
+        parts.push(self.llama.embed_ids(&ids)?.squeeze(0)?);
+        Ok(Tensor::cat(&parts, 0)?)
+    }
+
+    /// Mean cross-entropy over every answer token of the batch, in one forward pass: sequences
+    /// are right-padded, and under the causal mask no real position attends to a pad.
+    pub fn batch_loss(&self, batch: &[Example]) -> Result<Tensor> {
+        let mut rows = Vec::with_capacity(batch.len());
+        let mut targets: Vec<u32> = Vec::new();
+        let mut spans = Vec::with_capacity(batch.len());
+        for ex in batch {
+            let prompt = vocab::encode(&self.tokenizer, &ex.prompt)?;
+            let mut answer = vocab::encode(&self.tokenizer, &ex.answer)?;
+            answer.push(self.eos);
+            let text: Vec<u32> = prompt.iter().chain(&answer).copied().collect();
+            let x = self.sequence(ex, &text)?;
+            let total = x.dims()[0];
+            // The position whose output predicts answer[0].
+            spans.push((total - answer.len() - 1, answer.len()));
+            targets.extend_from_slice(&answer);
+            rows.push(x);
+        }
+        let t_max = rows.iter().map(|r| r.dims()[0]).max().unwrap_or(0);
+        let hidden = self.state.model.hidden_size;
+        let padded = rows
+            .into_iter()
+            .map(|r| {
+                let pad = t_max - r.dims()[0];
+                if pad == 0 {
+                    Ok(r)
+                } else {
+                    let zeros = Tensor::zeros((pad, hidden), r.dtype(), &self.device)?;
+                    Ok(Tensor::cat(&[&r, &zeros], 0)?)
+                }
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let x = Tensor::stack(&padded, 0)?;
         let logits = self
             .llama
-            .forward_embeds(&x, 0, None, Ops::Differentiable)?
-            .squeeze(0)?;
-        let total = x.dims()[1];
-        let first = total - answer.len() - 1; // the position whose output predicts answer[0]
-        let predicted = logits.narrow(0, first, answer.len())?;
+            .forward_embeds(&x, 0, None, Ops::Differentiable)?;
+        let vocab_size = logits.dims()[2];
+        let flat = logits.reshape((batch.len() * t_max, vocab_size))?;
+        let index: Vec<u32> = spans
+            .iter()
+            .enumerate()
+            .flat_map(|(b, &(first, len))| {
+                (first..first + len).map(move |p| (b * t_max + p) as u32)
+            })
+            .collect();
+        let index = Tensor::new(index.as_slice(), &self.device)?;
+        let predicted = flat.index_select(&index, 0)?;
         Ok(candle_nn::loss::cross_entropy(
             &predicted,
-            &Tensor::new(answer.as_slice(), &self.device)?,
+            &Tensor::new(targets.as_slice(), &self.device)?,
         )?)
     }
 
-    /// One optimiser step on the mean loss of `batch`; returns that loss.
+    /// One optimiser step on the mean token loss of `batch`; returns that loss.
     pub fn step(&mut self, batch: &[Example]) -> Result<f32> {
-        let mut total: Option<Tensor> = None;
-        for ex in batch {
-            let l = self.loss(ex)?;
-            total = Some(match total {
-                Some(t) => (t + l)?,
-                None => l,
-            });
+        if batch.is_empty() {
+            return Ok(0.0);
         }
-        let Some(total) = total else { return Ok(0.0) };
-        let loss = (total / batch.len() as f64)?;
+        let loss = self.batch_loss(batch)?;
         let grads = loss.backward()?;
         let vars = self.trainable();
         // Global-norm clipping.
@@ -271,8 +312,16 @@ impl Trainer {
         Trainer::open(dir, None, false)
     }
 
+    /// Start a new run (step 0, fresh optimiser) from these weights: stage 2 after stage 1.
+    pub fn restart(mut self, train: TrainConfig) -> Trainer {
+        self.state.train = train;
+        self.state.step = 0;
+        self.moments.clear();
+        self
+    }
+
     /// Continue from a checkpoint written by [`Trainer::save`], optionally with a new
-    /// training config (stage 2 after stage 1).
+    /// training config.
     pub fn resume(dir: &Path, train: Option<TrainConfig>) -> Result<Trainer> {
         Trainer::open(dir, train, true)
     }
@@ -302,8 +351,16 @@ impl Trainer {
             train.clone().unwrap_or(state.train.clone()),
             0,
         )?;
-        trainer.llm.load(dir.join("llm.safetensors"))?;
-        trainer.proj.load(dir.join("projector.safetensors"))?;
+        for (map, file) in [
+            (&mut trainer.llm, "llm.safetensors"),
+            (&mut trainer.proj, "projector.safetensors"),
+        ] {
+            let path = dir.join(file);
+            map.load(&path).map_err(|e| PlannerError::Table {
+                message: format!("missing, truncated or mismatched weights: {e}"),
+                path,
+            })?;
+        }
         if new_stage {
             state.step = 0; // a new stage starts its own schedule and optimiser
         } else if with_optimizer {
@@ -454,6 +511,23 @@ mod tests {
             "half way: 0.1 + 0.9·0.5"
         );
         assert!((c.learning_rate_at(104) - 0.1).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_padded_batch_scores_each_example_as_alone() {
+        let t = trainer(Stage::Two);
+        let data = examples();
+        // Token counts of each answer (+ end token), to weight the per-example means.
+        let weight =
+            |e: &Example| (vocab::encode(t.tokenizer(), &e.answer).unwrap().len() + 1) as f64;
+        let (mut sum, mut n) = (0.0, 0.0);
+        for e in &data {
+            let l = f64::from(t.loss(e).unwrap().to_scalar::<f32>().unwrap());
+            sum += l * weight(e);
+            n += weight(e);
+        }
+        let batched = f64::from(t.batch_loss(&data).unwrap().to_scalar::<f32>().unwrap());
+        assert!((batched - sum / n).abs() < 1e-5, "{batched} vs {}", sum / n);
     }
 
     #[test]

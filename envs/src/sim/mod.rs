@@ -177,6 +177,10 @@ impl Env for Simulator {
             .map(State::snapshot)
             .ok_or(EnvError::NotReset)
     }
+
+    fn observe(&self) -> Result<Observation> {
+        Simulator::observe(self)
+    }
 }
 
 type Outcome = std::result::Result<(), ActionFailure>;

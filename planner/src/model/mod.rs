@@ -5,6 +5,7 @@
 //! ops that silently cut gradients (docs/candle.md §1), and never resets its cache.
 
 pub mod gguf;
+pub mod hf;
 pub mod llama;
 pub mod projector;
 
@@ -13,3 +14,15 @@ pub use projector::Projector;
 
 #[cfg(test)]
 mod tests;
+
+/// The device models run on: the first CUDA GPU with the `cuda` feature, else the CPU.
+pub fn device() -> crate::Result<candle_core::Device> {
+    #[cfg(feature = "cuda")]
+    {
+        Ok(candle_core::Device::new_cuda(0)?)
+    }
+    #[cfg(not(feature = "cuda"))]
+    {
+        Ok(candle_core::Device::Cpu)
+    }
+}

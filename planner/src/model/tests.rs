@@ -250,3 +250,92 @@ fn a_checkpoint_round_trip_gives_identical_logits() {
     assert_eq!(logits(&s.llama, &s.projector), logits(&llama, &projector));
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// A Hugging Face-layout checkpoint written here: config.json, model.safetensors, tokenizer.json.
+fn write_hf_checkpoint(dir: &std::path::Path, layers: usize) -> (Llama, VarMap) {
+    std::fs::create_dir_all(dir).unwrap();
+    let mut cfg = config();
+    cfg.tie_embeddings = false;
+    let varmap = VarMap::new();
+    let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
+    let llama = Llama::load(vb, &cfg).unwrap();
+    varmap.save(dir.join("model.safetensors")).unwrap();
+    let words: Vec<String> = (0..40).map(|i| format!("w{i}")).collect();
+    let tok = crate::vocab::word_level_tokenizer(words.iter().map(String::as_str), 1).unwrap();
+    tok.save(dir.join("tokenizer.json"), false).unwrap();
+    let eos = tok.token_to_id(crate::vocab::EOS).unwrap();
+    let config = serde_json::json!({
+        "model_type": "llama", "vocab_size": cfg.vocab_size, "hidden_size": cfg.hidden_size,
+        "intermediate_size": cfg.intermediate_size, "num_hidden_layers": layers,
+        "num_attention_heads": cfg.num_heads, "num_key_value_heads": cfg.num_kv_heads,
+        "rope_theta": cfg.rope_theta, "rms_norm_eps": cfg.rms_norm_eps,
+        "max_position_embeddings": cfg.max_position, "tie_word_embeddings": false,
+        "eos_token_id": eos,
+    });
+    std::fs::write(dir.join("config.json"), config.to_string()).unwrap();
+    (llama, varmap)
+}
+
+#[test]
+fn a_hugging_face_checkpoint_loads_with_identical_logits() {
+    let dir = std::env::temp_dir().join(format!("hf-{}", std::process::id()));
+    let (original, _vars) = write_hf_checkpoint(&dir, 2);
+    let loaded = super::hf::load(&dir, DType::F32, &Device::Cpu).unwrap();
+    assert_eq!(loaded.config.num_layers, 2);
+    assert!(!loaded.config.tie_embeddings && !loaded.config.rope_interleaved);
+    assert_eq!(
+        loaded.tokenizer.id_to_token(loaded.eos).as_deref(),
+        Some(crate::vocab::EOS)
+    );
+    let ids = Tensor::new(&[3u32, 1, 4, 1, 5, 9], &Device::Cpu)
+        .unwrap()
+        .unsqueeze(0)
+        .unwrap();
+    let logits = |l: &Llama| {
+        l.forward_embeds(&l.embed_ids(&ids).unwrap(), 0, None, Ops::Fused)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap()
+    };
+    assert_eq!(logits(&original), logits(&loaded.llama));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn bad_hugging_face_checkpoints_are_named_errors() {
+    let base = std::env::temp_dir().join(format!("hf-bad-{}", std::process::id()));
+    let err = |dir: &std::path::Path| {
+        super::hf::load(dir, DType::F32, &Device::Cpu)
+            .err()
+            .expect("must fail")
+            .to_string()
+    };
+    // More layers in the config than in the weights.
+    let dir = base.join("layers");
+    let _ = write_hf_checkpoint(&dir, 3);
+    let e = err(&dir);
+    assert!(
+        e.contains("do not fit config.json") && e.contains("layers"),
+        "{e}"
+    );
+    // Another architecture.
+    let dir = base.join("arch");
+    let _ = write_hf_checkpoint(&dir, 2);
+    let c = std::fs::read_to_string(dir.join("config.json")).unwrap();
+    std::fs::write(dir.join("config.json"), c.replace("\"llama\"", "\"gpt2\"")).unwrap();
+    let e = err(&dir);
+    assert!(e.contains("config.json") && e.contains("gpt2"), "{e}");
+    // Truncated weights.
+    let dir = base.join("truncated");
+    let _ = write_hf_checkpoint(&dir, 2);
+    let w = std::fs::read(dir.join("model.safetensors")).unwrap();
+    std::fs::write(dir.join("model.safetensors"), &w[..w.len() / 2]).unwrap();
+    let e = err(&dir);
+    assert!(
+        e.contains("model.safetensors") && e.contains("truncated"),
+        "{e}"
+    );
+    std::fs::remove_dir_all(&base).unwrap();
+}

@@ -1,0 +1,174 @@
+//! What the agent knows of the room, built only from its own frames and moves: free floor,
+//! obstacles (from depth), cells a move bumped into, and where each class was seen.
+
+use std::collections::{HashMap, HashSet};
+
+use envs::geometry::{Cell, GRID_M};
+use envs::Observation;
+
+/// Every how many pixels (in each direction) a frame is sampled.
+const STRIDE: usize = 3;
+/// Points above the floor by more than this block a cell (the agent's body starts there).
+const OBSTACLE_MIN_M: f64 = 0.15;
+/// Points higher than this above the floor do not block (the agent passes under).
+const OBSTACLE_MAX_M: f64 = 1.8;
+/// Sampled obstacle points before a cell counts as blocked.
+const OBSTACLE_POINTS: u32 = 2;
+/// Depth beyond which floor points are too sparse to trust.
+const FLOOR_RANGE_M: f64 = 4.0;
+
+pub fn cell_of(x: f64, z: f64) -> Cell {
+    ((x / GRID_M).round() as i32, (z / GRID_M).round() as i32)
+}
+
+/// A class seen in one cell: the mean of its points and how many were sampled.
+#[derive(Clone, Copy, Debug, Default)]
+struct Seen {
+    sum: [f64; 3],
+    points: u32,
+}
+
+#[derive(Clone, Debug, Default)]
+pub struct KnownMap {
+    floor_y: Option<f64>,
+    free: HashSet<Cell>,
+    obstacle: HashMap<Cell, u32>,
+    bumped: HashSet<Cell>,
+    visited: HashSet<Cell>,
+    /// Lower-case class → cell → where it was seen.
+    seen: HashMap<String, HashMap<Cell, Seen>>,
+}
+
+impl KnownMap {
+    /// Lift the frame's sampled pixels to the world and file them as floor, obstacle and class.
+    pub fn update(&mut self, obs: &Observation) {
+        let f = &obs.frame;
+        let cam = &obs.camera;
+        self.visited.insert(obs.pose.cell);
+        let (w, h) = (f.width as f64, f.height as f64);
+        let mut rows: Vec<(Cell, [f64; 3], usize)> = Vec::new();
+        let mut floor_min = f64::INFINITY;
+        for v in (STRIDE / 2..f.height).step_by(STRIDE) {
+            for u in (STRIDE / 2..f.width).step_by(STRIDE) {
+                let i = v * f.width + u;
+                let d = f64::from(f.depth_m[i]);
+                if !d.is_finite() || d <= 0.0 {
+                    continue;
+                }
+                let x = (2.0 * (u as f64 + 0.5) / w - 1.0) * cam.tan_half_fov;
+                let y = (1.0 - 2.0 * (v as f64 + 0.5) / h) * cam.tan_half_fov;
+                let p = cam.position + (cam.forward + cam.right * x + cam.up * y) * d;
+                let inst = f.instance[i] as usize;
+                if obs.instances.get(inst).is_some_and(|x| x.class == "Floor") {
+                    floor_min = floor_min.min(p.y);
+                }
+                rows.push((cell_of(p.x, p.z), [p.x, p.y, p.z], inst));
+            }
+        }
+        if floor_min.is_finite() {
+            self.floor_y = Some(self.floor_y.map_or(floor_min, |y: f64| y.min(floor_min)));
+        }
+        let floor_y = self.floor_y.unwrap_or(cam.position.y - 1.575);
+        for (cell, p, inst) in rows {
+            let Some(class) = obs.instances.get(inst).map(|x| x.class.as_str()) else {
+                continue;
+            };
+            if class == "Floor" {
+                let (dx, dz) = (p[0] - cam.position.x, p[2] - cam.position.z);
+                let range = dx.hypot(dz);
+                if range < FLOOR_RANGE_M {
+                    // The floor is visible, so the line of sight to it is open: carve the
+                    // cells under it too (the camera cannot see the floor within ~0.9 m).
+                    let n = (range / (GRID_M / 2.0)).ceil() as usize;
+                    for k in 0..=n {
+                        let t = k as f64 / n.max(1) as f64;
+                        self.free
+                            .insert(cell_of(cam.position.x + dx * t, cam.position.z + dz * t));
+                    }
+                }
+                continue;
+            }
+            let height = p[1] - floor_y;
+            if (OBSTACLE_MIN_M..OBSTACLE_MAX_M).contains(&height) {
+                *self.obstacle.entry(cell).or_default() += 1;
+            }
+            if class != "Wall" && class != "Nothing" {
+                let s = self
+                    .seen
+                    .entry(class.to_ascii_lowercase())
+                    .or_default()
+                    .entry(cell)
+                    .or_default();
+                for k in 0..3 {
+                    s.sum[k] += p[k];
+                }
+                s.points += 1;
+            }
+        }
+    }
+
+    /// A forward move into `cell` failed.
+    pub fn bump(&mut self, cell: Cell) {
+        self.bumped.insert(cell);
+    }
+
+    pub fn visit(&mut self, cell: Cell) {
+        self.visited.insert(cell);
+        self.bumped.remove(&cell);
+    }
+
+    pub fn is_known(&self, cell: Cell) -> bool {
+        self.free.contains(&cell)
+            || self.visited.contains(&cell)
+            || self.obstacle.contains_key(&cell)
+            || self.bumped.contains(&cell)
+    }
+
+    /// Whether the agent may plan a path through `cell`.
+    pub fn traversable(&self, cell: Cell) -> bool {
+        if self.bumped.contains(&cell) {
+            return false;
+        }
+        self.visited.contains(&cell)
+            || (self.free.contains(&cell)
+                && self.obstacle.get(&cell).copied().unwrap_or(0) < OBSTACLE_POINTS)
+    }
+
+    /// Known traversable cells next to unknown ones: where exploring can learn something.
+    pub fn frontiers(&self) -> Vec<Cell> {
+        let mut out: Vec<Cell> = self
+            .free
+            .iter()
+            .chain(&self.visited)
+            .copied()
+            .filter(|&c| self.traversable(c))
+            .filter(|&(x, z)| {
+                [(1, 0), (-1, 0), (0, 1), (0, -1)]
+                    .iter()
+                    .any(|(dx, dz)| !self.is_known((x + dx, z + dz)))
+            })
+            .collect();
+        out.sort_unstable();
+        out.dedup();
+        out
+    }
+
+    /// Where `class` (any case) was seen: the mean point per cell, best-supported first.
+    pub fn class_points(&self, class: &str) -> Vec<[f64; 3]> {
+        let Some(cells) = self.seen.get(&class.to_ascii_lowercase()) else {
+            return Vec::new();
+        };
+        let mut v: Vec<(Cell, Seen)> = cells.iter().map(|(c, s)| (*c, *s)).collect();
+        v.sort_by(|a, b| b.1.points.cmp(&a.1.points).then(a.0.cmp(&b.0)));
+        v.into_iter()
+            .map(|(_, s)| {
+                let n = f64::from(s.points);
+                [s.sum[0] / n, s.sum[1] / n, s.sum[2] / n]
+            })
+            .collect()
+    }
+
+    pub fn has_seen(&self, class: &str) -> bool {
+        self.seen.contains_key(&class.to_ascii_lowercase())
+    }
+}

@@ -1,0 +1,371 @@
+//! An HLSM-style low-level controller (docs/controller.md): it turns one high-level step into
+//! low-level actions using only what the agent has observed — an obstacle map from depth and
+//! bumps, where classes were seen, and the segmentation of the current frame.
+//!
+//! Navigation picks a standing pose near the target class from which it is in reach and in
+//! view, walks the shortest known path (re-planned after every action), explores frontiers with
+//! look-arounds while the class is unseen, and tilts the camera onto the target. Interactions
+//! take the class's mask from the segmentation and resolve it to an object by IoU; a failed
+//! interaction is retried from another standing pose.
+
+pub mod map;
+pub mod mask;
+pub mod path;
+
+use std::collections::HashSet;
+
+use envs::alfred::{Budget, Limits, PlanStep};
+use envs::geometry::{Cell, GRID_M, HORIZON_MAX_DEG, HORIZON_MIN_DEG};
+use envs::{Action, ActionFailure, Env, ObjectId, Observation, StepOutcome};
+use serde::{Deserialize, Serialize};
+
+use map::KnownMap;
+use path::{heading_towards, shortest_path};
+
+/// Nearest and farthest horizontal standing distance from a target, metres.
+const STAND_MIN_M: f64 = 0.3;
+const STAND_MAX_M: f64 = 1.25;
+/// Low-level actions one navigation may take before giving up.
+const NAV_BUDGET: usize = 150;
+/// Standing poses an interaction tries before the step fails.
+const POSE_TRIES: usize = 3;
+/// Breadth-first search bound (a room has a few hundred cells × 4 headings).
+const SEARCH_STATES: usize = 40_000;
+
+/// One executed low-level action, as episode logs record it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LowLevelRecord {
+    pub pose_before: envs::Pose,
+    pub action: Action,
+    pub failure: Option<ActionFailure>,
+}
+
+/// Watches every frame the body sees (the scene memory's update hook).
+pub trait FrameSink {
+    fn frame(&mut self, obs: &Observation) -> anyhow::Result<()>;
+}
+
+impl FrameSink for () {
+    fn frame(&mut self, _: &Observation) -> anyhow::Result<()> {
+        Ok(())
+    }
+}
+
+/// Why a high-level step did not complete.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum StepFailure {
+    /// ALFRED's step or failure limit ended the episode.
+    OutOfBudget,
+    /// The class was never seen, or no known path leads near it.
+    NotFound(String),
+    /// The step's action does not exist, or it names no object.
+    Invalid(String),
+    /// Every standing pose and candidate object was refused.
+    Refused(String),
+}
+
+impl std::fmt::Display for StepFailure {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            StepFailure::OutOfBudget => f.write_str("ALFRED's step or failure budget is spent"),
+            StepFailure::NotFound(c) => write!(f, "no reachable {c} was found"),
+            StepFailure::Invalid(s) => write!(f, "not an executable step: {s}"),
+            StepFailure::Refused(r) => write!(f, "the simulator refused: {r}"),
+        }
+    }
+}
+
+/// The agent's body: the environment, what it has learnt of the room, and ALFRED's budget.
+pub struct Body<'e, E: Env + ?Sized, S: FrameSink> {
+    env: &'e mut E,
+    pub sink: S,
+    pub map: KnownMap,
+    pub obs: Observation,
+    pub budget: Budget,
+    limits: Limits,
+    pub log: Vec<LowLevelRecord>,
+    /// Cells already looked around from while exploring.
+    looked: HashSet<Cell>,
+}
+
+/// The result of one low-level action.
+enum Acted {
+    Ok,
+    Failed(ActionFailure),
+    OutOfBudget,
+}
+
+impl<'e, E: Env + ?Sized, S: FrameSink> Body<'e, E, S> {
+    /// Take over after `env.reset`: observe the start.
+    pub fn new(env: &'e mut E, mut sink: S, limits: Limits) -> anyhow::Result<Self> {
+        let obs = env.observe()?;
+        let mut map = KnownMap::default();
+        map.update(&obs);
+        sink.frame(&obs)?;
+        Ok(Body {
+            env,
+            sink,
+            map,
+            obs,
+            budget: Budget::default(),
+            limits,
+            log: Vec::new(),
+            looked: HashSet::new(),
+        })
+    }
+
+    pub fn env(&self) -> &E {
+        self.env
+    }
+
+    pub fn exhausted(&self) -> bool {
+        !self.budget.may_act(&self.limits)
+    }
+
+    fn act(&mut self, action: Action) -> anyhow::Result<Acted> {
+        if self.exhausted() {
+            return Ok(Acted::OutOfBudget);
+        }
+        let before = self.obs.pose;
+        let StepOutcome { failure, pose } = self.env.step(&action)?;
+        self.budget.record(failure.is_none(), &self.limits);
+        if action == Action::MoveAhead {
+            match failure {
+                Some(_) => self.map.bump(before.ahead()),
+                None => self.map.visit(pose.cell),
+            }
+        }
+        self.log.push(LowLevelRecord {
+            pose_before: before,
+            action,
+            failure: failure.clone(),
+        });
+        if failure.is_none() {
+            self.obs = self.env.observe()?;
+            self.map.update(&self.obs);
+            self.sink.frame(&self.obs)?;
+        }
+        Ok(match failure {
+            None => Acted::Ok,
+            Some(f) => Acted::Failed(f),
+        })
+    }
+
+    /// Execute one high-level step.
+    pub fn execute(&mut self, step: &PlanStep) -> anyhow::Result<Result<(), StepFailure>> {
+        match step.action.as_str() {
+            "Navigation" => self.navigate(&step.object, &HashSet::new()),
+            "PickupObject" | "OpenObject" | "CloseObject" | "ToggleObjectOn"
+            | "ToggleObjectOff" | "SliceObject" => self.interact(step, &step.object),
+            "PutObject" => match &step.receptacle {
+                Some(r) => self.interact(step, r),
+                None => Ok(Err(StepFailure::Invalid(step.to_string()))),
+            },
+            _ => Ok(Err(StepFailure::Invalid(step.to_string()))),
+        }
+    }
+
+    /// Whether `cell` is a standing cell for a target at `p` (and which heading faces it).
+    fn stand_heading(cell: Cell, targets: &[[f64; 3]]) -> Option<u8> {
+        let (x, z) = (f64::from(cell.0) * GRID_M, f64::from(cell.1) * GRID_M);
+        let p = targets.iter().min_by(|a, b| {
+            let d = |p: &[f64; 3]| (p[0] - x).hypot(p[2] - z);
+            d(a).total_cmp(&d(b))
+        })?;
+        let d = (p[0] - x).hypot(p[2] - z);
+        (STAND_MIN_M..=STAND_MAX_M)
+            .contains(&d)
+            .then(|| heading_towards(p[0] - x, p[2] - z))
+    }
+
+    /// Walk to a pose near `class` that faces it, then tilt onto it.
+    pub fn navigate(
+        &mut self,
+        class: &str,
+        avoid: &HashSet<Cell>,
+    ) -> anyhow::Result<Result<(), StepFailure>> {
+        let class = mask::frame_class(class);
+        for _ in 0..NAV_BUDGET {
+            let targets: Vec<[f64; 3]> =
+                self.map.class_points(&class).into_iter().take(40).collect();
+            let path = if targets.is_empty() {
+                None
+            } else {
+                let map = &self.map;
+                shortest_path(
+                    &self.obs.pose,
+                    |c| map.traversable(c),
+                    |(c, h)| {
+                        !avoid.contains(&c)
+                            && map.traversable(c)
+                            && Self::stand_heading(c, &targets) == Some(h)
+                    },
+                    SEARCH_STATES,
+                )
+            };
+            let action = match path {
+                Some(p) if p.is_empty() => return self.aim(&targets).map(Ok),
+                Some(p) => p[0].clone(),
+                None => match self.explore_action()? {
+                    Some(a) => a,
+                    None => return Ok(Err(StepFailure::NotFound(class))),
+                },
+            };
+            if let Acted::OutOfBudget = self.act(action)? {
+                return Ok(Err(StepFailure::OutOfBudget));
+            }
+        }
+        Ok(Err(StepFailure::NotFound(class)))
+    }
+
+    /// The next exploring action: look around where we stand (once per cell), else walk to
+    /// the nearest frontier not yet looked around from; `None` when nothing is left.
+    fn explore_action(&mut self) -> anyhow::Result<Option<Action>> {
+        let here = self.obs.pose.cell;
+        if !self.looked.contains(&here) {
+            self.looked.insert(here);
+            // Level the camera first so walls and tables come into view, then turn.
+            if self.obs.pose.horizon_deg > 15 {
+                return Ok(Some(Action::LookUp));
+            }
+            for _ in 0..3 {
+                if let Acted::OutOfBudget = self.act(Action::RotateRight)? {
+                    return Ok(None);
+                }
+            }
+            return Ok(Some(Action::RotateRight));
+        }
+        let frontiers: HashSet<Cell> = self
+            .map
+            .frontiers()
+            .into_iter()
+            .filter(|c| !self.looked.contains(c))
+            .collect();
+        if frontiers.is_empty() {
+            return Ok(None);
+        }
+        let map = &self.map;
+        let path = shortest_path(
+            &self.obs.pose,
+            |c| map.traversable(c),
+            |(c, _)| frontiers.contains(&c),
+            SEARCH_STATES,
+        );
+        Ok(match path {
+            Some(p) if !p.is_empty() => Some(p[0].clone()),
+            // At a frontier already (it was looked from) or none reachable.
+            _ => None,
+        })
+    }
+
+    /// Tilt the camera towards the nearest target point.
+    fn aim(&mut self, targets: &[[f64; 3]]) -> anyhow::Result<()> {
+        let cam = self.obs.camera.position;
+        let Some(p) = targets.iter().min_by(|a, b| {
+            let d = |p: &[f64; 3]| (p[0] - cam.x).hypot(p[2] - cam.z);
+            d(a).total_cmp(&d(b))
+        }) else {
+            return Ok(());
+        };
+        let dh = (p[0] - cam.x).hypot(p[2] - cam.z).max(0.05);
+        let want = (cam.y - p[1]).atan2(dh).to_degrees();
+        let want = ((want / 15.0).round() as i32 * 15).clamp(HORIZON_MIN_DEG, HORIZON_MAX_DEG);
+        for _ in 0..8 {
+            let h = self.obs.pose.horizon_deg;
+            let a = match want.cmp(&h) {
+                std::cmp::Ordering::Greater => Action::LookDown,
+                std::cmp::Ordering::Less => Action::LookUp,
+                std::cmp::Ordering::Equal => break,
+            };
+            match self.act(a)? {
+                Acted::Ok => {}
+                _ => break,
+            }
+        }
+        Ok(())
+    }
+
+    /// The low-level action of an interaction step on `object`.
+    fn action_for(step: &PlanStep, object: ObjectId) -> Option<Action> {
+        Some(match step.action.as_str() {
+            "PickupObject" => Action::Pickup(object),
+            "PutObject" => Action::Put(object),
+            "OpenObject" => Action::Open(object),
+            "CloseObject" => Action::Close(object),
+            "ToggleObjectOn" => Action::ToggleOn(object),
+            "ToggleObjectOff" => Action::ToggleOff(object),
+            "SliceObject" => Action::Slice(object),
+            _ => return None,
+        })
+    }
+
+    /// Find `class` in view (tilting if needed), resolve its mask and act; on refusal try the
+    /// next object, then another standing pose.
+    fn interact(
+        &mut self,
+        step: &PlanStep,
+        class: &str,
+    ) -> anyhow::Result<Result<(), StepFailure>> {
+        let mut avoid: HashSet<Cell> = HashSet::new();
+        let mut last = format!("{class} was not in view");
+        for attempt in 0..POSE_TRIES {
+            if attempt > 0 {
+                avoid.insert(self.obs.pose.cell);
+                match self.navigate(class, &avoid)? {
+                    Ok(()) => {}
+                    Err(StepFailure::OutOfBudget) => return Ok(Err(StepFailure::OutOfBudget)),
+                    Err(_) => break,
+                }
+            }
+            if !self.bring_into_view(class)? {
+                continue;
+            }
+            let ranked = mask::resolve(&self.obs, &mask::class_mask(&self.obs, class));
+            for (object, _) in ranked.into_iter().take(2) {
+                let Some(action) = Self::action_for(step, object) else {
+                    return Ok(Err(StepFailure::Invalid(step.to_string())));
+                };
+                match self.act(action)? {
+                    Acted::Ok => return Ok(Ok(())),
+                    // Already open, closed, on or off: the step's intent holds.
+                    Acted::Failed(ActionFailure::AlreadyInState { .. }) => return Ok(Ok(())),
+                    Acted::Failed(f) => last = f.to_string(),
+                    Acted::OutOfBudget => return Ok(Err(StepFailure::OutOfBudget)),
+                }
+            }
+        }
+        Ok(Err(StepFailure::Refused(last)))
+    }
+
+    /// Tilt through the horizons until `class` shows in the segmentation.
+    fn bring_into_view(&mut self, class: &str) -> anyhow::Result<bool> {
+        let sees = |o: &Observation| !mask::class_mask(o, class).is_empty();
+        if sees(&self.obs) {
+            return Ok(true);
+        }
+        for a in [
+            Action::LookDown,
+            Action::LookDown,
+            Action::LookUp,
+            Action::LookUp,
+            Action::LookUp,
+            Action::LookUp,
+        ] {
+            let h = self.obs.pose.horizon_deg;
+            let blocked = match a {
+                Action::LookDown => h + 15 > HORIZON_MAX_DEG,
+                _ => h - 15 < HORIZON_MIN_DEG,
+            };
+            if blocked {
+                continue;
+            }
+            if let Acted::OutOfBudget = self.act(a)? {
+                return Ok(false);
+            }
+            if sees(&self.obs) {
+                return Ok(true);
+            }
+        }
+        Ok(false)
+    }
+}

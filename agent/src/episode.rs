@@ -1,0 +1,219 @@
+//! One ALFRED episode under the Scene-LLM loop (the paper's two-step inference): per
+//! high-level step, the egocentric query turns the current frame into "I saw …", the scene
+//! memory has taken every frame through F(t+1) = F(t)·(1 − V̂) + F̂·V̂, the planning query
+//! gives "Next-step:", and the controller executes it. A failed step is re-planned.
+
+use std::time::Instant;
+
+use anyhow::Result;
+use envs::alfred::{ground_truth_plan, Constants, Episode, EpisodeScore, Goal, Limits, PlanStep};
+use envs::Env;
+use serde::{Deserialize, Serialize};
+
+use crate::controller::{Body, LowLevelRecord, StepFailure};
+use crate::planning::{parse_step, ModelPlanner, SceneTracker};
+
+/// Which high-level planner drives the loop.
+pub enum Planner<'m> {
+    /// The Scene-LLM checkpoint.
+    SceneLlm(&'m ModelPlanner),
+    /// The ground-truth plan, step by step: the controller's upper bound.
+    Oracle,
+}
+
+/// The paper's ablation switches.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct LoopOptions {
+    /// Re-describe the current frame at every step (off: the start frame's description).
+    pub egocentric_update: bool,
+    /// Feed the updated scene memory at every step (off: the start look-around's tokens).
+    pub scene_update: bool,
+    pub limits: Limits,
+}
+
+impl Default for LoopOptions {
+    fn default() -> Self {
+        LoopOptions {
+            egocentric_update: true,
+            scene_update: true,
+            limits: Limits::default(),
+        }
+    }
+}
+
+/// At most this many high-level steps (planned or failed) per episode.
+const MAX_HIGH_LEVEL_STEPS: usize = 40;
+/// A step that failed this many times in a row ends the episode.
+const MAX_REPEATED_FAILURES: usize = 3;
+
+/// One high-level step as the log records it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct HighLevelRecord {
+    pub step: String,
+    /// "I saw" text the planning query read.
+    pub saw: String,
+    /// `None` when the step completed.
+    pub failure: Option<String>,
+    /// Low-level actions it took.
+    pub actions: Vec<LowLevelRecord>,
+}
+
+/// ALFRED's per-episode results, and what the agent did.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeResult {
+    pub task: String,
+    pub repeat_idx: usize,
+    pub task_type: String,
+    pub goal_instruction: String,
+    pub success: bool,
+    pub goal_conditions_met: usize,
+    pub goal_conditions_total: usize,
+    pub path_len_agent: usize,
+    pub path_len_expert: usize,
+    pub fails: usize,
+    pub executed_plan: String,
+    pub ground_truth_plan: String,
+    /// Dynamic HLP: the executed plan equals the ground truth.
+    pub plan_match: bool,
+    pub ended_because: String,
+    pub seconds: f64,
+}
+
+impl EpisodeResult {
+    pub fn score(&self) -> EpisodeScore {
+        EpisodeScore {
+            success: self.success,
+            conditions_met: self.goal_conditions_met,
+            conditions_total: self.goal_conditions_total,
+            steps: self.path_len_agent,
+            expert_steps: self.path_len_expert,
+        }
+    }
+}
+
+/// Run one episode on `env`; returns the result and the step log.
+pub fn run_episode<E: Env + ?Sized>(
+    env: &mut E,
+    episode: &Episode,
+    constants: &Constants,
+    planner: &Planner<'_>,
+    options: &LoopOptions,
+) -> Result<(EpisodeResult, Vec<HighLevelRecord>)> {
+    let started = Instant::now();
+    let t = &episode.trajectory;
+    let goal_text = episode.goal_instruction().to_string();
+    let goal = Goal::from_trajectory(t)?;
+    let truth = ground_truth_plan(t, constants)?;
+    let truth_steps: Vec<PlanStep> = truth.steps().cloned().collect();
+    env.reset(episode)?;
+    let tracker = match planner {
+        Planner::SceneLlm(_) => Some(SceneTracker::new(crate::planning::bundled_tokenizer_3d()?)?),
+        Planner::Oracle => None,
+    };
+    let mut body = Body::new(env, tracker, options.limits)?;
+    let start_obs = body.obs.clone();
+    let describe = |body: &Body<'_, E, Option<SceneTracker>>| -> Result<String> {
+        match (planner, &body.sink) {
+            (Planner::SceneLlm(m), Some(t)) => {
+                let mut tokens = t.tokens.clone();
+                m.describe(&tokens.frame_features(&body.obs)?)
+            }
+            _ => Ok(String::new()),
+        }
+    };
+    let start_saw = describe(&body)?;
+    let start_scene = body.sink.as_ref().map(SceneTracker::scene_features);
+    let _ = start_obs;
+
+    let mut done: Vec<PlanStep> = Vec::new();
+    let mut log: Vec<HighLevelRecord> = Vec::new();
+    let mut repeated = 0usize;
+    let mut last_failed: Option<String> = None;
+    let mut ended = "stop".to_string();
+    for _ in 0..MAX_HIGH_LEVEL_STEPS {
+        if body.exhausted() {
+            ended = StepFailure::OutOfBudget.to_string();
+            break;
+        }
+        let saw = if options.egocentric_update {
+            describe(&body)?
+        } else {
+            start_saw.clone()
+        };
+        let step = match planner {
+            Planner::Oracle => truth_steps.get(done.len()).cloned(),
+            Planner::SceneLlm(m) => {
+                let scene = match (&body.sink, options.scene_update) {
+                    (Some(t), true) => t.scene_features(),
+                    _ => start_scene.clone().unwrap_or_default(),
+                };
+                let names: Vec<String> = done.iter().map(ToString::to_string).collect();
+                let text = m.next_step(&scene, &saw, &goal_text, &names)?;
+                if text == "Stop" {
+                    None
+                } else {
+                    parse_step(&text)
+                }
+            }
+        };
+        let Some(step) = step else { break };
+        let first_action = body.log.len();
+        let outcome = body.execute(&step)?;
+        let failure = outcome.as_ref().err().map(ToString::to_string);
+        log.push(HighLevelRecord {
+            step: step.to_string(),
+            saw,
+            failure: failure.clone(),
+            actions: body.log[first_action..].to_vec(),
+        });
+        match outcome {
+            Ok(()) => {
+                done.push(step);
+                repeated = 0;
+                last_failed = None;
+            }
+            Err(StepFailure::OutOfBudget) => {
+                ended = StepFailure::OutOfBudget.to_string();
+                break;
+            }
+            Err(e) => {
+                let name = step.to_string();
+                repeated = if last_failed.as_deref() == Some(name.as_str()) {
+                    repeated + 1
+                } else {
+                    1
+                };
+                last_failed = Some(name);
+                if repeated >= MAX_REPEATED_FAILURES {
+                    ended = format!("{step} failed {repeated} times: {e}");
+                    break;
+                }
+            }
+        }
+    }
+    let progress = goal.progress(&body.env().world_state()?);
+    let executed = done
+        .iter()
+        .map(ToString::to_string)
+        .collect::<Vec<_>>()
+        .join(", ");
+    let truth_string = truth.to_plan_string();
+    let result = EpisodeResult {
+        task: t.task.clone(),
+        repeat_idx: episode.repeat_idx,
+        task_type: t.task_type.clone().unwrap_or_default(),
+        goal_instruction: goal_text,
+        success: progress.success(),
+        goal_conditions_met: progress.met,
+        goal_conditions_total: progress.total,
+        path_len_agent: body.budget.steps,
+        path_len_expert: envs::alfred::expert_actions(t)?.len(),
+        fails: body.budget.fails,
+        plan_match: envs::alfred::plans_match(&executed, &truth_string),
+        executed_plan: executed,
+        ground_truth_plan: truth_string,
+        ended_because: ended,
+        seconds: started.elapsed().as_secs_f64(),
+    };
+    Ok((result, log))
+}

@@ -1,0 +1,324 @@
+//! ALFRED evaluation runs: episodes in parallel workers, each finished episode appended to a
+//! results file at once (a killed run resumes where it stopped), shards that merge, and the
+//! summary of SR, GC, PLW-SR, PLW-GC and dynamic HLP, overall and per task type.
+
+use std::collections::{BTreeMap, HashSet};
+use std::io::{BufRead, Write};
+use std::path::Path;
+use std::sync::Mutex;
+
+use anyhow::{bail, Context, Result};
+use envs::alfred::{episodes, read_records, Constants, Episode, Layouts, Metrics};
+use envs::Simulator;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::episode::{run_episode, EpisodeResult, LoopOptions, Planner};
+
+/// The first line of a results file: what produced it. Resuming or merging demands a match.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Header {
+    pub format: String,
+    /// The episodes file, as given.
+    pub data: String,
+    /// `oracle` or `scene-llm (checkpoint)`.
+    pub planner: String,
+    pub options: LoopOptions,
+}
+
+pub const FORMAT: &str = "scene-llm-eval-1";
+
+/// A results file: its header and the episodes finished so far.
+pub struct Results {
+    pub header: Header,
+    pub episodes: Vec<EpisodeResult>,
+}
+
+/// Read a results file. A last line cut short by a kill (no newline) is dropped; any other
+/// unreadable line, or a file that is not a results file, is an error.
+pub fn read_results(path: &Path) -> Result<Results> {
+    let file = std::fs::File::open(path).with_context(|| format!("opening {}", path.display()))?;
+    let mut reader = std::io::BufReader::new(file);
+    let mut lines = Vec::new();
+    loop {
+        let mut line = String::new();
+        let n = reader
+            .read_line(&mut line)
+            .with_context(|| format!("reading {}", path.display()))?;
+        if n == 0 {
+            break;
+        }
+        if line.ends_with('\n') {
+            lines.push(line);
+        }
+    }
+    let Some(first) = lines.first() else {
+        bail!("{}: empty, not a scene-llm results file", path.display());
+    };
+    let header: Header = serde_json::from_str(first)
+        .ok()
+        .filter(|h: &Header| h.format == FORMAT)
+        .with_context(|| {
+            format!(
+                "{}: line 1 is not a {FORMAT} header; refusing to resume or merge a foreign file",
+                path.display()
+            )
+        })?;
+    let episodes = lines[1..]
+        .iter()
+        .enumerate()
+        .map(|(i, l)| {
+            serde_json::from_str(l).with_context(|| {
+                format!(
+                    "{}: line {} is not an episode result",
+                    path.display(),
+                    i + 2
+                )
+            })
+        })
+        .collect::<Result<Vec<EpisodeResult>>>()?;
+    Ok(Results { header, episodes })
+}
+
+/// The summary `scene-llm eval --json` writes.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Summary {
+    pub episodes: usize,
+    pub success_rate: f64,
+    pub goal_condition_rate: f64,
+    pub plw_success_rate: f64,
+    pub plw_goal_condition_rate: f64,
+    pub hlp_accuracy: f64,
+    pub by_task_type: BTreeMap<String, Summary>,
+}
+
+impl Summary {
+    pub fn of(results: &[EpisodeResult]) -> Summary {
+        let mut by: BTreeMap<String, Vec<EpisodeResult>> = BTreeMap::new();
+        for r in results {
+            by.entry(r.task_type.clone()).or_default().push(r.clone());
+        }
+        let mut s = Summary::flat(results);
+        s.by_task_type = by
+            .into_iter()
+            .map(|(k, v)| (k, Summary::flat(&v)))
+            .collect();
+        s
+    }
+
+    fn flat(results: &[EpisodeResult]) -> Summary {
+        let scores: Vec<_> = results.iter().map(EpisodeResult::score).collect();
+        let m = Metrics::of(&scores);
+        let hlp = results.iter().filter(|r| r.plan_match).count();
+        Summary {
+            episodes: m.episodes,
+            success_rate: m.success_rate,
+            goal_condition_rate: m.goal_condition_rate,
+            plw_success_rate: m.plw_success_rate,
+            plw_goal_condition_rate: m.plw_goal_condition_rate,
+            hlp_accuracy: if results.is_empty() {
+                0.0
+            } else {
+                hlp as f64 / results.len() as f64
+            },
+            by_task_type: BTreeMap::new(),
+        }
+    }
+
+    pub fn print(&self) {
+        let row = |name: &str, s: &Summary| {
+            println!(
+                "{name:<36} {:>5}  SR {:6.2}  GC {:6.2}  PLW-SR {:6.2}  PLW-GC {:6.2}  HLP {:6.2}",
+                s.episodes,
+                100.0 * s.success_rate,
+                100.0 * s.goal_condition_rate,
+                100.0 * s.plw_success_rate,
+                100.0 * s.plw_goal_condition_rate,
+                100.0 * s.hlp_accuracy
+            )
+        };
+        row("all", self);
+        for (k, s) in &self.by_task_type {
+            row(&format!("  {k}"), s);
+        }
+    }
+}
+
+/// What to evaluate.
+pub struct EvalRun<'a> {
+    pub data: &'a Path,
+    pub layouts: std::sync::Arc<Layouts>,
+    pub constants: std::sync::Arc<Constants>,
+    pub planner: Planner<'a>,
+    pub planner_name: String,
+    pub options: LoopOptions,
+    pub limit: Option<usize>,
+    /// (i, n): episodes whose index ≡ i (mod n).
+    pub shard: Option<(usize, usize)>,
+    pub workers: usize,
+    pub results: &'a Path,
+    pub resume: bool,
+    /// Called after each finished episode (progress bars).
+    pub on_episode: &'a (dyn Fn(&EpisodeResult) + Sync),
+}
+
+/// The episodes a run covers, in order.
+pub fn selected_episodes(
+    data: &Path,
+    limit: Option<usize>,
+    shard: Option<(usize, usize)>,
+) -> Result<Vec<Episode>> {
+    let records = read_records(data).with_context(|| format!("reading {}", data.display()))?;
+    let trajectories = records
+        .iter()
+        .map(|r| r.parse().map(std::sync::Arc::new))
+        .collect::<envs::Result<Vec<_>>>()
+        .with_context(|| format!("parsing {}", data.display()))?;
+    let mut all = episodes(&trajectories, None);
+    if let Some(n) = limit {
+        all.truncate(n);
+    }
+    Ok(match shard {
+        Some((i, n)) => all
+            .into_iter()
+            .enumerate()
+            .filter(|(k, _)| k % n == i)
+            .map(|(_, e)| e)
+            .collect(),
+        None => all,
+    })
+}
+
+/// Run (or resume) an evaluation; returns every result in the file.
+pub fn evaluate(run: &EvalRun<'_>) -> Result<(Vec<EpisodeResult>, usize)> {
+    let header = Header {
+        format: FORMAT.into(),
+        data: run.data.display().to_string(),
+        planner: run.planner_name.clone(),
+        options: run.options,
+    };
+    let mut finished: Vec<EpisodeResult> = Vec::new();
+    if run.results.exists() && run.resume {
+        let prior = read_results(run.results)?;
+        if prior.header != header {
+            bail!(
+                "{} was written by another run ({} with {:?} on {}); refusing to resume it",
+                run.results.display(),
+                prior.header.planner,
+                prior.header.options,
+                prior.header.data
+            );
+        }
+        finished = prior.episodes;
+        // Rewrite without a cut-short last line, so appends start on a fresh line.
+        let mut w = std::io::BufWriter::new(std::fs::File::create(run.results)?);
+        writeln!(w, "{}", serde_json::to_string(&header)?)?;
+        for r in &finished {
+            writeln!(w, "{}", serde_json::to_string(r)?)?;
+        }
+        w.flush()?;
+    } else if run.results.exists() {
+        bail!(
+            "{} exists; pass --resume to continue it or choose another --results",
+            run.results.display()
+        );
+    } else {
+        if let Some(dir) = run.results.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir)?;
+        }
+        std::fs::write(run.results, serde_json::to_string(&header)? + "\n")
+            .with_context(|| format!("writing {}", run.results.display()))?;
+    }
+    let done: HashSet<(String, usize)> = finished
+        .iter()
+        .map(|r| (r.task.clone(), r.repeat_idx))
+        .collect();
+    let todo: Vec<Episode> = selected_episodes(run.data, run.limit, run.shard)?
+        .into_iter()
+        .filter(|e| !done.contains(&(e.trajectory.task.clone(), e.repeat_idx)))
+        .collect();
+    let skipped = finished.len();
+    let file = Mutex::new(
+        std::fs::OpenOptions::new()
+            .append(true)
+            .open(run.results)
+            .with_context(|| format!("appending to {}", run.results.display()))?,
+    );
+    let new: Mutex<Vec<EpisodeResult>> = Mutex::new(Vec::new());
+    let sim = Simulator::new(run.layouts.clone(), run.constants.clone());
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(run.workers.max(1))
+        .build()?;
+    pool.install(|| {
+        todo.par_iter().try_for_each_init(
+            || sim.clone(),
+            |sim, episode| -> Result<()> {
+                let (result, _) =
+                    run_episode(sim, episode, &run.constants, &run.planner, &run.options)
+                        .with_context(|| {
+                            format!(
+                                "episode {} #{}",
+                                episode.trajectory.task, episode.repeat_idx
+                            )
+                        })?;
+                let line = serde_json::to_string(&result)? + "\n";
+                {
+                    let mut f = file
+                        .lock()
+                        .unwrap_or_else(std::sync::PoisonError::into_inner);
+                    f.write_all(line.as_bytes())?;
+                    f.flush()?;
+                }
+                (run.on_episode)(&result);
+                new.lock()
+                    .unwrap_or_else(std::sync::PoisonError::into_inner)
+                    .push(result);
+                Ok(())
+            },
+        )
+    })?;
+    finished.extend(
+        new.into_inner()
+            .unwrap_or_else(std::sync::PoisonError::into_inner),
+    );
+    // A stable order, whatever order the workers finished in.
+    finished.sort_by(|a, b| (&a.task, a.repeat_idx).cmp(&(&b.task, b.repeat_idx)));
+    Ok((finished, skipped))
+}
+
+/// Merge shard files that share a header; an episode in two shards is kept once.
+pub fn merge(inputs: &[&Path], out: &Path) -> Result<Vec<EpisodeResult>> {
+    let mut header: Option<Header> = None;
+    let mut seen = HashSet::new();
+    let mut all = Vec::new();
+    for path in inputs {
+        let r = read_results(path)?;
+        match &header {
+            None => header = Some(r.header.clone()),
+            Some(h) if *h != r.header => bail!(
+                "{} comes from another run ({} on {}) than {}",
+                path.display(),
+                r.header.planner,
+                r.header.data,
+                inputs[0].display()
+            ),
+            Some(_) => {}
+        }
+        for e in r.episodes {
+            if seen.insert((e.task.clone(), e.repeat_idx)) {
+                all.push(e);
+            }
+        }
+    }
+    let header = header.context("nothing to merge")?;
+    all.sort_by(|a, b| (&a.task, a.repeat_idx).cmp(&(&b.task, b.repeat_idx)));
+    let mut w = std::io::BufWriter::new(
+        std::fs::File::create(out).with_context(|| format!("writing {}", out.display()))?,
+    );
+    writeln!(w, "{}", serde_json::to_string(&header)?)?;
+    for r in &all {
+        writeln!(w, "{}", serde_json::to_string(r)?)?;
+    }
+    w.flush()?;
+    Ok(all)
+}
