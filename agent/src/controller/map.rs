@@ -4,7 +4,7 @@
 use std::collections::{HashMap, HashSet};
 
 use envs::geometry::{Cell, GRID_M};
-use envs::Observation;
+use envs::{ObjectId, Observation};
 
 /// Every how many pixels (in each direction) a frame is sampled.
 const STRIDE: usize = 3;
@@ -35,8 +35,9 @@ pub struct KnownMap {
     obstacle: HashMap<Cell, u32>,
     bumped: HashSet<Cell>,
     visited: HashSet<Cell>,
-    /// Lower-case class → cell → where it was seen.
-    seen: HashMap<String, HashMap<Cell, Seen>>,
+    /// Lower-case class → object → cell → where it was seen (an object seen again is
+    /// re-filed where it is now).
+    seen: HashMap<String, HashMap<ObjectId, HashMap<Cell, Seen>>>,
 }
 
 impl KnownMap {
@@ -69,6 +70,7 @@ impl KnownMap {
             self.floor_y = Some(self.floor_y.map_or(floor_min, |y: f64| y.min(floor_min)));
         }
         let floor_y = self.floor_y.unwrap_or(cam.position.y - 1.575);
+        let mut refiled: std::collections::HashSet<u32> = std::collections::HashSet::new();
         for (cell, p, inst) in rows {
             let Some(class) = obs.instances.get(inst).map(|x| x.class.as_str()) else {
                 continue;
@@ -92,13 +94,20 @@ impl KnownMap {
             if (OBSTACLE_MIN_M..OBSTACLE_MAX_M).contains(&height) {
                 *self.obstacle.entry(cell).or_default() += 1;
             }
-            if class != "Wall" && class != "Nothing" {
-                let s = self
+            let Some(id) = obs.instances.get(inst).and_then(|x| x.object.clone()) else {
+                continue;
+            };
+            {
+                let cells = self
                     .seen
                     .entry(class.to_ascii_lowercase())
                     .or_default()
-                    .entry(cell)
+                    .entry(id)
                     .or_default();
+                if refiled.insert(inst as u32) {
+                    cells.clear();
+                }
+                let s = cells.entry(cell).or_default();
                 for k in 0..3 {
                     s.sum[k] += p[k];
                 }
@@ -153,12 +162,38 @@ impl KnownMap {
         out
     }
 
-    /// Where `class` (any case) was seen: the mean point per cell, best-supported first.
-    pub fn class_points(&self, class: &str) -> Vec<[f64; 3]> {
-        let Some(cells) = self.seen.get(&class.to_ascii_lowercase()) else {
+    /// An object left the view for the hand: forget where it was.
+    pub fn forget(&mut self, id: &ObjectId) {
+        for objects in self.seen.values_mut() {
+            objects.remove(id);
+        }
+    }
+
+    /// Every known traversable cell.
+    pub fn known_traversable(&self) -> Vec<Cell> {
+        let mut out: Vec<Cell> = self
+            .free
+            .iter()
+            .chain(&self.visited)
+            .copied()
+            .filter(|&c| self.traversable(c))
+            .collect();
+        out.sort_unstable();
+        out.dedup();
+        out
+    }
+
+    /// Where objects of `class` (any case), other than `exclude`, were seen: the mean point
+    /// per cell, best-supported first.
+    pub fn class_points(&self, class: &str, exclude: &[ObjectId]) -> Vec<[f64; 3]> {
+        let Some(objects) = self.seen.get(&class.to_ascii_lowercase()) else {
             return Vec::new();
         };
-        let mut v: Vec<(Cell, Seen)> = cells.iter().map(|(c, s)| (*c, *s)).collect();
+        let mut v: Vec<(Cell, Seen)> = objects
+            .iter()
+            .filter(|(id, _)| !exclude.contains(id))
+            .flat_map(|(_, cells)| cells.iter().map(|(c, s)| (*c, *s)))
+            .collect();
         v.sort_by(|a, b| b.1.points.cmp(&a.1.points).then(a.0.cmp(&b.0)));
         v.into_iter()
             .map(|(_, s)| {
@@ -166,6 +201,13 @@ impl KnownMap {
                 [s.sum[0] / n, s.sum[1] / n, s.sum[2] / n]
             })
             .collect()
+    }
+
+    /// Classes seen so far (lower-case), sorted.
+    pub fn seen_classes(&self) -> Vec<&str> {
+        let mut v: Vec<&str> = self.seen.keys().map(String::as_str).collect();
+        v.sort_unstable();
+        v
     }
 
     pub fn has_seen(&self, class: &str) -> bool {

@@ -67,6 +67,28 @@ pub fn class_mask(obs: &Observation, class: &str) -> Vec<usize> {
     best
 }
 
+/// Every visible object of `class` (any case) with its pixel count, largest first.
+pub fn class_instances(obs: &Observation, class: &str) -> Vec<(ObjectId, usize)> {
+    let class = frame_class(class);
+    let mut count: HashMap<u32, usize> = HashMap::new();
+    for &i in &obs.frame.instance {
+        *count.entry(i).or_default() += 1;
+    }
+    let mut out: Vec<(ObjectId, usize)> = count
+        .into_iter()
+        .filter_map(|(i, n)| {
+            let inst = obs.instances.get(i as usize)?;
+            inst.class
+                .eq_ignore_ascii_case(&class)
+                .then(|| inst.object.clone())
+                .flatten()
+                .map(|id| (id, n))
+        })
+        .collect();
+    out.sort_by(|a, b| b.1.cmp(&a.1).then_with(|| a.0.as_str().cmp(b.0.as_str())));
+    out
+}
+
 /// Instances ranked by IoU with `mask` (best first), ties by id.
 pub fn resolve(obs: &Observation, mask: &[usize]) -> Vec<(ObjectId, f64)> {
     if mask.is_empty() {

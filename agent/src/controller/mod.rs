@@ -29,6 +29,8 @@ const STAND_MAX_M: f64 = 1.25;
 const NAV_BUDGET: usize = 150;
 /// Standing poses an interaction tries before the step fails.
 const POSE_TRIES: usize = 3;
+/// Look-arounds while exploring are more than this many cells apart.
+const LOOK_SPACING: i32 = 3;
 /// Breadth-first search bound (a room has a few hundred cells × 4 headings).
 const SEARCH_STATES: usize = 40_000;
 
@@ -86,6 +88,12 @@ pub struct Body<'e, E: Env + ?Sized, S: FrameSink> {
     pub log: Vec<LowLevelRecord>,
     /// Cells already looked around from while exploring.
     looked: HashSet<Cell>,
+    /// Objects this agent has put down, and the last one since the last navigation: a pickup
+    /// right after a put (cooling, heating, rinsing) takes that object back, any other pickup
+    /// leaves placed objects alone (the second object of a pair).
+    placed: Vec<ObjectId>,
+    recent_put: Option<ObjectId>,
+    held: Option<ObjectId>,
 }
 
 /// The result of one low-level action.
@@ -111,6 +119,9 @@ impl<'e, E: Env + ?Sized, S: FrameSink> Body<'e, E, S> {
             limits,
             log: Vec::new(),
             looked: HashSet::new(),
+            placed: Vec::new(),
+            recent_put: None,
+            held: None,
         })
     }
 
@@ -154,7 +165,10 @@ impl<'e, E: Env + ?Sized, S: FrameSink> Body<'e, E, S> {
     /// Execute one high-level step.
     pub fn execute(&mut self, step: &PlanStep) -> anyhow::Result<Result<(), StepFailure>> {
         match step.action.as_str() {
-            "Navigation" => self.navigate(&step.object, &HashSet::new()),
+            "Navigation" => {
+                self.recent_put = None;
+                self.navigate(&step.object, &HashSet::new())
+            }
             "PickupObject" | "OpenObject" | "CloseObject" | "ToggleObjectOn"
             | "ToggleObjectOff" | "SliceObject" => self.interact(step, &step.object),
             "PutObject" => match &step.receptacle {
@@ -165,17 +179,26 @@ impl<'e, E: Env + ?Sized, S: FrameSink> Body<'e, E, S> {
         }
     }
 
-    /// Whether `cell` is a standing cell for a target at `p` (and which heading faces it).
-    fn stand_heading(cell: Cell, targets: &[[f64; 3]]) -> Option<u8> {
+    /// The heading from which `cell` is a standing cell for the nearest target point under
+    /// `tier` (0: close and head-on, 1: within reach and roughly ahead).
+    fn stand_heading(cell: Cell, targets: &[[f64; 3]], tier: usize) -> Option<u8> {
         let (x, z) = (f64::from(cell.0) * GRID_M, f64::from(cell.1) * GRID_M);
         let p = targets.iter().min_by(|a, b| {
             let d = |p: &[f64; 3]| (p[0] - x).hypot(p[2] - z);
             d(a).total_cmp(&d(b))
         })?;
-        let d = (p[0] - x).hypot(p[2] - z);
-        (STAND_MIN_M..=STAND_MAX_M)
-            .contains(&d)
-            .then(|| heading_towards(p[0] - x, p[2] - z))
+        let (dx, dz) = (p[0] - x, p[2] - z);
+        let d = dx.hypot(dz);
+        let h = heading_towards(dx, dz);
+        // Angle between the heading and the target direction.
+        let off =
+            (dx.atan2(dz).to_degrees() - f64::from(h) * 90.0 + 540.0).rem_euclid(360.0) - 180.0;
+        let (max_d, max_off) = if tier == 0 {
+            (1.0, 30.0)
+        } else {
+            (STAND_MAX_M, 45.0)
+        };
+        (d >= STAND_MIN_M && d <= max_d && off.abs() <= max_off).then_some(h)
     }
 
     /// Walk to a pose near `class` that faces it, then tilt onto it.
@@ -186,23 +209,35 @@ impl<'e, E: Env + ?Sized, S: FrameSink> Body<'e, E, S> {
     ) -> anyhow::Result<Result<(), StepFailure>> {
         let class = mask::frame_class(class);
         for _ in 0..NAV_BUDGET {
-            let targets: Vec<[f64; 3]> =
-                self.map.class_points(&class).into_iter().take(40).collect();
-            let path = if targets.is_empty() {
-                None
-            } else {
-                let map = &self.map;
+            // Placed objects are done with, unless just put down to be taken back.
+            let exclude: Vec<ObjectId> = self
+                .placed
+                .iter()
+                .filter(|p| Some(*p) != self.recent_put.as_ref())
+                .cloned()
+                .collect();
+            let targets: Vec<[f64; 3]> = self
+                .map
+                .class_points(&class, &exclude)
+                .into_iter()
+                .take(40)
+                .collect();
+            let map = &self.map;
+            let path = (0..2).find_map(|tier| {
+                if targets.is_empty() {
+                    return None;
+                }
                 shortest_path(
                     &self.obs.pose,
                     |c| map.traversable(c),
                     |(c, h)| {
                         !avoid.contains(&c)
                             && map.traversable(c)
-                            && Self::stand_heading(c, &targets) == Some(h)
+                            && Self::stand_heading(c, &targets, tier) == Some(h)
                     },
                     SEARCH_STATES,
                 )
-            };
+            });
             let action = match path {
                 Some(p) if p.is_empty() => return self.aim(&targets).map(Ok),
                 Some(p) => p[0].clone(),
@@ -222,12 +257,16 @@ impl<'e, E: Env + ?Sized, S: FrameSink> Body<'e, E, S> {
     /// the nearest frontier not yet looked around from; `None` when nothing is left.
     fn explore_action(&mut self) -> anyhow::Result<Option<Action>> {
         let here = self.obs.pose.cell;
-        if !self.looked.contains(&here) {
-            self.looked.insert(here);
+        let near_looked = self
+            .looked
+            .iter()
+            .any(|l| (l.0 - here.0).abs().max((l.1 - here.1).abs()) <= LOOK_SPACING);
+        if !near_looked {
             // Level the camera first so walls and tables come into view, then turn.
             if self.obs.pose.horizon_deg > 15 {
                 return Ok(Some(Action::LookUp));
             }
+            self.looked.insert(here);
             for _ in 0..3 {
                 if let Acted::OutOfBudget = self.act(Action::RotateRight)? {
                     return Ok(None);
@@ -235,12 +274,27 @@ impl<'e, E: Env + ?Sized, S: FrameSink> Body<'e, E, S> {
             }
             return Ok(Some(Action::RotateRight));
         }
-        let frontiers: HashSet<Cell> = self
+        // Frontiers away from where we already looked around; failing those, any known cell
+        // away from them (a look-around there may still see new things).
+        let far = |c: &Cell| {
+            self.looked
+                .iter()
+                .all(|l| (l.0 - c.0).abs().max((l.1 - c.1).abs()) > LOOK_SPACING)
+        };
+        let mut frontiers: HashSet<Cell> = self
             .map
             .frontiers()
             .into_iter()
-            .filter(|c| !self.looked.contains(c))
+            .filter(|c| far(c))
             .collect();
+        if frontiers.is_empty() {
+            frontiers = self
+                .map
+                .known_traversable()
+                .into_iter()
+                .filter(|c| far(c))
+                .collect();
+        }
         if frontiers.is_empty() {
             return Ok(None);
         }
@@ -320,13 +374,45 @@ impl<'e, E: Env + ?Sized, S: FrameSink> Body<'e, E, S> {
             if !self.bring_into_view(class)? {
                 continue;
             }
-            let ranked = mask::resolve(&self.obs, &mask::class_mask(&self.obs, class));
-            for (object, _) in ranked.into_iter().take(2) {
-                let Some(action) = Self::action_for(step, object) else {
+            let mut ranked: Vec<ObjectId> =
+                mask::resolve(&self.obs, &mask::class_mask(&self.obs, class))
+                    .into_iter()
+                    .map(|r| r.0)
+                    .collect();
+            if step.action == "PickupObject" {
+                for (id, _) in mask::class_instances(&self.obs, class) {
+                    if !ranked.contains(&id) {
+                        ranked.push(id);
+                    }
+                }
+                let recent = self.recent_put.clone();
+                ranked.retain(|id| Some(id) == recent.as_ref() || !self.placed.contains(id));
+                if let Some(r) = recent.filter(|r| ranked.contains(r)) {
+                    ranked.retain(|id| *id != r);
+                    ranked.insert(0, r);
+                }
+            }
+            for object in ranked.into_iter().take(3) {
+                let Some(action) = Self::action_for(step, object.clone()) else {
                     return Ok(Err(StepFailure::Invalid(step.to_string())));
                 };
                 match self.act(action)? {
-                    Acted::Ok => return Ok(Ok(())),
+                    Acted::Ok => {
+                        match step.action.as_str() {
+                            "PickupObject" => {
+                                self.map.forget(&object);
+                                self.held = Some(object);
+                            }
+                            "PutObject" => {
+                                if let Some(h) = self.held.take() {
+                                    self.placed.push(h.clone());
+                                    self.recent_put = Some(h);
+                                }
+                            }
+                            _ => {}
+                        }
+                        return Ok(Ok(()));
+                    }
                     // Already open, closed, on or off: the step's intent holds.
                     Acted::Failed(ActionFailure::AlreadyInState { .. }) => return Ok(Ok(())),
                     Acted::Failed(f) => last = f.to_string(),
