@@ -6,7 +6,9 @@
 use std::time::Instant;
 
 use anyhow::Result;
-use envs::alfred::{ground_truth_plan, Constants, Episode, EpisodeScore, Goal, Limits, PlanStep};
+use envs::alfred::{
+    ground_truth_plan, Constants, Episode, EpisodeScore, Goal, GoalProgress, Limits, PlanStep,
+};
 use envs::Env;
 use serde::{Deserialize, Serialize};
 
@@ -91,6 +93,16 @@ impl EpisodeResult {
     }
 }
 
+/// What a demo adds to an episode: its own instruction, and a look at every step.
+#[derive(Default)]
+pub struct Hooks<'h> {
+    /// Replaces the annotation's goal instruction (the goal conditions stay the task's).
+    pub goal: Option<String>,
+    /// Called after each high-level step with the goal conditions met so far.
+    #[allow(clippy::type_complexity)]
+    pub on_step: Option<Box<dyn FnMut(&HighLevelRecord, GoalProgress) + 'h>>,
+}
+
 /// Run one episode on `env`; returns the result and the step log.
 pub fn run_episode<E: Env + ?Sized>(
     env: &mut E,
@@ -99,9 +111,24 @@ pub fn run_episode<E: Env + ?Sized>(
     planner: &Planner<'_>,
     options: &LoopOptions,
 ) -> Result<(EpisodeResult, Vec<HighLevelRecord>)> {
+    run_episode_with(env, episode, constants, planner, options, Hooks::default())
+}
+
+/// [`run_episode`] with hooks.
+pub fn run_episode_with<E: Env + ?Sized>(
+    env: &mut E,
+    episode: &Episode,
+    constants: &Constants,
+    planner: &Planner<'_>,
+    options: &LoopOptions,
+    mut hooks: Hooks<'_>,
+) -> Result<(EpisodeResult, Vec<HighLevelRecord>)> {
     let started = Instant::now();
     let t = &episode.trajectory;
-    let goal_text = episode.goal_instruction().to_string();
+    let goal_text = hooks
+        .goal
+        .clone()
+        .unwrap_or_else(|| episode.goal_instruction().to_string());
     let goal = Goal::from_trajectory(t)?;
     let truth = ground_truth_plan(t, constants)?;
     let truth_steps: Vec<PlanStep> = truth.steps().cloned().collect();
@@ -166,6 +193,9 @@ pub fn run_episode<E: Env + ?Sized>(
             failure: failure.clone(),
             actions: body.log[first_action..].to_vec(),
         });
+        if let (Some(f), Some(last)) = (hooks.on_step.as_mut(), log.last()) {
+            f(last, goal.progress(&body.env().world_state()?));
+        }
         match outcome {
             Ok(()) => {
                 done.push(step);

@@ -158,6 +158,8 @@ pub struct EvalRun<'a> {
     pub workers: usize,
     pub results: &'a Path,
     pub resume: bool,
+    /// Write each episode's step log into this folder.
+    pub logs: Option<&'a Path>,
     /// Called after each finished episode (progress bars).
     pub on_episode: &'a (dyn Fn(&EpisodeResult) + Sync),
 }
@@ -238,6 +240,9 @@ pub fn evaluate(run: &EvalRun<'_>) -> Result<(Vec<EpisodeResult>, usize)> {
         .filter(|e| !done.contains(&(e.trajectory.task.clone(), e.repeat_idx)))
         .collect();
     let skipped = finished.len();
+    if let Some(dir) = run.logs {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
     let file = Mutex::new(
         std::fs::OpenOptions::new()
             .append(true)
@@ -253,7 +258,7 @@ pub fn evaluate(run: &EvalRun<'_>) -> Result<(Vec<EpisodeResult>, usize)> {
         todo.par_iter().try_for_each_init(
             || sim.clone(),
             |sim, episode| -> Result<()> {
-                let (result, _) =
+                let (result, records) =
                     run_episode(sim, episode, &run.constants, &run.planner, &run.options)
                         .with_context(|| {
                             format!(
@@ -261,6 +266,16 @@ pub fn evaluate(run: &EvalRun<'_>) -> Result<(Vec<EpisodeResult>, usize)> {
                                 episode.trajectory.task, episode.repeat_idx
                             )
                         })?;
+                if let Some(dir) = run.logs {
+                    let path = crate::episode_log::log_path(dir, &result.task, result.repeat_idx);
+                    crate::episode_log::write_log(
+                        &path,
+                        run.data,
+                        &run.planner_name,
+                        &records,
+                        &result,
+                    )?;
+                }
                 let line = serde_json::to_string(&result)? + "\n";
                 {
                     let mut f = file

@@ -28,6 +28,7 @@ pub struct EvalArgs {
     pub results: PathBuf,
     pub resume: bool,
     pub json: Option<PathBuf>,
+    pub logs: Option<PathBuf>,
     pub options: LoopOptions,
 }
 
@@ -101,6 +102,7 @@ pub fn eval(statics: &StaticData, args: &EvalArgs) -> Result<()> {
         workers: args.workers,
         results: &args.results,
         resume: args.resume,
+        logs: args.logs.as_deref(),
         on_episode: &on_episode,
     };
     let (results, resumed) = evaluate(&run)?;
@@ -120,4 +122,122 @@ pub fn merge_cmd(inputs: &[PathBuf], out: &Path, json: Option<&Path>) -> Result<
     let all = merge(&refs, out)?;
     println!("merged {} episodes into {}", all.len(), out.display());
     report(&all, json)
+}
+
+pub struct DemoArgs {
+    pub data: PathBuf,
+    pub task: String,
+    pub repeat_idx: usize,
+    pub goal: Option<String>,
+    pub planner: LoopPlanner,
+    pub checkpoint: Option<PathBuf>,
+}
+
+/// A step-by-step planning demo of one episode on the terminal.
+pub fn demo(statics: &StaticData, args: &DemoArgs) -> Result<()> {
+    let records = envs::alfred::read_records(&args.data)
+        .with_context(|| format!("reading {}", args.data.display()))?;
+    let mut matches = Vec::new();
+    for r in &records {
+        let t = r.parse()?;
+        if t.task == args.task || t.task.contains(&args.task) {
+            matches.push(t);
+        }
+    }
+    let trajectory = match matches.len() {
+        1 => std::sync::Arc::new(matches.remove(0)),
+        0 => anyhow::bail!(
+            "no trajectory in {} matches {:?}",
+            args.data.display(),
+            args.task
+        ),
+        n => anyhow::bail!(
+            "{n} trajectories in {} match {:?}, e.g. {}; give more of the name",
+            args.data.display(),
+            args.task,
+            matches
+                .iter()
+                .take(3)
+                .map(|t| t.task.as_str())
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+    };
+    anyhow::ensure!(
+        args.repeat_idx < trajectory.turk_annotations.anns.len().max(1),
+        "--repeat {} but {} has {} annotations",
+        args.repeat_idx,
+        trajectory.task,
+        trajectory.turk_annotations.anns.len()
+    );
+    let episode = envs::alfred::Episode {
+        trajectory,
+        repeat_idx: args.repeat_idx,
+    };
+    let checkpoint = args
+        .checkpoint
+        .clone()
+        .unwrap_or_else(data::default_checkpoint);
+    let model = match args.planner {
+        LoopPlanner::SceneLlm => Some(ModelPlanner::load(&checkpoint, &statics.constants)?),
+        LoopPlanner::Oracle => None,
+    };
+    let planner = model.as_ref().map_or(Planner::Oracle, Planner::SceneLlm);
+    let goal = args
+        .goal
+        .clone()
+        .unwrap_or_else(|| episode.goal_instruction().to_string());
+    println!("task: {}\ngoal: {goal}\n", episode.trajectory.task);
+    let mut n = 0;
+    let hooks = agent::episode::Hooks {
+        goal: Some(goal),
+        on_step: Some(Box::new(
+            |r: &agent::episode::HighLevelRecord, p: envs::alfred::GoalProgress| {
+                n += 1;
+                if !r.saw.is_empty() {
+                    println!("{n:>2}. I saw {}", r.saw);
+                }
+                println!("    Next-step: {}", r.step);
+                let actions: Vec<String> = r
+                    .actions
+                    .iter()
+                    .map(|a| match &a.failure {
+                        None => a.action.to_string(),
+                        Some(f) => format!("{} (failed: {f})", a.action),
+                    })
+                    .collect();
+                println!(
+                    "    actions: {}",
+                    if actions.is_empty() {
+                        "none".into()
+                    } else {
+                        actions.join(", ")
+                    }
+                );
+                match &r.failure {
+                    None => println!("    done; goal conditions {}/{}", p.met, p.total),
+                    Some(f) => println!("    FAILED: {f}; goal conditions {}/{}", p.met, p.total),
+                }
+            },
+        )),
+    };
+    let mut sim = envs::Simulator::new(statics.layouts.clone(), statics.constants.clone());
+    let (result, _) = agent::episode::run_episode_with(
+        &mut sim,
+        &episode,
+        &statics.constants,
+        &planner,
+        &LoopOptions::default(),
+        hooks,
+    )?;
+    println!(
+        "\n{}: {}/{} goal conditions, {} steps, {} failed actions ({})",
+        if result.success { "SUCCESS" } else { "FAILURE" },
+        result.goal_conditions_met,
+        result.goal_conditions_total,
+        result.path_len_agent,
+        result.fails,
+        result.ended_because
+    );
+    Ok(())
 }

@@ -18,8 +18,8 @@ use planner::vocab;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::pictures;
 use agent::data::StaticData;
+use agent::pictures;
 use agent::planning::{bundled_tokenizer_3d, ModelPlanner};
 
 fn bar(len: usize, what: &str) -> Result<ProgressBar> {
@@ -291,6 +291,20 @@ pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
         Trainer::new(model, dim, tokenizer, config, args.seed)?
     };
     let log_path = args.out.join("loss.csv");
+    // Rows past the checkpoint (written before a kill) are redone: drop them.
+    if log_path.exists() {
+        let text = std::fs::read_to_string(&log_path)?;
+        let kept: Vec<&str> = text
+            .lines()
+            .filter(|l| {
+                l.split(',')
+                    .next()
+                    .and_then(|s| s.parse::<usize>().ok())
+                    .is_none_or(|s| s <= trainer.step_count())
+            })
+            .collect();
+        std::fs::write(&log_path, kept.join("\n") + "\n")?;
+    }
     let mut log = std::fs::OpenOptions::new()
         .create(true)
         .append(true)

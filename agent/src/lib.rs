@@ -4,6 +4,8 @@
 pub mod controller;
 pub mod data;
 pub mod episode;
+pub mod episode_log;
 pub mod eval;
+pub mod pictures;
 pub mod planning;
 pub mod replay;

@@ -7,13 +7,13 @@ use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use agent::data::{self, StaticData};
+use agent::pictures;
 use agent::replay;
 use envs::alfred::{expert_actions, read_records};
 use envs::{Env, Simulator};
 
 mod evaluate_cmd;
 mod learning;
-mod pictures;
 
 #[derive(Parser)]
 #[command(
@@ -48,6 +48,13 @@ enum Command {
         /// `geometric` (view frustum and reach only; no rendering).
         #[arg(long, default_value = "rendered")]
         visibility: VisibilityArg,
+        /// Instead of the expert: re-execute an episode log written by `eval --logs` and check
+        /// that it reaches the same outcome.
+        #[arg(long)]
+        log: Option<PathBuf>,
+        /// With --log: write every frame and a top-down map of the path here.
+        #[arg(long)]
+        frames: Option<PathBuf>,
     },
     /// Train the `tiny` backbone: stage 1 (projection only) on frame–language pairs, stage 2
     /// (everything) on planning and frame pairs from expert data; resumes when OUT already holds
@@ -124,12 +131,35 @@ enum Command {
         resume: bool,
         #[arg(long)]
         json: Option<PathBuf>,
+        /// Write every episode's step log (JSON lines) into this folder.
+        #[arg(long)]
+        logs: Option<PathBuf>,
         /// Ablation: keep the start frame's "I saw" instead of re-describing every step.
         #[arg(long)]
         no_egocentric_update: bool,
         /// Ablation: keep the start look-around's scene tokens instead of the updated memory.
         #[arg(long)]
         no_scene_update: bool,
+    },
+    /// A step-by-step planning demo of one episode: "I saw", the next step, its low-level
+    /// actions and the goal conditions met so far.
+    Demo {
+        /// Trajectories to search (default: the bundled valid_seen).
+        #[arg(long)]
+        data: Option<PathBuf>,
+        /// The trajectory: its task name or a unique part of it.
+        #[arg(long)]
+        task: String,
+        /// Which annotation's instruction.
+        #[arg(long, default_value_t = 0)]
+        repeat: usize,
+        /// Your own instruction instead of the annotation's.
+        #[arg(long)]
+        goal: Option<String>,
+        #[arg(long, value_enum, default_value = "scene-llm")]
+        planner: evaluate_cmd::LoopPlanner,
+        #[arg(long)]
+        checkpoint: Option<PathBuf>,
     },
     /// Merge the results files of shards of one evaluation and print the summary.
     Merge {
@@ -233,6 +263,7 @@ fn main() -> Result<()> {
             json,
             no_egocentric_update,
             no_scene_update,
+            logs,
         } => {
             let statics = StaticData::load(&data_dir)?;
             let args = evaluate_cmd::EvalArgs {
@@ -245,6 +276,7 @@ fn main() -> Result<()> {
                 results,
                 resume,
                 json,
+                logs,
                 options: agent::episode::LoopOptions {
                     egocentric_update: !no_egocentric_update,
                     scene_update: !no_scene_update,
@@ -252,6 +284,27 @@ fn main() -> Result<()> {
                 },
             };
             evaluate_cmd::eval(&statics, &args)?;
+        }
+        Command::Demo {
+            data,
+            task,
+            repeat,
+            goal,
+            planner,
+            checkpoint,
+        } => {
+            let statics = StaticData::load(&data_dir)?;
+            evaluate_cmd::demo(
+                &statics,
+                &evaluate_cmd::DemoArgs {
+                    data: data.unwrap_or_else(data::default_trajectories),
+                    task,
+                    repeat_idx: repeat,
+                    goal,
+                    planner,
+                    checkpoint,
+                },
+            )?;
         }
         Command::Merge { inputs, out, json } => {
             evaluate_cmd::merge_cmd(&inputs, &out, json.as_deref())?;
@@ -269,7 +322,40 @@ fn main() -> Result<()> {
             limit,
             json,
             visibility,
+            log,
+            frames,
         } => {
+            if let Some(log) = log {
+                let statics = StaticData::load(&data_dir)?;
+                let r = agent::episode_log::replay_log(
+                    &log,
+                    statics.layouts,
+                    statics.constants,
+                    frames.as_deref(),
+                )?;
+                for m in &r.mismatches {
+                    eprintln!("MISMATCH {m}");
+                }
+                println!(
+                    "{}: {} steps re-executed; goal conditions {}/{} (log: {}/{}); {}",
+                    r.task,
+                    r.steps,
+                    r.progress.met,
+                    r.progress.total,
+                    r.logged.met,
+                    r.logged.total,
+                    if r.same_outcome() {
+                        "same outcome"
+                    } else {
+                        "DIFFERENT outcome"
+                    }
+                );
+                if let Some(out) = json {
+                    std::fs::write(&out, serde_json::to_string_pretty(&r)? + "\n")?;
+                }
+                anyhow::ensure!(r.same_outcome(), "{} did not reproduce", log.display());
+                return Ok(());
+            }
             let path = data.unwrap_or_else(data::default_trajectories);
             let statics = StaticData::load(&data_dir).with_context(|| {
                 format!("loading layouts and constants from {}", data_dir.display())

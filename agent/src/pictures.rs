@@ -133,3 +133,42 @@ pub fn scene_topdown(
     }
     (w, h, rgb)
 }
+
+/// A top-down map of the navigable cells with the agent's path: grey cells, the path in red,
+/// the start green, the end blue.
+pub fn trajectory_map(
+    cells: &[envs::geometry::Cell],
+    path: &[envs::geometry::Cell],
+) -> (usize, usize, Vec<u8>) {
+    const PX: i32 = 12;
+    let all = cells.iter().chain(path);
+    let (x0, x1, z0, z1) = all.fold((i32::MAX, i32::MIN, i32::MAX, i32::MIN), |a, c| {
+        (a.0.min(c.0), a.1.max(c.0), a.2.min(c.1), a.3.max(c.1))
+    });
+    if x0 > x1 {
+        return (1, 1, vec![255; 3]);
+    }
+    let (w, h) = (((x1 - x0 + 1) * PX) as usize, ((z1 - z0 + 1) * PX) as usize);
+    let mut rgb = vec![255u8; w * h * 3];
+    // +z is up in the picture.
+    let mut fill = |c: envs::geometry::Cell, inset: i32, color: [u8; 3]| {
+        let (cx, cy) = ((c.0 - x0) * PX, (z1 - c.1) * PX);
+        for y in cy + inset..cy + PX - inset {
+            for x in cx + inset..cx + PX - inset {
+                let i = (y as usize * w + x as usize) * 3;
+                rgb[i..i + 3].copy_from_slice(&color);
+            }
+        }
+    };
+    for &c in cells {
+        fill(c, 1, [210, 210, 210]);
+    }
+    for &c in path {
+        fill(c, 3, [200, 40, 40]);
+    }
+    if let (Some(&first), Some(&last)) = (path.first(), path.last()) {
+        fill(first, 2, [40, 160, 40]);
+        fill(last, 2, [40, 60, 200]);
+    }
+    (w, h, rgb)
+}

@@ -10,6 +10,7 @@ use std::path::Path;
 use candle_core::quantized::gguf_file;
 use candle_core::{DType, Device, Tensor};
 use candle_nn::VarBuilder;
+use tokenizers::Tokenizer;
 
 use super::llama::{Llama, LlamaConfig};
 use crate::error::{PlannerError, Result};
@@ -93,6 +94,77 @@ impl GgufFile {
     }
 
     /// Dequantise every tensor and build the decoder.
+    /// The tokenizer the file describes (`tokenizer.ggml.*`): a byte-level BPE ("gpt2", as
+    /// SmolLM2 ships) with its special tokens; returns it with the end-of-sequence id.
+    pub fn tokenizer(&self) -> Result<(Tokenizer, u32)> {
+        let model = self
+            .meta("tokenizer.ggml.model")?
+            .to_string()
+            .map_err(|e| bad(&self.path, &e.to_string()))?;
+        if model != "gpt2" {
+            return Err(bad(
+                &self.path,
+                &format!("tokenizer.ggml.model is {model:?}; only byte-level BPE (gpt2) is built"),
+            ));
+        }
+        let strings = |key: &str| -> Result<Vec<String>> {
+            self.meta(key)?
+                .to_vec()
+                .map_err(|e| bad(&self.path, &format!("{key}: {e}")))?
+                .iter()
+                .map(|v| {
+                    v.to_string()
+                        .cloned()
+                        .map_err(|e| bad(&self.path, &format!("{key}: {e}")))
+                })
+                .collect()
+        };
+        let tokens = strings("tokenizer.ggml.tokens")?;
+        let merges = strings("tokenizer.ggml.merges")?
+            .into_iter()
+            .map(|m| {
+                m.split_once(' ')
+                    .map(|(a, b)| (a.to_string(), b.to_string()))
+                    .ok_or_else(|| bad(&self.path, &format!("merge {m:?} is not \"a b\"")))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let mut vocab = tokenizers::models::bpe::Vocab::default();
+        for (i, t) in tokens.iter().enumerate() {
+            vocab.insert(t.clone(), i as u32);
+        }
+        let bpe = tokenizers::models::bpe::BPE::builder()
+            .vocab_and_merges(vocab, merges)
+            .build()
+            .map_err(|e| bad(&self.path, &format!("building the BPE: {e}")))?;
+        let mut tok = Tokenizer::new(bpe);
+        let byte_level = tokenizers::pre_tokenizers::byte_level::ByteLevel::new(false, true, true);
+        tok.with_pre_tokenizer(Some(byte_level));
+        tok.with_decoder(Some(byte_level));
+        let id = |key: &str| self.meta_u32(key).map(|v| v as u32);
+        let eos = id("tokenizer.ggml.eos_token_id")?;
+        let mut special = Vec::new();
+        for key in ["tokenizer.ggml.bos_token_id", "tokenizer.ggml.eos_token_id"] {
+            if let Ok(i) = id(key) {
+                let text = tokens.get(i as usize).ok_or_else(|| {
+                    bad(
+                        &self.path,
+                        &format!("{key} {i} is past the {} tokens", tokens.len()),
+                    )
+                })?;
+                special.push(tokenizers::AddedToken::from(text.clone(), true));
+            }
+        }
+        // The chat markers are special too (`<|im_start|>` …): every `<|…|>` token.
+        for t in tokens
+            .iter()
+            .filter(|t| t.starts_with("<|") && t.ends_with("|>"))
+        {
+            special.push(tokenizers::AddedToken::from(t.clone(), true));
+        }
+        let _ = tok.add_special_tokens(special);
+        Ok((tok, eos))
+    }
+
     pub fn load_llama(&mut self, device: &Device) -> Result<Llama> {
         let cfg = self.config()?;
         let mut tensors: HashMap<String, Tensor> = HashMap::new();
@@ -210,7 +282,7 @@ mod tests {
             content, &mut file, &dev,
         )
         .unwrap();
-        // "<|im_start|>user\nWhere is the apple?<|im_end|>" as SmolLM2 token ids, fixed.
+        // A fixed id sequence: "<|im_start|>user\n" and then ordinary tokens.
         let ids = [
             1u32, 4093, 198, 10576, 314, 260, 9735, 47, 2, 198, 1, 520, 9531, 198,
         ];
@@ -238,5 +310,87 @@ mod tests {
         );
         assert_eq!(argmax(&got), argmax(&want));
         assert!(diff < 2.0, "max |Δlogit| {diff}");
+
+        // The tokenizer from the metadata: the chat markers are single special tokens, byte-level
+        // BPE keeps the leading-space marks, and decoding inverts encoding.
+        let (tok, eos) = gguf.tokenizer().unwrap();
+        let enc = tok
+            .encode("<|im_start|>user\nWhere is the apple?", false)
+            .unwrap();
+        assert_eq!(&enc.get_ids()[..3], &ids[..3], "<|im_start|> user \\n");
+        let pieces: Vec<String> = enc.get_ids()[3..]
+            .iter()
+            .map(|&i| tok.id_to_token(i).unwrap())
+            .collect();
+        assert_eq!(pieces, ["Where", "Ġis", "Ġthe", "Ġapple", "?"]);
+        assert_eq!(
+            tok.decode(&enc.get_ids()[3..], false).unwrap(),
+            "Where is the apple?"
+        );
+        assert_eq!(tok.id_to_token(eos).as_deref(), Some("<|im_end|>"));
+
+        // A planning query with injected 3D tokens, decoded under the step grammar.
+        let varmap = candle_nn::VarMap::new();
+        let vb = VarBuilder::from_varmap(&varmap, candle_core::DType::F32, &dev);
+        let projector = crate::model::Projector::new(vb, 390, cfg.hidden_size).unwrap();
+        let features = Tensor::randn(0.0f32, 1.0, (12, 390), &dev).unwrap();
+        let prompt =
+            crate::prompt::planning_query("a mug ahead, near", "Put a mug in the sink", &[]);
+        let text = |s: &str| {
+            let ids = tok.encode(s, false).unwrap().get_ids().to_vec();
+            ours.embed_ids(
+                &Tensor::new(ids.as_slice(), &dev)
+                    .unwrap()
+                    .unsqueeze(0)
+                    .unwrap(),
+            )
+            .unwrap()
+            .squeeze(0)
+            .unwrap()
+        };
+        let prefix = Tensor::cat(
+            &[
+                projector.scene_block(&features).unwrap(),
+                text(&prompt.after),
+            ],
+            0,
+        )
+        .unwrap();
+        let steps = crate::decode::valid_steps(
+            &["Mug".to_string()],
+            &["Sink".to_string(), "CounterTop".to_string()],
+        );
+        let grammar = crate::decode::StepGrammar::new(steps.clone(), eos, |s| {
+            Ok(tok
+                .encode(format!(" {s}"), false)
+                .unwrap()
+                .get_ids()
+                .to_vec())
+        })
+        .unwrap();
+        let mut cache = super::super::Cache::default();
+        let n = prefix.dims()[0];
+        let (step, _) = grammar
+            .decode(|so_far| {
+                let (x, pos) = match so_far.last() {
+                    None => (prefix.clone(), 0),
+                    Some(&t) => (
+                        ours.embed_ids(&Tensor::new(&[t], &dev)?.unsqueeze(0)?)?
+                            .squeeze(0)?,
+                        n + so_far.len() - 1,
+                    ),
+                };
+                let len = x.dims()[0];
+                let logits = ours.forward_embeds(
+                    &x.unsqueeze(0)?,
+                    pos,
+                    Some(&mut cache),
+                    super::super::Ops::Fused,
+                )?;
+                Ok(logits.i((0, len - 1))?.to_vec1::<f32>()?)
+            })
+            .unwrap();
+        println!("SmolLM2 with 3D tokens: Next-step: {step}");
+        assert!(steps.contains(&step) || step == "Stop", "{step}");
     }
 }

@@ -1,0 +1,218 @@
+//! Episode logs: every low-level step (pose, action, result, the high-level step it served,
+//! the "I saw" text the planner read) as JSON lines, and their re-execution: `scene-llm replay
+//! --log` runs the logged actions in a fresh simulator and checks the same outcome.
+
+use std::io::{BufRead, Write};
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use envs::alfred::{read_records, Constants, Goal, GoalProgress, Layouts};
+use envs::{Action, ActionFailure, Env, Pose, Simulator};
+use serde::{Deserialize, Serialize};
+
+use crate::episode::{EpisodeResult, HighLevelRecord};
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum LogLine {
+    Episode {
+        data: String,
+        task: String,
+        repeat_idx: usize,
+        planner: String,
+        goal_instruction: String,
+    },
+    Step {
+        index: usize,
+        high_level_step: String,
+        saw: String,
+        pose: Pose,
+        action: Action,
+        failure: Option<ActionFailure>,
+    },
+    HighLevel {
+        step: String,
+        failure: Option<String>,
+    },
+    Result {
+        result: EpisodeResult,
+    },
+}
+
+/// Where `eval --logs DIR` puts an episode's log.
+pub fn log_path(dir: &Path, task: &str, repeat_idx: usize) -> PathBuf {
+    dir.join(format!("{}#{repeat_idx}.jsonl", task.replace('/', "__")))
+}
+
+pub fn write_log(
+    path: &Path,
+    data: &Path,
+    planner: &str,
+    records: &[HighLevelRecord],
+    result: &EpisodeResult,
+) -> Result<()> {
+    let mut lines = vec![LogLine::Episode {
+        data: data.display().to_string(),
+        task: result.task.clone(),
+        repeat_idx: result.repeat_idx,
+        planner: planner.to_string(),
+        goal_instruction: result.goal_instruction.clone(),
+    }];
+    let mut index = 0;
+    for r in records {
+        for a in &r.actions {
+            lines.push(LogLine::Step {
+                index,
+                high_level_step: r.step.clone(),
+                saw: r.saw.clone(),
+                pose: a.pose_before,
+                action: a.action.clone(),
+                failure: a.failure.clone(),
+            });
+            index += 1;
+        }
+        lines.push(LogLine::HighLevel {
+            step: r.step.clone(),
+            failure: r.failure.clone(),
+        });
+    }
+    lines.push(LogLine::Result {
+        result: result.clone(),
+    });
+    // Write whole, then rename: a log is either complete or absent.
+    let tmp = path.with_extension("jsonl.tmp");
+    {
+        let mut w = std::io::BufWriter::new(
+            std::fs::File::create(&tmp).with_context(|| format!("writing {}", tmp.display()))?,
+        );
+        for l in &lines {
+            writeln!(w, "{}", serde_json::to_string(l)?)?;
+        }
+        w.flush()?;
+    }
+    std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
+}
+
+pub fn read_log(path: &Path) -> Result<Vec<LogLine>> {
+    let file = std::fs::File::open(path).with_context(|| format!("opening {}", path.display()))?;
+    std::io::BufReader::new(file)
+        .lines()
+        .enumerate()
+        .map(|(i, l)| {
+            let l = l.with_context(|| format!("reading {}", path.display()))?;
+            serde_json::from_str(&l)
+                .with_context(|| format!("{}: line {} is not a log line", path.display(), i + 1))
+        })
+        .collect()
+}
+
+/// What re-executing a log found.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LogReplay {
+    pub task: String,
+    pub steps: usize,
+    /// Steps whose pose or result differed from the log (first few).
+    pub mismatches: Vec<String>,
+    pub progress: GoalProgress,
+    pub logged: GoalProgress,
+}
+
+impl LogReplay {
+    pub fn same_outcome(&self) -> bool {
+        self.mismatches.is_empty() && self.progress == self.logged
+    }
+}
+
+/// Re-execute `path` on a fresh simulator; with `frames`, write every frame's RGB and a
+/// top-down map of the path there.
+pub fn replay_log(
+    path: &Path,
+    layouts: std::sync::Arc<Layouts>,
+    constants: std::sync::Arc<Constants>,
+    frames: Option<&Path>,
+) -> Result<LogReplay> {
+    let lines = read_log(path)?;
+    let Some(LogLine::Episode { data, task, .. }) = lines.first() else {
+        bail!(
+            "{}: the first line is not an episode header",
+            path.display()
+        );
+    };
+    let Some(LogLine::Result { result }) = lines.last() else {
+        bail!("{}: no result line; the log is incomplete", path.display());
+    };
+    let records = read_records(Path::new(data))
+        .with_context(|| format!("{}: reading its data file {data}", path.display()))?;
+    let trajectory = records
+        .iter()
+        .map(|r| r.parse())
+        .find(|t| t.as_ref().is_ok_and(|t| &t.task == task))
+        .with_context(|| format!("{}: task {task} is not in {data}", path.display()))??;
+    let mut sim = Simulator::new(layouts, constants);
+    sim.reset_trajectory(&trajectory)?;
+    if let Some(dir) = frames {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    let mut mismatches = Vec::new();
+    let mut steps = 0;
+    let mut cells = Vec::new();
+    let write_frame = |sim: &Simulator, i: usize| -> Result<()> {
+        if let Some(dir) = frames {
+            let obs = sim.observe()?;
+            let f = &obs.frame;
+            crate::pictures::write_rgb(
+                &dir.join(format!("frame_{i:04}.png")),
+                f.width,
+                f.height,
+                &f.rgb,
+            )?;
+        }
+        Ok(())
+    };
+    write_frame(&sim, 0)?;
+    for line in &lines {
+        let LogLine::Step {
+            index,
+            pose,
+            action,
+            failure,
+            ..
+        } = line
+        else {
+            continue;
+        };
+        let now = sim.agent_pose().context("the simulator lost its agent")?;
+        cells.push(now.cell);
+        if now != *pose && mismatches.len() < 10 {
+            mismatches.push(format!("step {index}: pose {now:?}, the log has {pose:?}"));
+        }
+        let outcome = sim.step(action)?;
+        if outcome.failure != *failure && mismatches.len() < 10 {
+            mismatches.push(format!(
+                "step {index} {action}: {:?}, the log has {failure:?}",
+                outcome.failure
+            ));
+        }
+        steps += 1;
+        write_frame(&sim, steps)?;
+    }
+    if let Some(p) = sim.agent_pose() {
+        cells.push(p.cell);
+    }
+    if let Some(dir) = frames {
+        let (w, h, rgb) = crate::pictures::trajectory_map(&sim.navigable_cells(), &cells);
+        crate::pictures::write_rgb(&dir.join("map.png"), w, h, &rgb)?;
+    }
+    let progress = Goal::from_trajectory(&trajectory)?.progress(&sim.world_state()?);
+    Ok(LogReplay {
+        task: task.clone(),
+        steps,
+        mismatches,
+        progress,
+        logged: GoalProgress {
+            met: result.goal_conditions_met,
+            total: result.goal_conditions_total,
+        },
+    })
+}

@@ -1,0 +1,277 @@
+//! `scene-llm eval`, `merge` and `replay --log` as a user runs them, with the oracle planner
+//! (fast, and independent of any checkpoint).
+
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn scene_llm() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_scene-llm"))
+}
+
+const EPISODES: &str = "14";
+
+fn eval(results: &Path, json: &Path, extra: &[&str]) -> std::process::Output {
+    scene_llm()
+        .args([
+            "eval",
+            "--planner",
+            "oracle",
+            "--episodes",
+            EPISODES,
+            "--workers",
+            "1",
+        ])
+        .arg("--results")
+        .arg(results)
+        .arg("--json")
+        .arg(json)
+        .args(extra)
+        .output()
+        .unwrap()
+}
+
+fn lines(path: &Path) -> usize {
+    std::fs::read_to_string(path).map_or(0, |s| s.lines().count())
+}
+
+#[test]
+fn a_killed_evaluation_resumes_to_the_same_metrics() {
+    let dir = tempfile::tempdir().unwrap();
+    let (whole, whole_json) = (
+        dir.path().join("whole.jsonl"),
+        dir.path().join("whole.json"),
+    );
+    let run = eval(&whole, &whole_json, &[]);
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    assert_eq!(lines(&whole), 1 + 14, "a header and one line per episode");
+
+    // Kill a second run with SIGKILL once a few episodes are on disk, then resume it.
+    let (cut, cut_json) = (dir.path().join("cut.jsonl"), dir.path().join("cut.json"));
+    let mut child = scene_llm()
+        .args([
+            "eval",
+            "--planner",
+            "oracle",
+            "--episodes",
+            EPISODES,
+            "--workers",
+            "1",
+        ])
+        .arg("--results")
+        .arg(&cut)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let start = Instant::now();
+    while lines(&cut) < 1 + 4 && start.elapsed() < Duration::from_secs(120) {
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    child.kill().unwrap(); // SIGKILL on Unix
+    child.wait().unwrap();
+    let at_kill = lines(&cut);
+    assert!(
+        (1 + 4..1 + 14).contains(&at_kill),
+        "killed with {at_kill} lines; the test wants it mid-run"
+    );
+    let run = eval(&cut, &cut_json, &["--resume"]);
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    assert!(String::from_utf8_lossy(&run.stdout).contains("resumed:"));
+    assert_eq!(lines(&cut), 1 + 14);
+    let read = |p: &Path| -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
+    };
+    let (a, b) = (read(&whole_json), read(&cut_json));
+    assert_eq!(a, b, "resumed metrics differ from the uninterrupted run");
+    for key in [
+        "episodes",
+        "success_rate",
+        "goal_condition_rate",
+        "plw_success_rate",
+        "plw_goal_condition_rate",
+        "hlp_accuracy",
+        "by_task_type",
+    ] {
+        assert!(a.get(key).is_some(), "missing {key}");
+    }
+    assert_eq!(a["episodes"], 14);
+
+    // Shards merge into the same metrics.
+    let mut shards = Vec::new();
+    for i in 0..2 {
+        let p = dir.path().join(format!("shard{i}.jsonl"));
+        let shard = format!("{i}/2");
+        let run = eval(&p, &dir.path().join("s.json"), &["--shard", &shard]);
+        assert!(
+            run.status.success(),
+            "{}",
+            String::from_utf8_lossy(&run.stderr)
+        );
+        shards.push(p);
+    }
+    let merged_json = dir.path().join("merged.json");
+    let run = scene_llm()
+        .arg("merge")
+        .args(&shards)
+        .arg("--out")
+        .arg(dir.path().join("merged.jsonl"))
+        .arg("--json")
+        .arg(&merged_json)
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    assert_eq!(read(&merged_json), a);
+}
+
+#[test]
+fn a_foreign_or_corrupt_results_file_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let json = dir.path().join("x.json");
+    let foreign = dir.path().join("foreign.jsonl");
+    std::fs::write(&foreign, "{\"hello\": 1}\n").unwrap();
+    let run = eval(&foreign, &json, &["--resume"]);
+    assert!(!run.status.success());
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(
+        err.contains("foreign.jsonl") && err.contains("header"),
+        "{err}"
+    );
+
+    // A valid header, then a damaged complete line.
+    let ok = dir.path().join("ok.jsonl");
+    let run = scene_llm()
+        .args([
+            "eval",
+            "--planner",
+            "oracle",
+            "--episodes",
+            "1",
+            "--results",
+        ])
+        .arg(&ok)
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    // Another run's file (other options) is refused.
+    let run = scene_llm()
+        .args([
+            "eval",
+            "--planner",
+            "oracle",
+            "--episodes",
+            "1",
+            "--no-scene-update",
+            "--resume",
+            "--results",
+        ])
+        .arg(&ok)
+        .output()
+        .unwrap();
+    assert!(!run.status.success());
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(
+        err.contains("ok.jsonl") && err.contains("another run"),
+        "{err}"
+    );
+
+    let mut text = std::fs::read_to_string(&ok).unwrap();
+    text.push_str("{\"task\": 3}\n");
+    std::fs::write(&ok, text).unwrap();
+    let run = scene_llm()
+        .args([
+            "eval",
+            "--planner",
+            "oracle",
+            "--episodes",
+            "1",
+            "--resume",
+            "--results",
+        ])
+        .arg(&ok)
+        .output()
+        .unwrap();
+    assert!(!run.status.success());
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(err.contains("ok.jsonl") && err.contains("line 3"), "{err}");
+}
+
+#[test]
+fn an_episode_log_replays_to_the_same_outcome_and_a_changed_one_does_not() {
+    let dir = tempfile::tempdir().unwrap();
+    let logs = dir.path().join("logs");
+    let run = scene_llm()
+        .args([
+            "eval",
+            "--planner",
+            "oracle",
+            "--episodes",
+            "2",
+            "--results",
+        ])
+        .arg(dir.path().join("r.jsonl"))
+        .arg("--logs")
+        .arg(&logs)
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let mut files: Vec<_> = std::fs::read_dir(&logs)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    files.sort();
+    assert_eq!(files.len(), 2);
+    let frames = dir.path().join("frames");
+    let run = scene_llm()
+        .args(["replay", "--log"])
+        .arg(&files[0])
+        .arg("--frames")
+        .arg(&frames)
+        .output()
+        .unwrap();
+    let out = String::from_utf8_lossy(&run.stdout);
+    assert!(
+        run.status.success() && out.contains("same outcome"),
+        "{out}{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    assert!(frames.join("map.png").exists() && frames.join("frame_0000.png").exists());
+
+    // Drop the last interaction from the log: the replay must notice the different outcome.
+    let text = std::fs::read_to_string(&files[1]).unwrap();
+    let mut kept: Vec<&str> = text.lines().collect();
+    let last_step = kept
+        .iter()
+        .rposition(|l| l.contains("\"kind\":\"step\"") && l.contains("ToggleOn"))
+        .expect("a look-at episode ends with switching the lamp on");
+    kept.remove(last_step);
+    let changed = dir.path().join("changed.jsonl");
+    std::fs::write(&changed, kept.join("\n") + "\n").unwrap();
+    let run = scene_llm()
+        .args(["replay", "--log"])
+        .arg(&changed)
+        .output()
+        .unwrap();
+    assert!(!run.status.success());
+    assert!(String::from_utf8_lossy(&run.stdout).contains("DIFFERENT outcome"));
+}
