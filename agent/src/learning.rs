@@ -456,8 +456,8 @@ pub fn plan(
 ) -> Result<()> {
     let model = match kind {
         PlannerKind::SceneLlm | PlannerKind::TextOnly => {
-            let dir = checkpoint.context("--checkpoint is needed for a model planner")?;
-            Some(ModelPlanner::load(dir, &statics.constants)?)
+            let dir = checkpoint.map_or_else(agent::data::default_checkpoint, Path::to_path_buf);
+            Some(ModelPlanner::load(&dir, &statics.constants)?)
         }
         PlannerKind::Symbolic => None,
     };
@@ -527,10 +527,13 @@ pub fn plan(
             .into_iter()
             .map(|(k, (n, h))| (k, (n, h as f64 / n as f64)))
             .collect(),
-        planner: match (kind, checkpoint) {
-            (PlannerKind::SceneLlm, Some(dir)) => format!("scene-llm ({})", dir.display()),
-            (PlannerKind::TextOnly, Some(dir)) => format!("text-only ({})", dir.display()),
-            _ => "symbolic".to_string(),
+        planner: {
+            let dir = checkpoint.map_or_else(agent::data::default_checkpoint, Path::to_path_buf);
+            match kind {
+                PlannerKind::SceneLlm => format!("scene-llm ({})", dir.display()),
+                PlannerKind::TextOnly => format!("text-only ({})", dir.display()),
+                PlannerKind::Symbolic => "symbolic".to_string(),
+            }
         },
     };
     println!(

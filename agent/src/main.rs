@@ -93,7 +93,7 @@ enum Command {
         data: Option<PathBuf>,
         #[arg(long, value_enum, default_value = "scene-llm")]
         planner: learning::PlannerKind,
-        /// A checkpoint folder written by `scene-llm train` (for `--planner scene-llm`).
+        /// A checkpoint folder written by `scene-llm train` (default: the bundled data/model).
         #[arg(long)]
         checkpoint: Option<PathBuf>,
         #[arg(long)]
@@ -123,9 +123,10 @@ enum Command {
         /// Run only episodes i, i + n, i + 2n, … (`i/n`).
         #[arg(long, value_parser = evaluate_cmd::parse_shard)]
         shard: Option<(usize, usize)>,
-        /// Results file (JSON lines; a header, then one line per episode).
-        #[arg(long, default_value = "runs/eval/results.jsonl")]
-        results: PathBuf,
+        /// Results file (JSON lines; a header, then one line per episode). Default:
+        /// runs/eval/<planner>[-no-ego][-no-scene][-shard-i-n].jsonl.
+        #[arg(long)]
+        results: Option<PathBuf>,
         /// Continue a results file written by the same run.
         #[arg(long)]
         resume: bool,
@@ -266,6 +267,22 @@ fn main() -> Result<()> {
             logs,
         } => {
             let statics = StaticData::load(&data_dir)?;
+            let results = results.unwrap_or_else(|| {
+                let mut name = match planner {
+                    evaluate_cmd::LoopPlanner::SceneLlm => "scene-llm".to_string(),
+                    evaluate_cmd::LoopPlanner::Oracle => "oracle".to_string(),
+                };
+                if no_egocentric_update {
+                    name.push_str("-no-ego");
+                }
+                if no_scene_update {
+                    name.push_str("-no-scene");
+                }
+                if let Some((i, n)) = shard {
+                    name.push_str(&format!("-shard-{i}-{n}"));
+                }
+                PathBuf::from("runs/eval").join(name + ".jsonl")
+            });
             let args = evaluate_cmd::EvalArgs {
                 data: data.unwrap_or_else(data::default_trajectories),
                 episodes,

@@ -207,7 +207,27 @@ fn train_resumes_and_plan_reports_hlp() {
     assert!((0.0..=1.0).contains(&hlp));
     assert!(report["by_task_type"].is_object());
 
-    // The symbolic planner needs no checkpoint; without one the model planner is refused.
+    // The text-only ablation runs the same checkpoint without 3D tokens.
+    let run = scene_llm()
+        .args([
+            "plan",
+            "--planner",
+            "text-only",
+            "--limit",
+            "1",
+            "--checkpoint",
+        ])
+        .arg(&ckpt)
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    assert!(String::from_utf8_lossy(&run.stdout).contains("static HLP"));
+
+    // The symbolic planner needs no checkpoint; a missing checkpoint is a clear error.
     let run = scene_llm()
         .args(["plan", "--planner", "symbolic", "--limit", "2"])
         .output()
@@ -218,7 +238,16 @@ fn train_resumes_and_plan_reports_hlp() {
         String::from_utf8_lossy(&run.stderr)
     );
     assert!(String::from_utf8_lossy(&run.stdout).contains("static HLP"));
-    let run = scene_llm().args(["plan", "--limit", "2"]).output().unwrap();
+    let missing = dir.path().join("no-such-checkpoint");
+    let run = scene_llm()
+        .args(["plan", "--limit", "2", "--checkpoint"])
+        .arg(&missing)
+        .output()
+        .unwrap();
     assert!(!run.status.success());
-    assert!(String::from_utf8_lossy(&run.stderr).contains("--checkpoint"));
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(
+        err.contains("no-such-checkpoint") && err.contains("state.json"),
+        "{err}"
+    );
 }

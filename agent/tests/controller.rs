@@ -28,10 +28,10 @@ fn exploration_finds_a_class_the_start_frame_does_not_show() {
     // This episode starts facing a wall: the first frame shows nothing but wall.
     let (mut sim, _) = start("look_at_obj_in_light-Pillow-None-DeskLamp-302");
     let first = sim.observe().unwrap();
-    assert!(first
-        .instances
-        .iter()
-        .all(|i| i.object.is_none() || i.class != "Bed"));
+    assert!(
+        mask::class_instances(&first, "Bed").is_empty(),
+        "no bed pixel at the start"
+    );
     let mut body = Body::new(&mut sim, (), Limits::default()).unwrap();
     assert!(!body.map.has_seen("bed"));
     assert!(
@@ -70,13 +70,9 @@ fn a_pickup_resolves_the_mask_to_the_object_in_view() {
         body.execute(&step("PickupObject", "AlarmClock")).unwrap(),
         Ok(())
     );
-    let held = body.env().world_state().unwrap();
-    let picked = held
-        .objects
-        .iter()
-        .find(|o| o.is_picked_up)
-        .expect("something is in hand");
-    assert_eq!(picked.object_type, "AlarmClock");
+    let state = body.env().world_state().unwrap();
+    assert_eq!(state.inventory.len(), 1, "something is in hand");
+    assert_eq!(state.inventory[0].object_type(), "AlarmClock");
     // A step naming a class that is not in the scene fails as data, within the budget.
     let r = body.execute(&step("Navigation", "Television")).unwrap();
     assert!(r.is_err());

@@ -262,7 +262,7 @@ fn an_episode_log_replays_to_the_same_outcome_and_a_changed_one_does_not() {
     let mut kept: Vec<&str> = text.lines().collect();
     let last_step = kept
         .iter()
-        .rposition(|l| l.contains("\"kind\":\"step\"") && l.contains("ToggleOn"))
+        .rposition(|l| l.contains("\"kind\":\"step\"") && l.contains("ToggleObjectOn"))
         .expect("a look-at episode ends with switching the lamp on");
     kept.remove(last_step);
     let changed = dir.path().join("changed.jsonl");

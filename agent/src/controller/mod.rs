@@ -392,7 +392,7 @@ impl<'e, E: Env + ?Sized, S: FrameSink> Body<'e, E, S> {
                     ranked.insert(0, r);
                 }
             }
-            for object in ranked.into_iter().take(3) {
+            for object in ranked.into_iter().take(2) {
                 let Some(action) = Self::action_for(step, object.clone()) else {
                     return Ok(Err(StepFailure::Invalid(step.to_string())));
                 };
