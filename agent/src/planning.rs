@@ -145,9 +145,8 @@ impl ModelPlanner {
         let prefix = self.prefix(frame_features, &planner::prompt::frame_query().after)?;
         let mut cache = Cache::default();
         let mut logits = self.next_logits(&prefix, 0, &mut cache)?;
-        let mut pos = prefix.dims()[0];
         let mut out = Vec::new();
-        for _ in 0..MAX_DESCRIPTION_TOKENS {
+        for pos in prefix.dims()[0]..prefix.dims()[0] + MAX_DESCRIPTION_TOKENS {
             let best = logits
                 .iter()
                 .enumerate()
@@ -158,7 +157,6 @@ impl ModelPlanner {
             }
             out.push(best);
             logits = self.next_logits(&self.embed(&[best])?, pos, &mut cache)?;
-            pos += 1;
         }
         self.trainer
             .tokenizer()

@@ -9,6 +9,7 @@ use agent::data::{default_dir, default_trajectories, StaticData};
 use envs::alfred::{episodes, read_records, Limits, PlanStep};
 use envs::{Env, Simulator};
 
+#[allow(clippy::unwrap_used)]
 fn start(task_part: &str) -> (Simulator, envs::alfred::Episode) {
     let statics = StaticData::load(&default_dir()).unwrap();
     let records = read_records(&default_trajectories()).unwrap();
@@ -24,6 +25,7 @@ fn start(task_part: &str) -> (Simulator, envs::alfred::Episode) {
 }
 
 #[test]
+#[allow(clippy::unwrap_used)]
 fn exploration_finds_a_class_the_start_frame_does_not_show() {
     // This episode starts facing a wall: the first frame shows nothing but wall.
     let (mut sim, _) = start("look_at_obj_in_light-Pillow-None-DeskLamp-302");
@@ -54,6 +56,7 @@ fn exploration_finds_a_class_the_start_frame_does_not_show() {
 }
 
 #[test]
+#[allow(clippy::unwrap_used)]
 fn a_pickup_resolves_the_mask_to_the_object_in_view() {
     let (mut sim, _) = start("look_at_obj_in_light-AlarmClock-None-DeskLamp-323");
     let mut body = Body::new(&mut sim, (), Limits::default()).unwrap();

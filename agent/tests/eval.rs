@@ -11,6 +11,7 @@ fn scene_llm() -> Command {
 
 const EPISODES: &str = "14";
 
+#[allow(clippy::unwrap_used)]
 fn eval(results: &Path, json: &Path, extra: &[&str]) -> std::process::Output {
     scene_llm()
         .args([

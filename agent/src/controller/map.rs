@@ -108,8 +108,8 @@ impl KnownMap {
                     cells.clear();
                 }
                 let s = cells.entry(cell).or_default();
-                for k in 0..3 {
-                    s.sum[k] += p[k];
+                for (sum, v) in s.sum.iter_mut().zip(p) {
+                    *sum += v;
                 }
                 s.points += 1;
             }

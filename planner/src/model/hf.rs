@@ -80,9 +80,9 @@ pub fn config(dir: &Path) -> Result<(LlamaConfig, Option<u32>)> {
     }
     let kv = c.num_key_value_heads.unwrap_or(c.num_attention_heads);
     if c.num_attention_heads == 0
-        || c.hidden_size % c.num_attention_heads != 0
+        || !c.hidden_size.is_multiple_of(c.num_attention_heads)
         || kv == 0
-        || c.num_attention_heads % kv != 0
+        || !c.num_attention_heads.is_multiple_of(kv)
     {
         return Err(bad(
             &path,
