@@ -203,6 +203,19 @@ impl KnownMap {
             .collect()
     }
 
+    /// Where an object was last seen: the mean of its sampled points.
+    pub fn object_position(&self, id: &ObjectId) -> Option<[f64; 3]> {
+        let cells = self.seen.values().find_map(|objects| objects.get(id))?;
+        let (mut sum, mut n) = ([0.0; 3], 0.0);
+        for s in cells.values() {
+            for (a, b) in sum.iter_mut().zip(s.sum) {
+                *a += b;
+            }
+            n += f64::from(s.points);
+        }
+        (n > 0.0).then(|| [sum[0] / n, sum[1] / n, sum[2] / n])
+    }
+
     /// Classes seen so far (lower-case), sorted.
     pub fn seen_classes(&self) -> Vec<&str> {
         let mut v: Vec<&str> = self.seen.keys().map(String::as_str).collect();

@@ -94,6 +94,9 @@ pub struct Body<'e, E: Env + ?Sized, S: FrameSink> {
     placed: Vec<ObjectId>,
     recent_put: Option<ObjectId>,
     held: Option<ObjectId>,
+    /// The object of the last interaction: of several visible candidates, an interaction takes
+    /// the one nearest to it (the faucet of the sink just used).
+    last_target: Option<ObjectId>,
 }
 
 /// The result of one low-level action.
@@ -122,6 +125,7 @@ impl<'e, E: Env + ?Sized, S: FrameSink> Body<'e, E, S> {
             placed: Vec::new(),
             recent_put: None,
             held: None,
+            last_target: None,
         })
     }
 
@@ -392,12 +396,29 @@ impl<'e, E: Env + ?Sized, S: FrameSink> Body<'e, E, S> {
                     ranked.insert(0, r);
                 }
             }
+            if step.action != "PickupObject" {
+                if let Some(anchor) = self.last_target.as_ref().and_then(|t| self.map.object_position(t)) {
+                    for (id, _) in mask::class_instances(&self.obs, class) {
+                        if !ranked.contains(&id) {
+                            ranked.push(id);
+                        }
+                    }
+                    let d = |id: &ObjectId| {
+                        self.map.object_position(id).map_or(f64::INFINITY, |p| {
+                            (p[0] - anchor[0]).hypot(p[2] - anchor[2])
+                        })
+                    };
+                    // Stable: IoU order breaks ties.
+                    ranked.sort_by(|a, b| d(a).total_cmp(&d(b)));
+                }
+            }
             for object in ranked.into_iter().take(2) {
                 let Some(action) = Self::action_for(step, object.clone()) else {
                     return Ok(Err(StepFailure::Invalid(step.to_string())));
                 };
                 match self.act(action)? {
                     Acted::Ok => {
+                        self.last_target = Some(object.clone());
                         match step.action.as_str() {
                             "PickupObject" => {
                                 self.map.forget(&object);

@@ -1,0 +1,32 @@
+#!/usr/bin/env bash
+# The figures of README.md and BENCHMARKS.md for the bundled checkpoint on the bundled
+# valid_seen (820 episodes): static HLP for the three planners, then the agent loop with the
+# oracle plan, with Scene-LLM, and the paper's two ablations, each timed on every core.
+# Usage: scripts/eval_bundled.sh [OUT]   (default runs/eval-bundled)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+out=${1:-runs/eval-bundled}
+mkdir -p "$out"
+cargo build --release --bin scene-llm
+bin=target/release/scene-llm
+echo "machine: $(nproc) cores, $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs)"
+timed() {
+    local name=$1; shift
+    local start end
+    start=$(date +%s.%N)
+    "$@" > "$out/$name.txt" 2> "$out/$name.err"
+    end=$(date +%s.%N)
+    echo "$name: wall_s=$(echo "$end - $start" | bc)"
+    head -1 "$out/$name.txt"
+}
+for p in scene-llm text-only symbolic; do
+    timed "hlp-$p" $bin plan --planner "$p" --json "$out/hlp-$p.json"
+done
+timed eval-oracle $bin eval --planner oracle --workers "$(nproc)" \
+    --results "$out/eval-oracle.jsonl" --json "$out/eval-oracle.json"
+timed eval-scene-llm $bin eval --workers "$(nproc)" \
+    --results "$out/eval-scene-llm.jsonl" --json "$out/eval-scene-llm.json"
+timed eval-no-ego $bin eval --workers "$(nproc)" --no-egocentric-update \
+    --results "$out/eval-no-ego.jsonl" --json "$out/eval-no-ego.json"
+timed eval-no-scene $bin eval --workers "$(nproc)" --no-scene-update \
+    --results "$out/eval-no-scene.jsonl" --json "$out/eval-no-scene.json"
