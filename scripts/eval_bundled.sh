@@ -7,6 +7,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 out=${1:-runs/eval-bundled}
 mkdir -p "$out"
+rm -f "$out"/eval-*.jsonl   # timings are of fresh runs
 cargo build --release --bin scene-llm
 bin=target/release/scene-llm
 echo "machine: $(nproc) cores, $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs)"

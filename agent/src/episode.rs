@@ -82,6 +82,32 @@ pub struct EpisodeResult {
 }
 
 impl EpisodeResult {
+    /// An episode the backend could not run (a broken scene, a dead server): a failure with
+    /// its reason and the goal conditions it would have had, so the metrics still count it.
+    pub fn errored(episode: &Episode, constants: &Constants, reason: String) -> EpisodeResult {
+        let t = &episode.trajectory;
+        let total = Goal::from_trajectory(t).map_or(0, |g| g.total());
+        EpisodeResult {
+            task: t.task.clone(),
+            repeat_idx: episode.repeat_idx,
+            task_type: t.task_type.clone().unwrap_or_default(),
+            goal_instruction: episode.goal_instruction().to_string(),
+            success: false,
+            goal_conditions_met: 0,
+            goal_conditions_total: total,
+            path_len_agent: 0,
+            path_len_expert: envs::alfred::expert_actions(t).map_or(0, |a| a.len()),
+            fails: 0,
+            executed_plan: String::new(),
+            ground_truth_plan: ground_truth_plan(t, constants)
+                .map(|p| p.to_plan_string())
+                .unwrap_or_default(),
+            plan_match: false,
+            ended_because: format!("error: {reason}"),
+            seconds: 0.0,
+        }
+    }
+
     pub fn score(&self) -> EpisodeScore {
         EpisodeScore {
             success: self.success,

@@ -258,14 +258,15 @@ pub fn evaluate(run: &EvalRun<'_>) -> Result<(Vec<EpisodeResult>, usize)> {
         todo.par_iter().try_for_each_init(
             || sim.clone(),
             |sim, episode| -> Result<()> {
+                // A broken episode is recorded as failed with its reason; the run goes on.
                 let (result, records) =
-                    run_episode(sim, episode, &run.constants, &run.planner, &run.options)
-                        .with_context(|| {
-                            format!(
-                                "episode {} #{}",
-                                episode.trajectory.task, episode.repeat_idx
-                            )
-                        })?;
+                    match run_episode(sim, episode, &run.constants, &run.planner, &run.options) {
+                        Ok(r) => r,
+                        Err(e) => (
+                            EpisodeResult::errored(episode, &run.constants, format!("{e:#}")),
+                            Vec::new(),
+                        ),
+                    };
                 if let Some(dir) = run.logs {
                     let path = crate::episode_log::log_path(dir, &result.task, result.repeat_idx);
                     crate::episode_log::write_log(

@@ -276,3 +276,56 @@ fn an_episode_log_replays_to_the_same_outcome_and_a_changed_one_does_not() {
     assert!(!run.status.success());
     assert!(String::from_utf8_lossy(&run.stdout).contains("DIFFERENT outcome"));
 }
+
+#[test]
+fn an_episode_whose_scene_cannot_be_built_is_a_failure_and_the_run_goes_on() {
+    use std::io::Read;
+    let dir = tempfile::tempdir().unwrap();
+    let mut text = String::new();
+    flate2::read::GzDecoder::new(std::fs::File::open(agent::data::default_trajectories()).unwrap())
+        .read_to_string(&mut text)
+        .unwrap();
+    let mut lines = text.lines();
+    let good = lines.next().unwrap().to_string();
+    let mut bad: serde_json::Value = serde_json::from_str(lines.next().unwrap()).unwrap();
+    bad["scene"]["floor_plan"] = "FloorPlan999".into();
+    let data = dir.path().join("two.jsonl");
+    std::fs::write(&data, format!("{}\n{good}\n", bad)).unwrap();
+    let results = dir.path().join("r.jsonl");
+    let run = scene_llm()
+        .args(["eval", "--planner", "oracle", "--data"])
+        .arg(&data)
+        .arg("--results")
+        .arg(&results)
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let rows: Vec<serde_json::Value> = std::fs::read_to_string(&results)
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let broken: Vec<_> = rows
+        .iter()
+        .filter(|r| r["ended_because"].as_str().unwrap().starts_with("error:"))
+        .collect();
+    assert!(
+        !broken.is_empty(),
+        "the broken trajectory's episodes are recorded"
+    );
+    assert!(broken.iter().all(|r| r["success"] == false));
+    assert!(
+        broken[0]["ended_because"]
+            .as_str()
+            .unwrap()
+            .contains("FloorPlan999"),
+        "{}",
+        broken[0]
+    );
+    assert!(rows.len() > broken.len(), "the good trajectory still ran");
+}

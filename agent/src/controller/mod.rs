@@ -397,7 +397,11 @@ impl<'e, E: Env + ?Sized, S: FrameSink> Body<'e, E, S> {
                 }
             }
             if step.action != "PickupObject" {
-                if let Some(anchor) = self.last_target.as_ref().and_then(|t| self.map.object_position(t)) {
+                if let Some(anchor) = self
+                    .last_target
+                    .as_ref()
+                    .and_then(|t| self.map.object_position(t))
+                {
                     for (id, _) in mask::class_instances(&self.obs, class) {
                         if !ranked.contains(&id) {
                             ranked.push(id);
