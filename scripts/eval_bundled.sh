@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The figures of README.md and BENCHMARKS.md for the bundled checkpoint on the bundled
 # valid_seen (820 episodes): static HLP for the three planners, then the agent loop with the
-# oracle plan, with Scene-LLM, and the paper's two ablations, each timed on every core.
+# oracle plan and with Scene-LLM (all 820), and the paper's two ablations on every fourth episode,
+# each timed on every core.
 # Usage: scripts/eval_bundled.sh [OUT]   (default runs/eval-bundled)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -27,7 +28,9 @@ timed eval-oracle $bin eval --planner oracle --workers "$(nproc)" \
     --results "$out/eval-oracle.jsonl" --json "$out/eval-oracle.json"
 timed eval-scene-llm $bin eval --workers "$(nproc)" \
     --results "$out/eval-scene-llm.jsonl" --json "$out/eval-scene-llm.json"
-timed eval-no-ego $bin eval --workers "$(nproc)" --no-egocentric-update \
-    --results "$out/eval-no-ego.jsonl" --json "$out/eval-no-ego.json"
-timed eval-no-scene $bin eval --workers "$(nproc)" --no-scene-update \
-    --results "$out/eval-no-scene.jsonl" --json "$out/eval-no-scene.json"
+# The ablations on every fourth episode (205), beside the full loop on the same episodes.
+for variant in "" --no-egocentric-update --no-scene-update; do
+    name=eval-quarter${variant:+-${variant#--no-}}
+    timed "$name" $bin eval --workers "$(nproc)" --shard 0/4 $variant \
+        --results "$out/$name.jsonl" --json "$out/$name.json"
+done

@@ -164,7 +164,10 @@ pub fn run_episode_with<E: Env + ?Sized>(
         Planner::Oracle => None,
     };
     let mut body = Body::new(env, tracker, options.limits)?;
-    let start_obs = body.obs.clone();
+    if let Planner::SceneLlm(_) = planner {
+        // The scene tokens the model was trained on come from this look-around.
+        body.look_around()?;
+    }
     let describe = |body: &Body<'_, E, Option<SceneTracker>>| -> Result<String> {
         match (planner, &body.sink) {
             (Planner::SceneLlm(m), Some(t)) => {
@@ -176,7 +179,6 @@ pub fn run_episode_with<E: Env + ?Sized>(
     };
     let start_saw = describe(&body)?;
     let start_scene = body.sink.as_ref().map(SceneTracker::scene_features);
-    let _ = start_obs;
 
     let mut done: Vec<PlanStep> = Vec::new();
     let mut log: Vec<HighLevelRecord> = Vec::new();

@@ -183,6 +183,33 @@ impl<'e, E: Env + ?Sized, S: FrameSink> Body<'e, E, S> {
         }
     }
 
+    /// The start look-around the planner's scene tokens were trained on: four quarter turns at
+    /// the start horizon, four more 30° higher, then back to the start horizon.
+    pub fn look_around(&mut self) -> anyhow::Result<()> {
+        let start = self.obs.pose.horizon_deg;
+        for round in 0..2 {
+            for _ in 0..4 {
+                if let Acted::OutOfBudget = self.act(Action::RotateRight)? {
+                    return Ok(());
+                }
+            }
+            if round == 0 {
+                for _ in 0..2 {
+                    if self.obs.pose.horizon_deg - 15 >= HORIZON_MIN_DEG {
+                        self.act(Action::LookUp)?;
+                    }
+                }
+            }
+        }
+        while self.obs.pose.horizon_deg < start {
+            match self.act(Action::LookDown)? {
+                Acted::Ok => {}
+                _ => break,
+            }
+        }
+        Ok(())
+    }
+
     /// The heading from which `cell` is a standing cell for the nearest target point under
     /// `tier` (0: close and head-on, 1: within reach and roughly ahead).
     fn stand_heading(cell: Cell, targets: &[[f64; 3]], tier: usize) -> Option<u8> {
