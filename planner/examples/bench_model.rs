@@ -127,7 +127,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         + vocab::encode(&tok, prompt)?.len()
         + vocab::encode(&tok, answer)?.len()
         + 1;
-    let batch = vec![example; 4];
+    let batch = vec![example; 16];
     trainer.step(&batch)?; // warm-up
     let t = Instant::now();
     let steps = 5;
@@ -136,11 +136,39 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     let seconds = t.elapsed().as_secs_f64();
     println!(
-        "tiny ({} layers × {}): training {:.0} tokens/s (batch 4 × {tokens_per_example} positions, {:.0} ms/step)",
+        "tiny ({} layers × {}): training {:.0} tokens/s (batch 16 × {tokens_per_example} positions, {:.0} ms/step)",
         cfg.num_layers,
         cfg.hidden_size,
         (steps * batch.len() * tokens_per_example) as f64 / seconds,
         seconds / steps as f64 * 1e3
+    );
+    // Forward + backward of the same batch: one padded pass against one pass per example (the
+    // trainer's first implementation, the baseline).
+    let time = |f: &dyn Fn() -> Result<(), Box<dyn std::error::Error>>| -> Result<f64, Box<dyn std::error::Error>> {
+        f()?;
+        let t = Instant::now();
+        for _ in 0..steps {
+            f()?;
+        }
+        Ok(t.elapsed().as_secs_f64() / steps as f64)
+    };
+    let batched = time(&|| {
+        trainer.batch_loss(&batch)?.backward()?;
+        Ok(())
+    })?;
+    let per_example = time(&|| {
+        let mut total = trainer.loss(&batch[0])?;
+        for ex in &batch[1..] {
+            total = (total + trainer.loss(ex)?)?;
+        }
+        (total / batch.len() as f64)?.backward()?;
+        Ok(())
+    })?;
+    println!(
+        "tiny forward+backward of 16 examples: batched {:.0} ms, one pass per example {:.0} ms ({:.2}× faster batched)",
+        batched * 1e3,
+        per_example * 1e3,
+        per_example / batched
     );
 
     let vm = VarMap::new();
