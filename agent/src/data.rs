@@ -38,3 +38,32 @@ impl StaticData {
         })
     }
 }
+
+/// The one trajectory in `path` whose task name is `name` or contains it; none or several is an
+/// error that says so (with examples).
+pub fn find_trajectory(path: &Path, name: &str) -> anyhow::Result<envs::alfred::Trajectory> {
+    use anyhow::Context;
+    let records =
+        envs::alfred::read_records(path).with_context(|| format!("reading {}", path.display()))?;
+    let mut matches = Vec::new();
+    for record in &records {
+        let t = record.parse()?;
+        if t.task == name || t.task.contains(name) {
+            matches.push(t);
+        }
+    }
+    match matches.len() {
+        1 => Ok(matches.remove(0)),
+        0 => anyhow::bail!("no trajectory in {} matches {name:?}", path.display()),
+        n => anyhow::bail!(
+            "{n} trajectories in {} match {name:?}, e.g. {}; give more of the name",
+            path.display(),
+            matches
+                .iter()
+                .take(3)
+                .map(|t| t.task.as_str())
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+    }
+}

@@ -129,6 +129,18 @@ pub struct Hooks<'h> {
     pub on_step: Option<Box<dyn FnMut(&HighLevelRecord, GoalProgress) + 'h>>,
 }
 
+/// The egocentric query on the current frame (empty for the oracle, which needs none).
+fn describe(
+    planner: &Planner<'_>,
+    tracker: &mut Option<SceneTracker>,
+    obs: &envs::Observation,
+) -> Result<String> {
+    match (planner, tracker) {
+        (Planner::SceneLlm(m), Some(t)) => m.describe(&t.tokens.frame_features(obs)?),
+        _ => Ok(String::new()),
+    }
+}
+
 /// Run one episode on `env`; returns the result and the step log.
 pub fn run_episode<E: Env + ?Sized>(
     env: &mut E,
@@ -168,16 +180,7 @@ pub fn run_episode_with<E: Env + ?Sized>(
         // The scene tokens the model was trained on come from this look-around.
         body.look_around()?;
     }
-    let describe = |body: &Body<'_, E, Option<SceneTracker>>| -> Result<String> {
-        match (planner, &body.sink) {
-            (Planner::SceneLlm(m), Some(t)) => {
-                let mut tokens = t.tokens.clone();
-                m.describe(&tokens.frame_features(&body.obs)?)
-            }
-            _ => Ok(String::new()),
-        }
-    };
-    let start_saw = describe(&body)?;
+    let start_saw = describe(planner, &mut body.sink, &body.obs)?;
     let start_scene = body.sink.as_ref().map(SceneTracker::scene_features);
 
     let mut done: Vec<PlanStep> = Vec::new();
@@ -191,7 +194,7 @@ pub fn run_episode_with<E: Env + ?Sized>(
             break;
         }
         let saw = if options.egocentric_update {
-            describe(&body)?
+            describe(planner, &mut body.sink, &body.obs)?
         } else {
             start_saw.clone()
         };

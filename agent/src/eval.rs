@@ -152,9 +152,9 @@ pub struct EvalRun<'a> {
     pub planner: Planner<'a>,
     pub planner_name: String,
     pub options: LoopOptions,
-    pub limit: Option<usize>,
-    /// (i, n): episodes whose index ≡ i (mod n).
-    pub shard: Option<(usize, usize)>,
+    /// The episodes of this run ([`selected_episodes`]); those already in a resumed file are
+    /// skipped.
+    pub episodes: Vec<Episode>,
     pub workers: usize,
     pub results: &'a Path,
     pub resume: bool,
@@ -164,7 +164,8 @@ pub struct EvalRun<'a> {
     pub on_episode: &'a (dyn Fn(&EpisodeResult) + Sync),
 }
 
-/// The episodes a run covers, in order.
+/// The episodes a run covers, in order: the first `limit`, then, with a shard (i, n), those
+/// whose index ≡ i (mod n).
 pub fn selected_episodes(
     data: &Path,
     limit: Option<usize>,
@@ -235,8 +236,9 @@ pub fn evaluate(run: &EvalRun<'_>) -> Result<(Vec<EpisodeResult>, usize)> {
         .iter()
         .map(|r| (r.task.clone(), r.repeat_idx))
         .collect();
-    let todo: Vec<Episode> = selected_episodes(run.data, run.limit, run.shard)?
-        .into_iter()
+    let todo: Vec<&Episode> = run
+        .episodes
+        .iter()
         .filter(|e| !done.contains(&(e.trajectory.task.clone(), e.repeat_idx)))
         .collect();
     let skipped = finished.len();

@@ -59,15 +59,23 @@ fn report(results: &[agent::episode::EpisodeResult], json: Option<&Path>) -> Res
     Ok(())
 }
 
-pub fn eval(statics: &StaticData, args: &EvalArgs) -> Result<()> {
-    let checkpoint = args
-        .checkpoint
-        .clone()
-        .unwrap_or_else(data::default_checkpoint);
-    let model = match args.planner {
+/// The checkpoint a model planner loads (default: the bundled one), and the model if the
+/// planner is Scene-LLM.
+fn load_model(
+    statics: &StaticData,
+    planner: LoopPlanner,
+    checkpoint: Option<&Path>,
+) -> Result<(Option<ModelPlanner>, PathBuf)> {
+    let checkpoint = checkpoint.map_or_else(data::default_checkpoint, Path::to_path_buf);
+    let model = match planner {
         LoopPlanner::SceneLlm => Some(ModelPlanner::load(&checkpoint, &statics.constants)?),
         LoopPlanner::Oracle => None,
     };
+    Ok((model, checkpoint))
+}
+
+pub fn eval(statics: &StaticData, args: &EvalArgs) -> Result<()> {
+    let (model, checkpoint) = load_model(statics, args.planner, args.checkpoint.as_deref())?;
     let (planner, planner_name) = match &model {
         Some(m) => (
             Planner::SceneLlm(m),
@@ -75,8 +83,8 @@ pub fn eval(statics: &StaticData, args: &EvalArgs) -> Result<()> {
         ),
         None => (Planner::Oracle, "oracle".to_string()),
     };
-    let total = agent::eval::selected_episodes(&args.data, args.episodes, args.shard)?.len();
-    let bar = ProgressBar::new(total as u64);
+    let episodes = agent::eval::selected_episodes(&args.data, args.episodes, args.shard)?;
+    let bar = ProgressBar::new(episodes.len() as u64);
     bar.set_style(
         ProgressStyle::with_template(
             "{elapsed_precise} [{bar:40}] {pos}/{len} episodes (eta {eta}) {msg}",
@@ -97,8 +105,7 @@ pub fn eval(statics: &StaticData, args: &EvalArgs) -> Result<()> {
         planner,
         planner_name,
         options: args.options,
-        limit: args.episodes,
-        shard: args.shard,
+        episodes,
         workers: args.workers,
         results: &args.results,
         resume: args.resume,
@@ -135,34 +142,7 @@ pub struct DemoArgs {
 
 /// A step-by-step planning demo of one episode on the terminal.
 pub fn demo(statics: &StaticData, args: &DemoArgs) -> Result<()> {
-    let records = envs::alfred::read_records(&args.data)
-        .with_context(|| format!("reading {}", args.data.display()))?;
-    let mut matches = Vec::new();
-    for r in &records {
-        let t = r.parse()?;
-        if t.task == args.task || t.task.contains(&args.task) {
-            matches.push(t);
-        }
-    }
-    let trajectory = match matches.len() {
-        1 => std::sync::Arc::new(matches.remove(0)),
-        0 => anyhow::bail!(
-            "no trajectory in {} matches {:?}",
-            args.data.display(),
-            args.task
-        ),
-        n => anyhow::bail!(
-            "{n} trajectories in {} match {:?}, e.g. {}; give more of the name",
-            args.data.display(),
-            args.task,
-            matches
-                .iter()
-                .take(3)
-                .map(|t| t.task.as_str())
-                .collect::<Vec<_>>()
-                .join(", ")
-        ),
-    };
+    let trajectory = std::sync::Arc::new(data::find_trajectory(&args.data, &args.task)?);
     anyhow::ensure!(
         args.repeat_idx < trajectory.turk_annotations.anns.len().max(1),
         "--repeat {} but {} has {} annotations",
@@ -174,14 +154,7 @@ pub fn demo(statics: &StaticData, args: &DemoArgs) -> Result<()> {
         trajectory,
         repeat_idx: args.repeat_idx,
     };
-    let checkpoint = args
-        .checkpoint
-        .clone()
-        .unwrap_or_else(data::default_checkpoint);
-    let model = match args.planner {
-        LoopPlanner::SceneLlm => Some(ModelPlanner::load(&checkpoint, &statics.constants)?),
-        LoopPlanner::Oracle => None,
-    };
+    let (model, _) = load_model(statics, args.planner, args.checkpoint.as_deref())?;
     let planner = model.as_ref().map_or(Planner::Oracle, Planner::SceneLlm);
     let goal = args
         .goal

@@ -9,7 +9,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use agent::data::{self, StaticData};
 use agent::pictures;
 use agent::replay;
-use envs::alfred::{expert_actions, read_records};
+use envs::alfred::expert_actions;
 use envs::{Env, Simulator};
 
 mod evaluate_cmd;
@@ -430,28 +430,7 @@ fn render(
     let mut memory = planner::SceneMemory::new(voxel_m)?;
     let path = data.unwrap_or_else(data::default_trajectories);
     let statics = StaticData::load(data_dir)?;
-    let records = read_records(&path).with_context(|| format!("reading {}", path.display()))?;
-    let mut matches = Vec::new();
-    for record in &records {
-        let t = record.parse()?;
-        if t.task == task || t.task.contains(task) {
-            matches.push(t);
-        }
-    }
-    let trajectory = match matches.len() {
-        1 => matches.remove(0),
-        0 => anyhow::bail!("no trajectory in {} matches {task:?}", path.display()),
-        n => anyhow::bail!(
-            "{n} trajectories in {} match {task:?}, e.g. {}; give more of the name",
-            path.display(),
-            matches
-                .iter()
-                .take(3)
-                .map(|t| t.task.as_str())
-                .collect::<Vec<_>>()
-                .join(", ")
-        ),
-    };
+    let trajectory = data::find_trajectory(&path, task)?;
     let actions = expert_actions(&trajectory)?;
     anyhow::ensure!(
         step <= actions.len(),

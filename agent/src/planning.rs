@@ -113,7 +113,7 @@ impl ModelPlanner {
     }
 
     /// `[3D] features [/3D]` (if any) followed by the prompt's embeddings, as (T, H).
-    fn prefix(&self, features: &[f32], prompt: &str) -> Result<Tensor> {
+    fn prefix(&self, features: &[f32], prompt: &str) -> planner::Result<Tensor> {
         let device = self.trainer.device();
         let dim = self.trainer.state().feature_dim;
         let mut parts = Vec::new();
@@ -125,13 +125,13 @@ impl ModelPlanner {
         Ok(Tensor::cat(&parts, 0)?)
     }
 
-    fn embed(&self, ids: &[u32]) -> Result<Tensor> {
+    fn embed(&self, ids: &[u32]) -> planner::Result<Tensor> {
         let t = Tensor::new(ids, self.trainer.device())?.unsqueeze(0)?;
         Ok(self.trainer.llama.embed_ids(&t)?.squeeze(0)?)
     }
 
     /// Logits after `x` (T, H) at `pos`, through the cache.
-    fn next_logits(&self, x: &Tensor, pos: usize, cache: &mut Cache) -> Result<Vec<f32>> {
+    fn next_logits(&self, x: &Tensor, pos: usize, cache: &mut Cache) -> planner::Result<Vec<f32>> {
         let n = x.dims()[0];
         let logits =
             self.trainer
@@ -179,19 +179,9 @@ impl ModelPlanner {
         let (step, _) = self.grammar.decode(|so_far| {
             let (x, pos) = match so_far.last() {
                 None => (prefix.clone(), 0),
-                Some(&t) => (
-                    self.embed(&[t]).map_err(|e| planner::PlannerError::Table {
-                        path: "<decode>".into(),
-                        message: e.to_string(),
-                    })?,
-                    prefix_len + so_far.len() - 1,
-                ),
+                Some(&t) => (self.embed(&[t])?, prefix_len + so_far.len() - 1),
             };
             self.next_logits(&x, pos, &mut cache)
-                .map_err(|e| planner::PlannerError::Table {
-                    path: "<decode>".into(),
-                    message: e.to_string(),
-                })
         })?;
         Ok(step)
     }

@@ -145,21 +145,14 @@ impl KnownMap {
 
     /// Known traversable cells next to unknown ones: where exploring can learn something.
     pub fn frontiers(&self) -> Vec<Cell> {
-        let mut out: Vec<Cell> = self
-            .free
-            .iter()
-            .chain(&self.visited)
-            .copied()
-            .filter(|&c| self.traversable(c))
+        self.known_traversable()
+            .into_iter()
             .filter(|&(x, z)| {
                 [(1, 0), (-1, 0), (0, 1), (0, -1)]
                     .iter()
                     .any(|(dx, dz)| !self.is_known((x + dx, z + dz)))
             })
-            .collect();
-        out.sort_unstable();
-        out.dedup();
-        out
+            .collect()
     }
 
     /// An object left the view for the hand: forget where it was.

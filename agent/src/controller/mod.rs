@@ -405,44 +405,7 @@ impl<'e, E: Env + ?Sized, S: FrameSink> Body<'e, E, S> {
             if !self.bring_into_view(class)? {
                 continue;
             }
-            let mut ranked: Vec<ObjectId> =
-                mask::resolve(&self.obs, &mask::class_mask(&self.obs, class))
-                    .into_iter()
-                    .map(|r| r.0)
-                    .collect();
-            if step.action == "PickupObject" {
-                for (id, _) in mask::class_instances(&self.obs, class) {
-                    if !ranked.contains(&id) {
-                        ranked.push(id);
-                    }
-                }
-                let recent = self.recent_put.clone();
-                ranked.retain(|id| Some(id) == recent.as_ref() || !self.placed.contains(id));
-                if let Some(r) = recent.filter(|r| ranked.contains(r)) {
-                    ranked.retain(|id| *id != r);
-                    ranked.insert(0, r);
-                }
-            }
-            if step.action != "PickupObject" {
-                if let Some(anchor) = self
-                    .last_target
-                    .as_ref()
-                    .and_then(|t| self.map.object_position(t))
-                {
-                    for (id, _) in mask::class_instances(&self.obs, class) {
-                        if !ranked.contains(&id) {
-                            ranked.push(id);
-                        }
-                    }
-                    let d = |id: &ObjectId| {
-                        self.map.object_position(id).map_or(f64::INFINITY, |p| {
-                            (p[0] - anchor[0]).hypot(p[2] - anchor[2])
-                        })
-                    };
-                    // Stable: IoU order breaks ties.
-                    ranked.sort_by(|a, b| d(a).total_cmp(&d(b)));
-                }
-            }
+            let ranked = self.candidates(step, class);
             for object in ranked.into_iter().take(2) {
                 let Some(action) = Self::action_for(step, object.clone()) else {
                     return Ok(Err(StepFailure::Invalid(step.to_string())));
@@ -473,6 +436,47 @@ impl<'e, E: Env + ?Sized, S: FrameSink> Body<'e, E, S> {
             }
         }
         Ok(Err(StepFailure::Refused(last)))
+    }
+
+    /// The objects an interaction on `class` tries, best first: the mask's IoU ranking; for a
+    /// pickup, every visible one with the just-put object first and other placed ones left out;
+    /// otherwise, once there is a last target, every visible one nearest to it first.
+    fn candidates(&self, step: &PlanStep, class: &str) -> Vec<ObjectId> {
+        let mut ranked: Vec<ObjectId> =
+            mask::resolve(&self.obs, &mask::class_mask(&self.obs, class))
+                .into_iter()
+                .map(|r| r.0)
+                .collect();
+        let add_visible = |ranked: &mut Vec<ObjectId>| {
+            for (id, _) in mask::class_instances(&self.obs, class) {
+                if !ranked.contains(&id) {
+                    ranked.push(id);
+                }
+            }
+        };
+        if step.action == "PickupObject" {
+            add_visible(&mut ranked);
+            let recent = self.recent_put.as_ref();
+            ranked.retain(|id| Some(id) == recent || !self.placed.contains(id));
+            if let Some(r) = recent.filter(|r| ranked.contains(r)) {
+                ranked.retain(|id| id != r);
+                ranked.insert(0, r.clone());
+            }
+        } else if let Some(anchor) = self
+            .last_target
+            .as_ref()
+            .and_then(|t| self.map.object_position(t))
+        {
+            add_visible(&mut ranked);
+            let d = |id: &ObjectId| {
+                self.map.object_position(id).map_or(f64::INFINITY, |p| {
+                    (p[0] - anchor[0]).hypot(p[2] - anchor[2])
+                })
+            };
+            // Stable: IoU order breaks ties.
+            ranked.sort_by(|a, b| d(a).total_cmp(&d(b)));
+        }
+        ranked
     }
 
     /// Tilt through the horizons until `class` shows in the segmentation.
