@@ -53,6 +53,8 @@ pub enum ActionFailure {
     },
     /// Slicing needs a knife in hand.
     NoKnife,
+    /// Refused by AI2-THOR itself (through the bridge), with its `errorMessage`.
+    Thor { message: String },
 }
 
 impl fmt::Display for ActionFailure {
@@ -82,6 +84,7 @@ impl fmt::Display for ActionFailure {
                 write!(f, "{object} is already {state}")
             }
             ActionFailure::NoKnife => f.write_str("slicing needs a knife in hand"),
+            ActionFailure::Thor { message } => write!(f, "AI2-THOR refused: {message}"),
         }
     }
 }

@@ -44,6 +44,10 @@ pub enum EnvError {
     },
     #[error("the environment was stepped before reset")]
     NotReset,
+    /// An external backend (AI2-THOR through the bridge) broke: it died, hung, or answered
+    /// something unreadable. The evaluation records the episode as failed with this reason.
+    #[error("{backend}: {message}")]
+    Backend { backend: String, message: String },
 }
 
 pub type Result<T, E = EnvError> = std::result::Result<T, E>;

@@ -22,6 +22,23 @@ pub struct Trajectory {
     pub turk_annotations: TurkAnnotations,
 }
 
+impl Trajectory {
+    /// A trajectory that only describes a scene (no task, no plan, no annotations): what a
+    /// client that sets a scene up through AI2-THOR's actions gives the simulator.
+    pub fn from_scene(task: &str, scene: Scene) -> Trajectory {
+        Trajectory {
+            task: task.to_string(),
+            split: String::new(),
+            task_id: String::new(),
+            task_type: None,
+            scene,
+            pddl_params: None,
+            plan: None,
+            turk_annotations: TurkAnnotations { anns: Vec::new() },
+        }
+    }
+}
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Scene {
     #[serde(default)]

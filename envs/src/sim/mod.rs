@@ -148,6 +148,44 @@ impl Simulator {
         s.index.get(id).map(|&i| s.objects[i].aabb())
     }
 
+    /// AI2-THOR's `TeleportFull`: put the agent on a navigable cell with any heading and an
+    /// allowed horizon. A refused pose is a failure, as in THOR.
+    pub fn teleport(&mut self, pose: Pose) -> Result<Option<ActionFailure>> {
+        let state = self.state_mut()?;
+        if !(HORIZON_MIN_DEG..=HORIZON_MAX_DEG).contains(&pose.horizon_deg) {
+            return Ok(Some(ActionFailure::HorizonLimit {
+                horizon_deg: pose.horizon_deg,
+            }));
+        }
+        if !state.navigable.contains(&pose.cell) {
+            return Ok(Some(ActionFailure::Blocked));
+        }
+        state.agent = Pose {
+            y_m: state.agent.y_m,
+            ..pose
+        };
+        state.version += 1;
+        Ok(None)
+    }
+
+    /// AI2-THOR's `CleanObject`: ALFRED sends it for the dirty objects in a basin whose faucet
+    /// it turned on; the object must exist and be dirtyable.
+    pub fn clean(&mut self, id: &ObjectId) -> Result<Option<ActionFailure>> {
+        let state = self.state_mut()?;
+        let Some(&i) = state.index.get(id) else {
+            return Ok(Some(ActionFailure::NoSuchObject { object: id.clone() }));
+        };
+        if !state.objects[i].class.flags.dirtyable {
+            return Ok(Some(ActionFailure::Unsupported {
+                object: id.clone(),
+                property: "dirtyable".into(),
+            }));
+        }
+        state.objects[i].is_dirty = false;
+        state.version += 1;
+        Ok(None)
+    }
+
     fn state_mut(&mut self) -> Result<&mut State> {
         self.state.as_mut().ok_or(EnvError::NotReset)
     }

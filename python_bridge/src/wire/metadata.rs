@@ -1,0 +1,329 @@
+//! The built-in simulator's state in AI2-THOR's metadata and image formats (docs/ai2thor.md §4,
+//! §6): one agent's metadata as JSON, and the frames bottom row first.
+
+use std::collections::{HashMap, HashSet};
+
+use envs::geometry::{Aabb, CAMERA_HEIGHT_M, FOV_DEG};
+use envs::render::class_color;
+use envs::{Observation, Pose, WorldState};
+use serde_json::{json, Value};
+
+/// What the last action did, as THOR reports it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LastAction {
+    pub name: String,
+    pub success: bool,
+    /// `InvalidAction`, `MissingArguments`, `InvalidArgument`; `None` for a refused action.
+    pub error_code: Option<&'static str>,
+    pub error_message: String,
+    pub action_return: Value,
+}
+
+impl Default for LastAction {
+    fn default() -> LastAction {
+        LastAction {
+            name: String::new(),
+            success: true,
+            error_code: None,
+            error_message: String::new(),
+            action_return: Value::Null,
+        }
+    }
+}
+
+fn xyz(p: [f64; 3]) -> Value {
+    json!({"x": p[0], "y": p[1], "z": p[2]})
+}
+
+/// THOR's object `name`: the class and a stable suffix from the id.
+pub fn object_name(object_type: &str, id: &str) -> String {
+    format!("{object_type}_{:08x}", fnv1a(id))
+}
+
+fn fnv1a(text: &str) -> u32 {
+    text.bytes().fold(0x811c_9dc5_u32, |h, b| {
+        (h ^ u32::from(b)).wrapping_mul(0x0100_0193)
+    })
+}
+
+/// A stable instance colour per name (never black, which means "nothing").
+pub fn instance_color(name: &str) -> [u8; 3] {
+    let h = fnv1a(name).to_be_bytes();
+    let c = [h[1], h[2], h[3]];
+    if c == [0, 0, 0] {
+        [1, 1, 1]
+    } else {
+        c
+    }
+}
+
+fn bounds(aabb: &Aabb) -> Value {
+    let corners: Vec<Value> = aabb
+        .corners()
+        .iter()
+        .map(|p| json!([p.x, p.y, p.z]))
+        .collect();
+    let c = aabb.center();
+    json!({
+        "cornerPoints": corners,
+        "center": {"x": c.x, "y": c.y, "z": c.z},
+        "size": {
+            "x": aabb.max.x - aabb.min.x,
+            "y": aabb.max.y - aabb.min.y,
+            "z": aabb.max.z - aabb.min.z,
+        },
+    })
+}
+
+/// The `objects` list: the fields ALFRED reads (2.1.0 names) and their 5.x counterparts.
+pub fn objects(world: &WorldState, boxes: &dyn Fn(&envs::ObjectId) -> Option<Aabb>) -> Value {
+    let agent = world.agent;
+    let camera = [agent.x_m(), agent.y_m + CAMERA_HEIGHT_M, agent.z_m()];
+    let list: Vec<Value> = world
+        .objects
+        .iter()
+        .map(|o| {
+            let temperature = if world.heated.contains(&o.id) {
+                "Hot"
+            } else if world.cooled.contains(&o.id) {
+                "Cold"
+            } else {
+                "RoomTemp"
+            };
+            let dirtyable =
+                envs::classes::class(&o.object_type).is_some_and(|c| c.flags.dirtyable);
+            let ids = |v: &[envs::ObjectId]| -> Value {
+                Value::Array(v.iter().map(|id| Value::String(id.0.clone())).collect())
+            };
+            let distance = o
+                .position
+                .iter()
+                .zip(camera)
+                .map(|(a, b)| (a - b) * (a - b))
+                .sum::<f64>()
+                .sqrt();
+            let bbox = boxes(&o.id).map(|b| bounds(&b));
+            let corners = bbox.as_ref().map(|b| b["cornerPoints"].clone());
+            json!({
+                "name": object_name(&o.object_type, o.id.as_str()),
+                "objectId": o.id.0,
+                "objectType": o.object_type,
+                "position": xyz(o.position),
+                "rotation": {"x": 0.0, "y": 0.0, "z": 0.0},
+                "visible": o.visible,
+                "isInteractable": o.visible,
+                "receptacle": o.receptacle,
+                "receptacleObjectIds": if o.receptacle { ids(&o.receptacle_object_ids) } else { Value::Null },
+                "parentReceptacles": if o.parent_receptacles.is_empty() { Value::Null } else { ids(&o.parent_receptacles) },
+                "parentReceptacle": o.parent_receptacles.first().map(|p| p.0.clone()),
+                "toggleable": o.toggleable,
+                "isToggled": o.is_toggled,
+                "breakable": false,
+                "isBroken": false,
+                "canFillWithLiquid": false,
+                "isFilledWithLiquid": false,
+                "fillLiquid": Value::Null,
+                "dirtyable": dirtyable,
+                "isDirty": o.is_dirty,
+                "canBeUsedUp": false,
+                "isUsedUp": false,
+                "cookable": false,
+                "isCooked": false,
+                "temperature": temperature,
+                "ObjectTemperature": temperature,
+                "canChangeTempToHot": false,
+                "canChangeTempToCold": false,
+                "isHeatSource": false,
+                "isColdSource": false,
+                "sliceable": o.sliceable,
+                "isSliced": o.is_sliced,
+                "openable": o.openable,
+                "isOpen": o.is_open,
+                "openness": if o.is_open { 1.0 } else { 0.0 },
+                "pickupable": o.pickupable,
+                "isPickedUp": world.inventory.contains(&o.id),
+                "moveable": false,
+                "mass": 0.0,
+                "salientMaterials": [],
+                "distance": distance,
+                "isMoving": false,
+                "axisAlignedBoundingBox": bbox,
+                "objectOrientedBoundingBox": Value::Null,
+                "objectBounds": corners.map(|c| json!({"objectBoundsCorners": c})),
+            })
+        })
+        .collect();
+    Value::Array(list)
+}
+
+/// The colour of every instance index in the frame, unique within it, and the `colors` list
+/// (instances by objectId or `Floor`/`Wall`, then class colours by class name, as THOR lists
+/// both).
+pub fn colors(obs: &Observation) -> (Vec<[u8; 3]>, Value) {
+    let mut present = vec![false; obs.instances.len()];
+    for &i in &obs.frame.instance {
+        if let Some(p) = present.get_mut(i as usize) {
+            *p = true;
+        }
+    }
+    let mut used = HashSet::new();
+    let mut palette = vec![[0u8; 3]; obs.instances.len()];
+    let mut list = Vec::new();
+    let mut classes: HashMap<String, [u8; 3]> = HashMap::new();
+    for (i, instance) in obs.instances.iter().enumerate() {
+        let name = match &instance.object {
+            Some(id) => id.0.clone(),
+            None if instance.class == "Nothing" => continue,
+            None => instance.class.clone(),
+        };
+        let mut c = instance_color(&name);
+        while !used.insert(c) {
+            c = [c[0], c[1], c[2].wrapping_add(1).max(1)];
+        }
+        palette[i] = c;
+        if present[i] {
+            list.push(json!({"name": name, "color": c}));
+            classes
+                .entry(instance.class.clone())
+                .or_insert_with(|| class_color(&instance.class));
+        }
+    }
+    let mut classes: Vec<_> = classes.into_iter().collect();
+    classes.sort();
+    list.extend(
+        classes
+            .into_iter()
+            .map(|(name, c)| json!({"name": name, "color": c})),
+    );
+    (palette, Value::Array(list))
+}
+
+/// One agent's metadata.
+pub struct AgentMetadata<'a> {
+    pub scene_name: &'a str,
+    pub pose: Pose,
+    pub world: Option<&'a WorldState>,
+    pub objects: Value,
+    pub colors: Value,
+    pub last: &'a LastAction,
+    pub width: usize,
+    pub height: usize,
+}
+
+impl AgentMetadata<'_> {
+    pub fn to_json(&self) -> Value {
+        let p = self.pose;
+        let inventory: Vec<Value> = self
+            .world
+            .map(|w| {
+                w.inventory
+                    .iter()
+                    .map(|id| json!({"objectId": id.0, "objectType": id.object_type()}))
+                    .collect()
+            })
+            .unwrap_or_default();
+        json!({
+            "agent": {
+                "name": "agent",
+                "position": xyz([p.x_m(), p.y_m, p.z_m()]),
+                "rotation": {"x": 0.0, "y": f64::from(p.rotation_deg()), "z": 0.0},
+                "cameraHorizon": f64::from(p.horizon_deg),
+                "isStanding": true,
+                "inHighFrictionArea": false,
+            },
+            "objects": self.objects,
+            "inventoryObjects": inventory,
+            "heldObjectPose": Value::Null,
+            "sceneName": self.scene_name,
+            "lastAction": self.last.name,
+            "lastActionSuccess": self.last.success,
+            "errorMessage": self.last.error_message,
+            "errorCode": self.last.error_code,
+            "actionReturn": self.last.action_return,
+            "screenWidth": self.width,
+            "screenHeight": self.height,
+            "cameraPosition": xyz([p.x_m(), p.y_m + CAMERA_HEIGHT_M, p.z_m()]),
+            "fov": FOV_DEG,
+            "colors": self.colors,
+            "depthFormat": "Meters",
+            "thirdPartyCameras": [],
+            "collided": false,
+            "collidedObjects": [],
+            "isSceneAtRest": true,
+            "agentId": 0,
+            "currentTime": 0.0,
+        })
+    }
+}
+
+/// Rows reversed: THOR sends images bottom row first.
+pub fn bottom_up<T: Copy>(pixels: &[T], width: usize, per_pixel: usize) -> Vec<T> {
+    let row = width * per_pixel;
+    if row == 0 {
+        return Vec::new();
+    }
+    pixels.rchunks(row).flatten().copied().collect()
+}
+
+/// The frames AI2-THOR sends for an observation: RGB24, depth as f32 metres, instance ids
+/// as RGBA (alpha 255), classes as RGB24.
+pub struct Images {
+    pub rgb: Vec<u8>,
+    pub depth: Vec<u8>,
+    pub ids: Vec<u8>,
+    pub classes: Vec<u8>,
+}
+
+pub fn images(obs: &Observation, palette: &[[u8; 3]]) -> Images {
+    let f = &obs.frame;
+    let rgb = bottom_up(&f.rgb, f.width, 3);
+    let depth: Vec<u8> = bottom_up(&f.depth_m, f.width, 1)
+        .iter()
+        .flat_map(|d| d.to_le_bytes())
+        .collect();
+    let ids_top: Vec<u8> = f
+        .instance
+        .iter()
+        .flat_map(|&i| {
+            let c = palette.get(i as usize).copied().unwrap_or([0, 0, 0]);
+            [c[0], c[1], c[2], 255]
+        })
+        .collect();
+    let class_top: Vec<u8> = f
+        .instance
+        .iter()
+        .flat_map(|&i| match obs.instances.get(i as usize) {
+            Some(inst) if inst.class != "Nothing" => class_color(&inst.class),
+            _ => [0, 0, 0],
+        })
+        .collect();
+    Images {
+        rgb,
+        depth,
+        ids: bottom_up(&ids_top, f.width, 4),
+        classes: bottom_up(&class_top, f.width, 3),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rows_are_reversed_pixels_kept() {
+        // 2×2 RGB: top row (1,2), bottom row (3,4).
+        let px = [1, 1, 1, 2, 2, 2, 3, 3, 3, 4, 4, 4];
+        assert_eq!(
+            bottom_up(&px, 2, 3),
+            vec![3, 3, 3, 4, 4, 4, 1, 1, 1, 2, 2, 2]
+        );
+    }
+
+    #[test]
+    fn names_and_colours_are_stable() {
+        // FNV-1a 32 of "a" is 0xe40c292c (the published test vector).
+        assert_eq!(fnv1a("a"), 0xe40c_292c);
+        assert_eq!(instance_color("a"), [0x0c, 0x29, 0x2c]);
+        assert_eq!(object_name("Apple", "a"), "Apple_e40c292c");
+    }
+}
