@@ -54,7 +54,9 @@ pub enum ActionFailure {
     /// Slicing needs a knife in hand.
     NoKnife,
     /// Refused by AI2-THOR itself (through the bridge), with its `errorMessage`.
-    Thor { message: String },
+    Thor {
+        message: String,
+    },
 }
 
 impl fmt::Display for ActionFailure {

@@ -63,6 +63,7 @@ def main():
     assert e.frame.shape == (300, 300, 3) and e.frame.dtype == np.uint8
     assert e.depth_frame.shape == (300, 300) and e.depth_frame.dtype == np.float32
     assert e.instance_segmentation_frame.shape == (300, 300, 3)
+    depth = e.depth_frame[np.isfinite(e.depth_frame)]  # nothing hit: infinitely far
     seen = [o for o in e.metadata["objects"] if o["objectId"] in e.instance_masks]
     for o in seen:
         m = e.instance_masks[o["objectId"]]
@@ -73,7 +74,7 @@ def main():
                 "task": traj["task"],
                 "steps": len(traj["plan"]["low_actions"]),
                 "failed_steps": failures,
-                "depth_m": [float(e.depth_frame.min()), float(e.depth_frame.max())],
+                "depth_m": [float(depth.min()), float(depth.max())],
                 "instances_in_view": len(seen),
                 "held": [o["objectId"] for o in e.metadata["inventoryObjects"]],
                 "agent": e.metadata["agent"]["position"],

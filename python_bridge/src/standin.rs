@@ -424,7 +424,7 @@ impl StandIn {
         let start = self.sim.agent_pose().unwrap_or_default();
         let recorded = self.recordings.get(&floor_plan).and_then(|list| {
             list.iter().find(|t| {
-                t.scene.object_poses == poses
+                same_poses(&t.scene.object_poses, &poses)
                     && t.scene.object_toggles == self.toggles
                     && t.scene.dirty_and_empty == self.dirty
             })
@@ -557,6 +557,19 @@ impl StandIn {
     }
 }
 
+/// Poses equal up to float noise (values pass through Python's and serde's float printing).
+fn same_poses(a: &[ObjectPose], b: &[ObjectPose]) -> bool {
+    let close = |p: &envs::alfred::trajectory::Xyz, q: &envs::alfred::trajectory::Xyz| {
+        (p.x - q.x).abs() <= 1e-6 && (p.y - q.y).abs() <= 1e-6 && (p.z - q.z).abs() <= 1e-6
+    };
+    a.len() == b.len()
+        && a.iter().zip(b).all(|(p, q)| {
+            p.object_name == q.object_name
+                && close(&p.position, &q.position)
+                && close(&p.rotation, &q.rotation)
+        })
+}
+
 fn failure_or_null(failure: Option<ActionFailure>) -> Outcome {
     match failure {
         None => Ok(Value::Null),
@@ -579,9 +592,192 @@ fn object_id(a: &Value) -> std::result::Result<ObjectId, Refusal> {
             "MissingArguments",
             format!(
                 "{} needs objectId (screen coordinates are not supported)",
-                a.get("action").and_then(Value::as_str).unwrap_or("the action")
+                a.get("action")
+                    .and_then(Value::as_str)
+                    .unwrap_or("the action")
             ),
         )),
     }
 }
 
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use envs::alfred::read_records;
+    use std::path::Path;
+
+    fn data() -> std::path::PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/alfred")
+    }
+
+    fn standin() -> (StandIn, Trajectory) {
+        let layouts = Layouts::load(&data().join("layouts.json.gz")).unwrap();
+        let constants = Constants::load(&data().join("constants.json")).unwrap();
+        let records = read_records(&data().join("valid_seen.jsonl.gz")).unwrap();
+        let first = records[0].parse().unwrap();
+        let s = StandIn::new(
+            Arc::new(layouts),
+            Arc::new(constants),
+            [Arc::new(first.clone())],
+        );
+        (s, first)
+    }
+
+    /// Decode a reply: the agent's metadata and the field types sent.
+    fn decode(fields: &[(Field, Vec<u8>)]) -> (Value, Vec<Field>) {
+        assert_eq!(fields[0].0, Field::Metadata);
+        let message: Value = rmp_serde::from_slice(&fields[0].1).unwrap();
+        let kinds = fields.iter().map(|(f, _)| *f).collect();
+        (message, kinds)
+    }
+
+    fn agent(message: &Value) -> &Value {
+        &message["agents"][0]
+    }
+
+    #[test]
+    fn a_restore_of_a_recorded_scene_rebuilds_it_and_actions_answer_like_thor() {
+        let (mut s, t) = standin();
+        let (hello, kinds) = decode(&s.hello().unwrap());
+        assert_eq!(hello["sequenceId"], 0);
+        assert_eq!(kinds, [Field::Metadata, Field::Rgb]);
+
+        let reply = |s: &mut StandIn, a: Value| decode(&s.handle(&a).unwrap());
+        let scene = format!("FloorPlan{}", t.scene.scene_num);
+        let (m, _) = reply(
+            &mut s,
+            json!({"action": "Reset", "sceneName": scene, "sequenceId": 0}),
+        );
+        assert_eq!(agent(&m)["sceneName"], format!("{scene}"));
+        let (m, kinds) = reply(
+            &mut s,
+            json!({"action": "Initialize", "renderDepthImage": true,
+                   "renderInstanceSegmentation": true, "sequenceId": 1}),
+        );
+        assert!(agent(&m)["lastActionSuccess"].as_bool().unwrap());
+        assert_eq!(
+            kinds,
+            [Field::Metadata, Field::Rgb, Field::Depth, Field::Ids]
+        );
+        assert!(
+            !t.scene.object_toggles.is_empty(),
+            "a look_at task: lamps off"
+        );
+        let toggles = serde_json::to_value(&t.scene.object_toggles).unwrap();
+        reply(
+            &mut s,
+            json!({"action": "SetObjectToggles", "objectToggles": toggles, "sequenceId": 2}),
+        );
+        let poses = serde_json::to_value(&t.scene.object_poses).unwrap();
+        let (m, _) = reply(
+            &mut s,
+            json!({"action": "SetObjectPoses", "objectPoses": poses, "sequenceId": 3}),
+        );
+        assert!(agent(&m)["lastActionSuccess"].as_bool().unwrap());
+        assert_eq!(s.matched_recording(), Some(t.task.as_str()));
+        let init = &t.scene.init_action;
+        let (m, _) = reply(
+            &mut s,
+            json!({"action": "TeleportFull", "x": init.x, "y": init.y, "z": init.z,
+                   "rotation": {"y": init.rotation}, "horizon": init.horizon, "sequenceId": 4}),
+        );
+        let a = agent(&m);
+        assert_eq!(m["sequenceId"], 4);
+        assert_eq!(a["agent"]["position"]["x"].as_f64(), Some(init.x));
+        assert_eq!(a["agent"]["cameraHorizon"].as_f64(), Some(init.horizon));
+        // Every pickupable of the recording is in the metadata, under THOR's objectId rule.
+        let ids: Vec<&str> = a["objects"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|o| o["objectId"].as_str().unwrap())
+            .collect();
+        for p in &t.scene.object_poses {
+            let ty = p.object_name.split('_').next().unwrap();
+            let id = ObjectId::at(ty, [p.position.x, p.position.y, p.position.z]);
+            assert!(ids.contains(&id.as_str()), "{id} missing");
+        }
+        // A 5.x LookDown without degrees turns 30°.
+        let (m, _) = reply(&mut s, json!({"action": "LookDown", "sequenceId": 5}));
+        assert_eq!(
+            agent(&m)["agent"]["cameraHorizon"].as_f64(),
+            Some(init.horizon + 30.0)
+        );
+        // A refused action is a failure without an error code.
+        let (m, _) = reply(
+            &mut s,
+            json!({"action": "PickupObject", "objectId": "Nothing|+00.00|+00.00|+00.00", "sequenceId": 6}),
+        );
+        assert_eq!(agent(&m)["lastActionSuccess"], false);
+        assert_eq!(agent(&m)["errorCode"], Value::Null);
+        assert!(agent(&m)["errorMessage"]
+            .as_str()
+            .unwrap()
+            .contains("no object Nothing|"));
+    }
+
+    #[test]
+    fn bad_requests_get_thor_error_codes_and_the_expected_sequence_id() {
+        let (mut s, _) = standin();
+        let code = |fields: &[(Field, Vec<u8>)]| {
+            let (m, _) = decode(fields);
+            (
+                m["sequenceId"].as_i64().unwrap(),
+                agent(&m)["errorCode"].clone(),
+                agent(&m)["errorMessage"].as_str().unwrap().to_string(),
+            )
+        };
+        let (seq, c, msg) = code(&s.handle_json(b"{\"action\": \"MoveAhead\", NaN").unwrap());
+        assert_eq!((seq, c), (1, json!("InvalidArgument")));
+        assert!(msg.contains("not valid JSON"), "{msg}");
+        let (seq, c, msg) = code(
+            &s.handle(&json!({"action": "MoveAhead", "sequenceId": 7}))
+                .unwrap(),
+        );
+        assert_eq!((seq, c), (7, json!("InvalidAction")));
+        assert!(msg.contains("send Reset first"), "{msg}");
+        let (_, c, msg) = code(
+            &s.handle(&json!({"action": "Reset", "sceneName": "FloorPlan9999", "sequenceId": 0}))
+                .unwrap(),
+        );
+        assert_eq!(c, json!("InvalidArgument"));
+        assert!(msg.contains("FloorPlan9999"), "{msg}");
+        let (_, c, msg) = code(
+            &s.handle(&json!({"action": "ChangeResolution", "x": 640, "y": 480, "sequenceId": 1}))
+                .unwrap(),
+        );
+        assert_eq!(c, json!("InvalidArgument"));
+        assert!(msg.contains("300×300") && msg.contains("640×480"), "{msg}");
+        s.handle(&json!({"action": "Reset", "sceneName": "FloorPlan1", "sequenceId": 0}))
+            .unwrap();
+        let (_, c, msg) = code(
+            &s.handle(&json!({"action": "Crouch", "sequenceId": 1}))
+                .unwrap(),
+        );
+        assert_eq!(c, json!("InvalidAction"));
+        assert!(msg.contains("Crouch"), "{msg}");
+        let (_, c, _) = code(
+            &s.handle(&json!({"action": "OpenObject", "sequenceId": 2}))
+                .unwrap(),
+        );
+        assert_eq!(c, json!("MissingArguments"));
+        let (_, c, msg) = code(
+            &s.handle(&json!({"action": "Initialize", "gridSize": 0.1, "sequenceId": 3}))
+                .unwrap(),
+        );
+        assert_eq!(c, json!("InvalidArgument"));
+        assert!(msg.contains("gridSize 0.1"), "{msg}");
+        // An unrecorded scene is still built: furniture from the layout, no small objects.
+        let (m, _) = decode(
+            &s.handle(&json!({"action": "SetObjectPoses", "objectPoses": [], "sequenceId": 4}))
+                .unwrap(),
+        );
+        assert_eq!(agent(&m)["lastActionSuccess"], true);
+        assert_eq!(s.matched_recording(), None);
+        assert!(agent(&m)["objects"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|o| o["pickupable"] == false));
+    }
+}
