@@ -9,7 +9,6 @@ use std::sync::Mutex;
 
 use anyhow::{bail, Context, Result};
 use envs::alfred::{episodes, read_records, Constants, Episode, Layouts, Metrics};
-use envs::Simulator;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -24,6 +23,13 @@ pub struct Header {
     /// `oracle` or `scene-llm (checkpoint)`.
     pub planner: String,
     pub options: LoopOptions,
+    /// `builtin` or `thor` (files from before the bridge ran on the built-in simulator).
+    #[serde(default = "builtin")]
+    pub env: String,
+}
+
+fn builtin() -> String {
+    "builtin".into()
 }
 
 pub const FORMAT: &str = "scene-llm-eval-1";
@@ -152,6 +158,8 @@ pub struct EvalRun<'a> {
     pub planner: Planner<'a>,
     pub planner_name: String,
     pub options: LoopOptions,
+    /// Where episodes run; each worker opens its own environment.
+    pub backend: crate::backend::Backend,
     /// The episodes of this run ([`selected_episodes`]); those already in a resumed file are
     /// skipped.
     pub episodes: Vec<Episode>,
@@ -199,17 +207,19 @@ pub fn evaluate(run: &EvalRun<'_>) -> Result<(Vec<EpisodeResult>, usize)> {
         data: run.data.display().to_string(),
         planner: run.planner_name.clone(),
         options: run.options,
+        env: run.backend.name().into(),
     };
     let mut finished: Vec<EpisodeResult> = Vec::new();
     if run.results.exists() && run.resume {
         let prior = read_results(run.results)?;
         if prior.header != header {
             bail!(
-                "{} was written by another run ({} with {:?} on {}); refusing to resume it",
+                "{} was written by another run ({} with {:?} on {}, env {}); refusing to resume it",
                 run.results.display(),
                 prior.header.planner,
                 prior.header.options,
-                prior.header.data
+                prior.header.data,
+                prior.header.env
             );
         }
         finished = prior.episodes;
@@ -252,23 +262,31 @@ pub fn evaluate(run: &EvalRun<'_>) -> Result<(Vec<EpisodeResult>, usize)> {
             .with_context(|| format!("appending to {}", run.results.display()))?,
     );
     let new: Mutex<Vec<EpisodeResult>> = Mutex::new(Vec::new());
-    let sim = Simulator::new(run.layouts.clone(), run.constants.clone());
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(run.workers.max(1))
         .build()?;
     pool.install(|| {
         todo.par_iter().try_for_each_init(
-            || sim.clone(),
-            |sim, episode| -> Result<()> {
+            || run.backend.open(&run.layouts, &run.constants),
+            |env, episode| -> Result<()> {
+                let env = match env {
+                    Ok(env) => env,
+                    Err(e) => bail!("cannot open the {} environment: {e:#}", run.backend.name()),
+                };
                 // A broken episode is recorded as failed with its reason; the run goes on.
-                let (result, records) =
-                    match run_episode(sim, episode, &run.constants, &run.planner, &run.options) {
-                        Ok(r) => r,
-                        Err(e) => (
-                            EpisodeResult::errored(episode, &run.constants, format!("{e:#}")),
-                            Vec::new(),
-                        ),
-                    };
+                let (result, records) = match run_episode(
+                    &mut **env,
+                    episode,
+                    &run.constants,
+                    &run.planner,
+                    &run.options,
+                ) {
+                    Ok(r) => r,
+                    Err(e) => (
+                        EpisodeResult::errored(episode, &run.constants, format!("{e:#}")),
+                        Vec::new(),
+                    ),
+                };
                 if let Some(dir) = run.logs {
                     let path = crate::episode_log::log_path(dir, &result.task, result.repeat_idx);
                     crate::episode_log::write_log(

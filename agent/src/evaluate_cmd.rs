@@ -10,6 +10,53 @@ use agent::episode::{LoopOptions, Planner};
 use agent::eval::{evaluate, merge, EvalRun, Summary};
 use agent::planning::ModelPlanner;
 
+/// `--env`: where the episodes run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum EnvKind {
+    /// The built-in simulator (no Unity, no GPU).
+    Builtin,
+    /// AI2-THOR through the ai2thor Python client (needs the `thor` feature).
+    Thor,
+}
+
+/// The backend `--env`, `--thor-config` and `--thor-executable` select.
+pub fn backend(
+    kind: EnvKind,
+    config: Option<&Path>,
+    executable: Option<&Path>,
+) -> Result<agent::backend::Backend> {
+    match kind {
+        EnvKind::Builtin => {
+            if config.is_some() || executable.is_some() {
+                anyhow::bail!("--thor-config and --thor-executable need --env thor");
+            }
+            Ok(agent::backend::Backend::Builtin)
+        }
+        #[cfg(feature = "thor")]
+        EnvKind::Thor => {
+            let mut c = match config {
+                Some(path) => python_bridge::thor::ThorConfig::load(path)?,
+                None => python_bridge::thor::ThorConfig::default(),
+            };
+            if let Some(exe) = executable {
+                if !exe.is_file() {
+                    anyhow::bail!("--thor-executable {}: no such file", exe.display());
+                }
+                c.executable = Some(exe.to_path_buf());
+            }
+            Ok(agent::backend::Backend::Thor(c))
+        }
+        #[cfg(not(feature = "thor"))]
+        EnvKind::Thor => {
+            let _ = (config, executable);
+            anyhow::bail!(
+                "--env thor: this scene-llm was built without AI2-THOR support; rebuild with \
+                 `cargo build --release -p agent --features thor` (needs Python 3 and ai2thor)"
+            )
+        }
+    }
+}
+
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum LoopPlanner {
     /// The Scene-LLM checkpoint (default: the bundled one).
@@ -30,6 +77,7 @@ pub struct EvalArgs {
     pub json: Option<PathBuf>,
     pub logs: Option<PathBuf>,
     pub options: LoopOptions,
+    pub backend: agent::backend::Backend,
 }
 
 /// `i/n` → (i, n) with i < n.
@@ -105,6 +153,7 @@ pub fn eval(statics: &StaticData, args: &EvalArgs) -> Result<()> {
         planner,
         planner_name,
         options: args.options,
+        backend: args.backend.clone(),
         episodes,
         workers: args.workers,
         results: &args.results,

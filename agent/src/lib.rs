@@ -1,6 +1,7 @@
 //! `agent`: what users run on top of `envs` and `planner` — the Scene-LLM loop, the low-level
 //! controller, ALFRED evaluation, and the expert replay.
 
+pub mod backend;
 pub mod controller;
 pub mod data;
 pub mod episode;

@@ -141,6 +141,17 @@ enum Command {
         /// Ablation: keep the start look-around's scene tokens instead of the updated memory.
         #[arg(long)]
         no_scene_update: bool,
+        /// Where episodes run: the built-in simulator, or AI2-THOR through the ai2thor
+        /// Python client (build with `--features thor`).
+        #[arg(long, value_enum, default_value = "builtin")]
+        env: evaluate_cmd::EnvKind,
+        /// AI2-THOR controller settings (JSON: executable, x_display, platform, width,
+        /// height, quality, python_path, home, server_timeout_s); ALFRED's defaults otherwise.
+        #[arg(long)]
+        thor_config: Option<PathBuf>,
+        /// The Unity build (or thor-standin) for `--env thor`.
+        #[arg(long)]
+        thor_executable: Option<PathBuf>,
     },
     /// A step-by-step planning demo of one episode: "I saw", the next step, its low-level
     /// actions and the goal conditions met so far.
@@ -265,7 +276,12 @@ fn main() -> Result<()> {
             no_egocentric_update,
             no_scene_update,
             logs,
+            env,
+            thor_config,
+            thor_executable,
         } => {
+            let backend =
+                evaluate_cmd::backend(env, thor_config.as_deref(), thor_executable.as_deref())?;
             let statics = StaticData::load(&data_dir)?;
             let results = results.unwrap_or_else(|| {
                 let mut name = match planner {
@@ -277,6 +293,9 @@ fn main() -> Result<()> {
                 }
                 if no_scene_update {
                     name.push_str("-no-scene");
+                }
+                if env == evaluate_cmd::EnvKind::Thor {
+                    name.push_str("-thor");
                 }
                 if let Some((i, n)) = shard {
                     name.push_str(&format!("-shard-{i}-{n}"));
@@ -299,6 +318,7 @@ fn main() -> Result<()> {
                     scene_update: !no_scene_update,
                     ..Default::default()
                 },
+                backend,
             };
             evaluate_cmd::eval(&statics, &args)?;
         }

@@ -21,9 +21,12 @@ pub enum Field {
 /// The biggest field we accept from the client: actions are small JSON documents.
 const MAX_FIELD: u32 = 64 << 20;
 
-/// Read one message: its fields in order. `None` when the client closed the pipe between
-/// messages (ai2thor's `stop()`).
-pub fn read_message(r: &mut impl Read) -> Result<Option<Vec<(u8, Vec<u8>)>>> {
+/// One message's fields: (type byte, body), in order.
+pub type Fields = Vec<(u8, Vec<u8>)>;
+
+/// Read one message. `None` when the client closed the pipe between messages (ai2thor's
+/// `stop()`).
+pub fn read_message(r: &mut impl Read) -> Result<Option<Fields>> {
     let mut fields = Vec::new();
     loop {
         let mut header = [0u8; 5];
