@@ -19,20 +19,12 @@ use envs::{Action, ActionFailure, Env, ObjectId, Pose, Simulator};
 use serde_json::{json, Value};
 
 use crate::error::Result;
-use crate::wire::metadata::{self, AgentMetadata, LastAction};
+use crate::wire::metadata::{self, AgentMetadata, LastAction, Wanted};
 use crate::wire::Field;
 
 /// ALFRED's Initialize values the simulator is built for.
 const GRID_SIZE: f64 = 0.25;
 const VISIBILITY_M: f64 = 1.5;
-
-/// Which frames to send besides RGB (set by `Initialize`).
-#[derive(Clone, Copy, Debug, Default)]
-struct RenderFlags {
-    depth: bool,
-    ids: bool,
-    classes: bool,
-}
 
 /// Why an action produced no effect: a refusal (data, `lastActionSuccess = false`) or an
 /// unusable request (THOR's error codes, which the client raises as `ValueError`).
@@ -57,7 +49,8 @@ pub struct StandIn {
     floor_plan: Option<String>,
     toggles: Vec<ObjectToggle>,
     dirty: bool,
-    flags: RenderFlags,
+    /// Which frames to send besides RGB (set by `Initialize`).
+    flags: Wanted,
     last: LastAction,
     sequence_id: i64,
     /// The recorded trajectory the current scene was rebuilt from, if any.
@@ -85,7 +78,7 @@ impl StandIn {
             floor_plan: None,
             toggles: Vec::new(),
             dirty: false,
-            flags: RenderFlags::default(),
+            flags: Wanted::default(),
             last: LastAction::default(),
             sequence_id: 0,
             matched: None,
@@ -383,7 +376,7 @@ impl StandIn {
                 .iter()
                 .any(|n| a.get(*n).and_then(Value::as_bool).unwrap_or(false))
         };
-        self.flags = RenderFlags {
+        self.flags = Wanted {
             depth: flag(&["renderDepthImage"]),
             ids: flag(&["renderInstanceSegmentation", "renderObjectImage"]),
             classes: flag(&["renderSemanticSegmentation", "renderClassImage"]),
@@ -532,7 +525,7 @@ impl StandIn {
         });
         let mut fields = vec![(Field::Metadata, rmp_serde::to_vec_named(&message)?)];
         let images = match &obs {
-            Some(o) => metadata::images(o, &palette),
+            Some(o) => metadata::images(o, &palette, self.flags),
             None => {
                 let n = FRAME_PX * FRAME_PX;
                 metadata::Images {

@@ -397,12 +397,20 @@ impl State {
                 .sees_within_reach(&self.objects[i].aabb()),
             Visibility::Rendered => {
                 let mut scratch = self.scratch.lock();
-                let view::ScratchData { renderer, seen } = &mut *scratch;
+                let view::ScratchData {
+                    renderer,
+                    seen,
+                    rendered,
+                } = &mut *scratch;
                 let camera = self.agent.camera();
                 if seen.as_ref().is_none_or(|(v, _)| *v != self.version) {
-                    let solids =
-                        view::solids(&self.objects, |j| self.ancestors(j), |j| self.hidden(j));
-                    let frame = renderer.render(&camera, self.room(), &solids);
+                    if *rendered != Some(self.version) {
+                        let solids =
+                            view::solids(&self.objects, |j| self.ancestors(j), |j| self.hidden(j));
+                        renderer.render(&camera, self.room(), &solids);
+                        *rendered = Some(self.version);
+                    }
+                    let frame = renderer.frame();
                     *seen = Some((
                         self.version,
                         view::within_reach(frame, &camera, self.objects.len()),
@@ -436,13 +444,15 @@ impl State {
 
     fn observe(&self) -> Observation {
         let camera = self.agent.camera();
-        let solids = view::solids(&self.objects, |j| self.ancestors(j), |j| self.hidden(j));
-        let frame = self
-            .scratch
-            .lock()
-            .renderer
-            .render(&camera, self.room(), &solids)
-            .clone();
+        let frame = {
+            let mut scratch = self.scratch.lock();
+            if scratch.rendered != Some(self.version) {
+                let solids = view::solids(&self.objects, |j| self.ancestors(j), |j| self.hidden(j));
+                scratch.renderer.render(&camera, self.room(), &solids);
+                scratch.rendered = Some(self.version);
+            }
+            scratch.renderer.frame().clone()
+        };
         let mut instances: Vec<Instance> = ["Nothing", "Floor", "Wall"]
             .iter()
             .map(|class| Instance {

@@ -262,6 +262,9 @@ pub struct ScratchData {
     pub renderer: Renderer,
     /// (state version, per object: a pixel within reach).
     pub seen: Option<(u64, Vec<bool>)>,
+    /// The state version whose egocentric view `renderer` holds: visibility and observation
+    /// render the same frame, so the second one reuses it.
+    pub rendered: Option<u64>,
 }
 
 impl Scratch {

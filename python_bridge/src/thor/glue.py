@@ -122,8 +122,25 @@ def _scalar(o):
     raise TypeError(type(o).__name__)
 
 
+# The object fields ALFRED's goal checks and scene-llm read (docs/ai2thor.md §4.1).
+OBJECT_KEYS = (
+    "objectId", "objectType", "position", "pickupable", "receptacle", "openable",
+    "toggleable", "sliceable", "isOpen", "isToggled", "isSliced", "isDirty", "visible",
+    "receptacleObjectIds", "parentReceptacles",
+)
+
+
 def metadata(event):
-    return json.dumps(event.metadata if isinstance(event.metadata, dict) else dict(event.metadata), default=_scalar)
+    """The metadata the Rust side reads, as JSON (the rest is left in Python: it is large)."""
+    m = event.metadata
+    small = dict(
+        agent=m["agent"],
+        inventoryObjects=m.get("inventoryObjects") or [],
+        lastActionSuccess=m["lastActionSuccess"],
+        errorMessage=m.get("errorMessage") or "",
+        objects=[{k: o.get(k) for k in OBJECT_KEYS} for o in m["objects"]],
+    )
+    return json.dumps(small, default=_scalar)
 
 
 def frames(event):

@@ -353,9 +353,17 @@ impl ThorEnv {
                 instance: Vec::with_capacity(width * height),
             };
             debug_assert_eq!(FIRST_OBJECT as usize, instances.len());
+            // Runs of one colour are the rule: look the table up only when the colour changes.
+            let mut last: Option<([u8; 3], u32)> = None;
             for row in ids.outer_iter() {
                 for px in row.outer_iter() {
                     let c = [px[0], px[1], px[2]];
+                    if let Some((lc, li)) = last {
+                        if lc == c {
+                            frame.instance.push(li);
+                            continue;
+                        }
+                    }
                     let i = *index.entry(c).or_insert_with(|| match by_color.get(&c) {
                         None => INSTANCE_NONE,
                         Some(name) => {
@@ -379,6 +387,7 @@ impl ThorEnv {
                             }
                         }
                     });
+                    last = Some((c, i));
                     frame.instance.push(i);
                 }
             }

@@ -259,14 +259,25 @@ impl AgentMetadata<'_> {
 /// Rows reversed: THOR sends images bottom row first.
 pub fn bottom_up<T: Copy>(pixels: &[T], width: usize, per_pixel: usize) -> Vec<T> {
     let row = width * per_pixel;
-    if row == 0 {
-        return Vec::new();
+    let mut out = Vec::with_capacity(pixels.len());
+    if row > 0 {
+        for r in pixels.rchunks(row) {
+            out.extend_from_slice(r);
+        }
     }
-    pixels.rchunks(row).flatten().copied().collect()
+    out
 }
 
-/// The frames AI2-THOR sends for an observation: RGB24, depth as f32 metres, instance ids
-/// as RGBA (alpha 255), classes as RGB24.
+/// Which frames to encode besides RGB.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Wanted {
+    pub depth: bool,
+    pub ids: bool,
+    pub classes: bool,
+}
+
+/// The frames AI2-THOR sends for an observation, bottom row first: RGB24, depth as f32
+/// metres, instance ids as RGBA (alpha 255), classes as RGB24. Frames not wanted are empty.
 pub struct Images {
     pub rgb: Vec<u8>,
     pub depth: Vec<u8>,
@@ -274,34 +285,51 @@ pub struct Images {
     pub classes: Vec<u8>,
 }
 
-pub fn images(obs: &Observation, palette: &[[u8; 3]]) -> Images {
+pub fn images(obs: &Observation, palette: &[[u8; 3]], wanted: Wanted) -> Images {
     let f = &obs.frame;
-    let rgb = bottom_up(&f.rgb, f.width, 3);
-    let depth: Vec<u8> = bottom_up(&f.depth_m, f.width, 1)
-        .iter()
-        .flat_map(|d| d.to_le_bytes())
-        .collect();
-    let ids_top: Vec<u8> = f
-        .instance
-        .iter()
-        .flat_map(|&i| {
-            let c = palette.get(i as usize).copied().unwrap_or([0, 0, 0]);
-            [c[0], c[1], c[2], 255]
-        })
-        .collect();
-    let class_top: Vec<u8> = f
-        .instance
-        .iter()
-        .flat_map(|&i| match obs.instances.get(i as usize) {
-            Some(inst) if inst.class != "Nothing" => class_color(&inst.class),
-            _ => [0, 0, 0],
-        })
-        .collect();
+    let (w, n) = (f.width, f.width * f.height);
+    let rgb = bottom_up(&f.rgb, w, 3);
+    let mut depth = Vec::new();
+    if wanted.depth {
+        depth.reserve(n * 4);
+        for row in f.depth_m.rchunks(w.max(1)) {
+            for d in row {
+                depth.extend_from_slice(&d.to_le_bytes());
+            }
+        }
+    }
+    let mut ids = Vec::new();
+    if wanted.ids {
+        ids.reserve(n * 4);
+        for row in f.instance.rchunks(w.max(1)) {
+            for &i in row {
+                let c = palette.get(i as usize).copied().unwrap_or([0, 0, 0]);
+                ids.extend_from_slice(&[c[0], c[1], c[2], 255]);
+            }
+        }
+    }
+    let mut classes = Vec::new();
+    if wanted.classes {
+        let colors: Vec<[u8; 3]> = obs
+            .instances
+            .iter()
+            .map(|inst| match inst.class.as_str() {
+                "Nothing" => [0, 0, 0],
+                class => class_color(class),
+            })
+            .collect();
+        classes.reserve(n * 3);
+        for row in f.instance.rchunks(w.max(1)) {
+            for &i in row {
+                classes.extend_from_slice(&colors.get(i as usize).copied().unwrap_or([0, 0, 0]));
+            }
+        }
+    }
     Images {
         rgb,
         depth,
-        ids: bottom_up(&ids_top, f.width, 4),
-        classes: bottom_up(&class_top, f.width, 3),
+        ids,
+        classes,
     }
 }
 
