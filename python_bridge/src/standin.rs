@@ -39,8 +39,19 @@ fn invalid(message: impl Into<String>) -> Refusal {
 
 type Outcome = std::result::Result<Value, Refusal>;
 
+/// Which client the stand-in answers: the metadata and frame encodings differ.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Protocol {
+    /// ai2thor 5.x over named pipes: msgpack metadata, f32 depth in metres, RGBA ids.
+    #[default]
+    Fifo5,
+    /// ai2thor 2.1.0 over HTTP: JSON metadata, 3-byte depth, RGB ids and `colorBounds`.
+    Http2,
+}
+
 /// One stand-in session.
 pub struct StandIn {
+    protocol: Protocol,
     sim: Simulator,
     layouts: Arc<Layouts>,
     /// Recorded trajectories by floor plan, to recognise ALFRED's scene restores.
@@ -71,6 +82,7 @@ impl StandIn {
                 .push(t);
         }
         StandIn {
+            protocol: Protocol::default(),
             sim: Simulator::new(Arc::clone(&layouts), constants),
             layouts,
             recordings: by_plan,
@@ -83,6 +95,12 @@ impl StandIn {
             sequence_id: 0,
             matched: None,
         }
+    }
+
+    /// Answer in another protocol's encodings.
+    pub fn with_protocol(mut self, protocol: Protocol) -> StandIn {
+        self.protocol = protocol;
+        self
     }
 
     /// The task of the recording the current scene was rebuilt from.
@@ -488,7 +506,8 @@ impl StandIn {
         Ok(failure_or_null(self.sim.teleport(pose)?))
     }
 
-    /// The reply to the last action: metadata (msgpack) and the frames asked for.
+    /// The reply to the last action: metadata (msgpack for 5.x, JSON for 2.1.0) and the
+    /// frames asked for, in the protocol's encodings.
     fn encode(&self) -> Result<Vec<(Field, Vec<u8>)>> {
         let (pose, world, obs) = match self.floor_plan {
             Some(_) => (
@@ -506,7 +525,7 @@ impl StandIn {
             Some(w) => metadata::objects(w, &|id| self.sim.object_box(id)),
             None => Value::Array(Vec::new()),
         };
-        let agent = AgentMetadata {
+        let mut agent = AgentMetadata {
             scene_name: &self.scene_name,
             pose,
             world: world.as_ref(),
@@ -517,21 +536,43 @@ impl StandIn {
             height: FRAME_PX,
         }
         .to_json();
+        let legacy = self.protocol == Protocol::Http2;
+        if legacy {
+            // 2.1.0 takes instance boxes from here; its depth is the 3-byte legacy encoding.
+            agent["colorBounds"] = match &obs {
+                Some(o) => metadata::color_bounds(o, &palette),
+                None => Value::Array(Vec::new()),
+            };
+            if let Some(m) = agent.as_object_mut() {
+                m.remove("depthFormat");
+            }
+        }
         let message = json!({
             "agents": [agent],
             "thirdPartyCameras": [],
             "activeAgentId": 0,
             "sequenceId": self.sequence_id,
         });
-        let mut fields = vec![(Field::Metadata, rmp_serde::to_vec_named(&message)?)];
+        let meta = if legacy {
+            serde_json::to_vec(&message).map_err(|e| crate::BridgeError::Wire(e.to_string()))?
+        } else {
+            rmp_serde::to_vec_named(&message)?
+        };
+        let mut fields = vec![(Field::Metadata, meta)];
+        let encoding = if legacy {
+            metadata::Encoding::Legacy
+        } else {
+            metadata::Encoding::Current
+        };
         let images = match &obs {
-            Some(o) => metadata::images(o, &palette, self.flags),
+            Some(o) => metadata::images(o, &palette, self.flags, encoding),
             None => {
                 let n = FRAME_PX * FRAME_PX;
+                let per_px = if legacy { 3 } else { 4 };
                 metadata::Images {
                     rgb: vec![0; n * 3],
-                    depth: vec![0; n * 4],
-                    ids: vec![0; n * 4],
+                    depth: vec![0; n * per_px],
+                    ids: vec![0; n * per_px],
                     classes: vec![0; n * 3],
                 }
             }

@@ -1,8 +1,10 @@
-//! `thor-standin`: the built-in simulator in place of AI2-THOR's Unity player. ai2thor 5.x
-//! launches it as `local_executable_path` and talks to it over two named pipes.
+//! `thor-standin`: the built-in simulator in place of AI2-THOR's Unity player. The ai2thor
+//! client launches it as `local_executable_path`: 5.x talks over two named pipes, 2.1.0 (what
+//! ALFRED pins) over HTTP with Python as the server.
 //!
-//! Environment (set by the ai2thor client): `AI2THOR_SERVER_TYPE=FIFO`,
-//! `AI2THOR_FIFO_SERVER_PIPE_PATH` (we write), `AI2THOR_FIFO_CLIENT_PIPE_PATH` (we read).
+//! Environment (set by the ai2thor client): 5.x `AI2THOR_SERVER_TYPE=FIFO`,
+//! `AI2THOR_FIFO_SERVER_PIPE_PATH` (we write), `AI2THOR_FIFO_CLIENT_PIPE_PATH` (we read);
+//! 2.1.0 `AI2THOR_HOST`, `AI2THOR_PORT`, `AI2THOR_CLIENT_TOKEN`.
 //! Ours: `SCENE_LLM_DATA` (the folder with layouts.json.gz and constants.json, default the
 //! bundled data/alfred) and `SCENE_LLM_RECORDINGS` (`:`-separated trajectory files whose
 //! scenes a restore is recognised from, default the bundled valid_seen.jsonl.gz).
@@ -15,8 +17,8 @@ use std::sync::Arc;
 
 use envs::alfred::{read_records, Constants, Layouts};
 use python_bridge::error::{BridgeError, Result};
-use python_bridge::standin::StandIn;
-use python_bridge::wire::{read_message, write_message, Field};
+use python_bridge::standin::{Protocol, StandIn};
+use python_bridge::wire::{http, read_message, write_message, Field};
 
 fn main() -> ExitCode {
     match run() {
@@ -42,17 +44,23 @@ fn run() -> Result<()> {
         println!("{}", include_str!("thor_standin_help.txt"));
         return Ok(());
     }
-    match var("AI2THOR_SERVER_TYPE")?.as_str() {
-        "FIFO" => {}
-        other => {
-            return Err(BridgeError::Launch(format!(
-                "AI2THOR_SERVER_TYPE={other}: thor-standin speaks the FIFO protocol of ai2thor 5.x \
-                 (leave server_class at its default)"
-            )))
-        }
-    }
-    let server_pipe = var("AI2THOR_FIFO_SERVER_PIPE_PATH")?;
-    let client_pipe = var("AI2THOR_FIFO_CLIENT_PIPE_PATH")?;
+    // 5.x names its transport; 2.1.0 only says where its HTTP server listens.
+    let protocol =
+        match std::env::var("AI2THOR_SERVER_TYPE").ok().as_deref() {
+            Some("FIFO") => Protocol::Fifo5,
+            None if std::env::var_os("AI2THOR_PORT").is_some() => Protocol::Http2,
+            None => return Err(BridgeError::Launch(
+                "neither AI2THOR_SERVER_TYPE nor AI2THOR_PORT is set: thor-standin is started by \
+                 the ai2thor client (Controller(local_executable_path=...))"
+                    .into(),
+            )),
+            Some(other) => {
+                return Err(BridgeError::Launch(format!(
+                    "AI2THOR_SERVER_TYPE={other}: thor-standin speaks ai2thor 5.x's FIFO protocol \
+                 and 2.1.0's HTTP one (leave 5.x's server_class at its default)"
+                )))
+            }
+        };
 
     let data = python_bridge::default_data_dir();
     let layouts = Layouts::load(&data.join("layouts.json.gz"))?;
@@ -67,7 +75,51 @@ fn run() -> Result<()> {
             trajectories.push(Arc::new(record.parse()?));
         }
     }
-    let mut standin = StandIn::new(Arc::new(layouts), Arc::new(constants), trajectories);
+    let mut standin =
+        StandIn::new(Arc::new(layouts), Arc::new(constants), trajectories).with_protocol(protocol);
+    match protocol {
+        Protocol::Fifo5 => serve_fifo(&mut standin),
+        Protocol::Http2 => serve_http(&mut standin),
+    }
+}
+
+/// ai2thor 2.1.0: POST each result, read the next action from the response.
+fn serve_http(standin: &mut StandIn) -> Result<()> {
+    let host = std::env::var("AI2THOR_HOST").unwrap_or_else(|_| "127.0.0.1".into());
+    let port: u16 = var("AI2THOR_PORT")?
+        .parse()
+        .map_err(|_| BridgeError::Launch("AI2THOR_PORT is not a port number".into()))?;
+    // Checked by the server when Python launched us; the field must exist either way.
+    let token = std::env::var("AI2THOR_CLIENT_TOKEN").unwrap_or_default();
+    let boundary = format!(
+        "scene-llm-{:016x}",
+        std::process::id() as u64 * 0x9e37_79b9_7f4a_7c15
+    );
+    let mut client = http::Client::connect(&host, port)?;
+    let mut reply = standin.hello()?;
+    loop {
+        let metadata = &reply[0].1;
+        let body = http::multipart(&boundary, metadata, &token, &reply[1..]);
+        let action = client.post(&boundary, &body)?;
+        // stop() answers with a document without an action.
+        let value: serde_json::Value = match serde_json::from_slice(&action) {
+            Ok(v) => v,
+            Err(_) => {
+                reply = standin.handle_json(&action)?;
+                continue;
+            }
+        };
+        if value.get("action").is_none() {
+            return Ok(());
+        }
+        reply = standin.handle(&value)?;
+    }
+}
+
+/// ai2thor 5.x: two named pipes.
+fn serve_fifo(standin: &mut StandIn) -> Result<()> {
+    let server_pipe = var("AI2THOR_FIFO_SERVER_PIPE_PATH")?;
+    let client_pipe = var("AI2THOR_FIFO_CLIENT_PIPE_PATH")?;
 
     // Opening order matters (FIFO opens block): server pipe for writing, the first message,
     // then the client pipe for reading.

@@ -268,6 +268,36 @@ pub fn bottom_up<T: Copy>(pixels: &[T], width: usize, per_pixel: usize) -> Vec<T
     out
 }
 
+/// 2.1.0's `colorBounds`: each instance colour in the frame with its pixel box, in the
+/// bottom-left coordinates the client flips back (`[x0, H − y1, x1, H − y0]` for rows y0..=y1
+/// from the top).
+pub fn color_bounds(obs: &Observation, palette: &[[u8; 3]]) -> Value {
+    let f = &obs.frame;
+    let mut boxes: Vec<Option<[usize; 4]>> = vec![None; palette.len()];
+    for (k, &i) in f.instance.iter().enumerate() {
+        let (x, y) = (k % f.width.max(1), k / f.width.max(1));
+        if let Some(b) = boxes.get_mut(i as usize) {
+            let e = b.get_or_insert([x, y, x, y]);
+            e[0] = e[0].min(x);
+            e[1] = e[1].min(y);
+            e[2] = e[2].max(x);
+            e[3] = e[3].max(y);
+        }
+    }
+    let h = f.height;
+    let list: Vec<Value> = boxes
+        .iter()
+        .enumerate()
+        .filter(|(i, _)| palette[*i] != [0, 0, 0])
+        .filter_map(|(i, b)| {
+            b.map(
+                |[x0, y0, x1, y1]| json!({"color": palette[i], "bounds": [x0, h - y1, x1, h - y0]}),
+            )
+        })
+        .collect();
+    Value::Array(list)
+}
+
 /// Which frames to encode besides RGB.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct Wanted {
@@ -285,16 +315,48 @@ pub struct Images {
     pub classes: Vec<u8>,
 }
 
-pub fn images(obs: &Observation, palette: &[[u8; 3]], wanted: Wanted) -> Images {
+/// Frame encodings: ai2thor 5.x's, or 2.1.0's (the build ALFRED pins).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Encoding {
+    /// Depth as f32 metres, ids as RGBA.
+    Current,
+    /// Depth in 3 bytes (`R + G/256 + B/65536` in units of 10/256 m; R = 255 is "far"),
+    /// ids as RGB.
+    Legacy,
+}
+
+/// 2.1.0's 3-byte depth for `metres` (docs/ai2thor.md §6.1).
+pub fn legacy_depth(metres: f32) -> [u8; 3] {
+    let v = f64::from(metres) * 25.6;
+    if !v.is_finite() || v >= 255.0 || v < 0.0 {
+        return [255, 0, 0];
+    }
+    let r = v.floor();
+    let g = ((v - r) * 256.0).floor();
+    let b = (((v - r) * 256.0 - g) * 256.0).floor();
+    [r as u8, g as u8, b as u8]
+}
+
+pub fn images(
+    obs: &Observation,
+    palette: &[[u8; 3]],
+    wanted: Wanted,
+    encoding: Encoding,
+) -> Images {
     let f = &obs.frame;
     let (w, n) = (f.width, f.width * f.height);
+    let legacy = encoding == Encoding::Legacy;
     let rgb = bottom_up(&f.rgb, w, 3);
     let mut depth = Vec::new();
     if wanted.depth {
         depth.reserve(n * 4);
         for row in f.depth_m.rchunks(w.max(1)) {
-            for d in row {
-                depth.extend_from_slice(&d.to_le_bytes());
+            for &d in row {
+                if legacy {
+                    depth.extend_from_slice(&legacy_depth(d));
+                } else {
+                    depth.extend_from_slice(&d.to_le_bytes());
+                }
             }
         }
     }
@@ -304,7 +366,11 @@ pub fn images(obs: &Observation, palette: &[[u8; 3]], wanted: Wanted) -> Images 
         for row in f.instance.rchunks(w.max(1)) {
             for &i in row {
                 let c = palette.get(i as usize).copied().unwrap_or([0, 0, 0]);
-                ids.extend_from_slice(&[c[0], c[1], c[2], 255]);
+                if legacy {
+                    ids.extend_from_slice(&c);
+                } else {
+                    ids.extend_from_slice(&[c[0], c[1], c[2], 255]);
+                }
             }
         }
     }
@@ -345,6 +411,26 @@ mod tests {
             bottom_up(&px, 2, 3),
             vec![3, 3, 3, 4, 4, 4, 1, 1, 1, 2, 2, 2]
         );
+    }
+
+    #[test]
+    fn legacy_depth_decodes_as_the_2_1_0_client_does() {
+        // The client: mm = (R + G/256 + B/65536) · 10/256 · 1000, R = 255 → 10 m, clip 5 m.
+        let decode = |[r, g, b]: [u8; 3]| {
+            let v = if r == 255 {
+                256.0
+            } else {
+                f64::from(r) + f64::from(g) / 256.0 + f64::from(b) / 65536.0
+            };
+            (v * 10.0 / 256.0 * 1000.0).min(5000.0)
+        };
+        for m in [0.0f32, 0.02, 1.0, 2.5, 4.999] {
+            let mm = decode(legacy_depth(m));
+            assert!((mm - f64::from(m) * 1000.0).abs() < 0.01, "{m} m → {mm} mm");
+        }
+        assert_eq!(legacy_depth(2.5), [64, 0, 0]);
+        assert_eq!(decode(legacy_depth(f32::INFINITY)), 5000.0);
+        assert_eq!(decode(legacy_depth(12.0)), 5000.0);
     }
 
     #[test]
