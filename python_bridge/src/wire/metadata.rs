@@ -328,7 +328,7 @@ pub enum Encoding {
 /// 2.1.0's 3-byte depth for `metres` (docs/ai2thor.md §6.1).
 pub fn legacy_depth(metres: f32) -> [u8; 3] {
     let v = f64::from(metres) * 25.6;
-    if !v.is_finite() || v >= 255.0 || v < 0.0 {
+    if !(0.0..255.0).contains(&v) {
         return [255, 0, 0];
     }
     let r = v.floor();
