@@ -2,8 +2,9 @@
 //! direct built-in simulator, on the expert actions of valid_seen trajectories, each step
 //! followed by an observation (what the agent does).
 //!
+//!     cargo build --release -p python_bridge        # thor-standin
 //!     VIRTUAL_ENV=… PYO3_PYTHON=… cargo run --release -p python_bridge --features thor \
-//!         --example bench_bridge -- [TRAJECTORIES]
+//!         --example bench_bridge -- [TRAJECTORIES] [SITE_PACKAGES_OF_AI2THOR_2.1.0]
 #![allow(clippy::unwrap_used)]
 
 use std::path::Path;
@@ -68,8 +69,17 @@ fn main() {
         .collect();
     let exe = Path::new(env!("CARGO_MANIFEST_DIR")).join("../target/release/thor-standin");
     let home = std::env::temp_dir().join("scene-llm-bench-thor-home");
+    let site21 = std::env::args().nth(2);
+    if site21.is_some() {
+        // 2.1.0 insists on a working xdpyinfo when one is on PATH; the stand-in needs no X.
+        let bin = home.join("bin");
+        std::fs::create_dir_all(&bin).unwrap();
+        let _ = std::os::unix::fs::symlink("/usr/bin/which", bin.join("which"));
+        std::env::set_var("PATH", &bin);
+    }
     let mut thor = ThorEnv::start(ThorConfig {
         home: Some(home),
+        python_path: site21.into_iter().map(Into::into).collect(),
         ..ThorConfig::standin(&exe)
     })
     .unwrap();
