@@ -39,10 +39,8 @@ pub fn backend(
                 None => python_bridge::thor::ThorConfig::default(),
             };
             if let Some(exe) = executable {
-                if !exe.is_file() {
-                    anyhow::bail!("--thor-executable {}: no such file", exe.display());
-                }
                 c.executable = Some(exe.to_path_buf());
+                c.check(Path::new("--thor-executable"))?;
             }
             Ok(agent::backend::Backend::Thor(c))
         }

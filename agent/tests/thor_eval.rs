@@ -87,3 +87,74 @@ fn a_thor_evaluation_without_a_usable_build_fails_naming_it() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("/nonexistent/thor"), "{stderr}");
 }
+
+#[test]
+fn an_episode_whose_simulator_dies_is_recorded_as_failed_and_the_run_goes_on() {
+    let dir = tempfile::tempdir().unwrap();
+    // A build killed 1.5 s after it starts, mid-episode (an oracle episode takes ≈ 0.4 s); the
+    // next episode starts a fresh one, so the run must record the dead ones and finish the rest.
+    let launcher = dir.path().join("dying-thor.sh");
+    std::fs::write(
+        &launcher,
+        format!(
+            "#!/bin/sh\n{} \"$@\" &\npid=$!\n(sleep 1.5; kill -9 $pid) &\nwait $pid\n",
+            standin().display()
+        ),
+    )
+    .unwrap();
+    Command::new("chmod")
+        .arg("+x")
+        .arg(&launcher)
+        .status()
+        .unwrap();
+    let config = dir.path().join("thor.json");
+    std::fs::write(&config, r#"{"server_timeout_s": 5.0}"#).unwrap();
+    let results = dir.path().join("dying.jsonl");
+    let out = Command::new(env!("CARGO_BIN_EXE_scene-llm"))
+        .args([
+            "eval",
+            "--planner",
+            "oracle",
+            "--episodes",
+            "12",
+            "--workers",
+            "1",
+        ])
+        .args(["--env", "thor"])
+        .arg("--thor-config")
+        .arg(&config)
+        .arg("--thor-executable")
+        .arg(&launcher)
+        .arg("--results")
+        .arg(&results)
+        .env("HOME", dir.path())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = std::fs::read_to_string(&results).unwrap();
+    let episodes: Vec<Value> = text
+        .lines()
+        .skip(1)
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(episodes.len(), 12);
+    let died: Vec<&Value> = episodes
+        .iter()
+        .filter(|e| {
+            e["ended_because"]
+                .as_str()
+                .unwrap()
+                .starts_with("error: AI2-THOR")
+        })
+        .collect();
+    assert!(
+        !died.is_empty(),
+        "no episode outlived its 1.5 s build: {text}"
+    );
+    assert!(died.len() < episodes.len(), "no episode ran: {text}");
+    assert!(died.iter().all(|e| e["success"] == false), "{text}");
+}

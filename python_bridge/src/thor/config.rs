@@ -52,15 +52,18 @@ impl ThorConfig {
             path: path.to_path_buf(),
             message: e.to_string(),
         })?;
-        let config: ThorConfig = serde_json::from_str(&text).map_err(|e| BridgeError::Config {
-            path: path.to_path_buf(),
-            message: e.to_string(),
-        })?;
+        let mut config: ThorConfig =
+            serde_json::from_str(&text).map_err(|e| BridgeError::Config {
+                path: path.to_path_buf(),
+                message: e.to_string(),
+            })?;
         config.check(path)?;
         Ok(config)
     }
 
-    fn check(&self, path: &Path) -> Result<()> {
+    /// Check the values and make the executable path absolute (the client launches it from
+    /// its own working directory rules: a bare relative name is looked up on `PATH`).
+    pub fn check(&mut self, path: &Path) -> Result<()> {
         if self.width < 300 || self.height < 300 {
             return Err(BridgeError::Config {
                 path: path.to_path_buf(),
@@ -77,6 +80,10 @@ impl ThorConfig {
                     message: format!("executable {} does not exist", exe.display()),
                 });
             }
+            self.executable = Some(std::path::absolute(exe).map_err(|e| BridgeError::Config {
+                path: path.to_path_buf(),
+                message: format!("executable {}: {e}", exe.display()),
+            })?);
         }
         Ok(())
     }
