@@ -237,6 +237,13 @@ pub fn run_episode_with<E: Env + ?Sized>(
                 ended = StepFailure::OutOfBudget.to_string();
                 break;
             }
+            // A Navigation target never found is passed over: the next interaction searches
+            // for its own object (a stove burner hidden under the pan to pick up, say).
+            Err(StepFailure::NotFound(_)) if step.action == "Navigation" => {
+                done.push(step);
+                repeated = 0;
+                last_failed = None;
+            }
             Err(e) => {
                 let name = step.to_string();
                 repeated = if last_failed.as_deref() == Some(name.as_str()) {

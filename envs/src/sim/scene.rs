@@ -208,6 +208,23 @@ pub fn build(trajectory: &Trajectory, layout: &Layout) -> Result<SceneSetup> {
         add(SimObject::new(id, class, position, None), &mut objects);
     }
 
+    // Statics only the plan's coordinate fields place: a layout lists some receptacles only
+    // (111 of 120 floor plans miss one the agent may be sent to, such as StoveBurner).
+    for (kind, at) in coordinate_statics(trajectory) {
+        let Some(class) = classes::class(kind).filter(|c| !c.flags.pickupable) else {
+            continue;
+        };
+        let known = objects
+            .iter()
+            .any(|o| o.class.name == kind && distance(o.position, at) < SAME_STATIC_M);
+        if !known {
+            add(
+                SimObject::new(ObjectId::at(kind, at), class, at, None),
+                &mut objects,
+            );
+        }
+    }
+
     let first_static_pickupable = objects.len();
     for pose in &trajectory.scene.object_poses {
         let object_type = pose.object_name.split('_').next().unwrap_or("");
@@ -247,6 +264,27 @@ pub fn build(trajectory: &Trajectory, layout: &Layout) -> Result<SceneSetup> {
         navigable,
         start,
     })
+}
+
+/// A coordinate this close to a known static of its class is that static.
+const SAME_STATIC_M: f64 = 0.5;
+
+/// (class, position) of the receptacles and objects the plan's coordinate fields name, in plan
+/// order. Basins are left out: their ids carry the parent's position, which a coordinate lacks.
+fn coordinate_statics(trajectory: &Trajectory) -> Vec<(&str, [f64; 3])> {
+    let Some(plan) = &trajectory.plan else {
+        return Vec::new();
+    };
+    plan.high_pddl
+        .iter()
+        .flat_map(|hp| {
+            let pa = &hp.planner_action;
+            [&pa.coordinate_object_id, &pa.coordinate_receptacle_object_id]
+        })
+        .flatten()
+        .filter_map(coordinate_position)
+        .filter(|(kind, _)| !kind.ends_with("Basin"))
+        .collect()
 }
 
 /// Non-pickupable objectIds named by the layout and by the plan, first-seen order.
