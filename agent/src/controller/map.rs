@@ -196,6 +196,17 @@ impl KnownMap {
             .collect()
     }
 
+    /// The objects of `class` (any case) seen so far, sorted.
+    pub fn objects_of(&self, class: &str) -> Vec<ObjectId> {
+        let mut v: Vec<ObjectId> = self
+            .seen
+            .get(&class.to_ascii_lowercase())
+            .map(|o| o.keys().cloned().collect())
+            .unwrap_or_default();
+        v.sort();
+        v
+    }
+
     /// Where an object was last seen: the mean of its sampled points.
     pub fn object_position(&self, id: &ObjectId) -> Option<[f64; 3]> {
         let cells = self.seen.values().find_map(|objects| objects.get(id))?;

@@ -29,6 +29,8 @@ const STAND_MAX_M: f64 = 1.25;
 const NAV_BUDGET: usize = 150;
 /// Standing poses an interaction tries before the step fails.
 const POSE_TRIES: usize = 3;
+/// Other containers of the opened one's class a pickup looks in when its object is not inside.
+const CONTAINER_TRIES: usize = 4;
 /// Look-arounds while exploring are more than this many cells apart.
 const LOOK_SPACING: i32 = 3;
 /// Breadth-first search bound (a room has a few hundred cells × 4 headings).
@@ -97,6 +99,9 @@ pub struct Body<'e, E: Env + ?Sized, S: FrameSink> {
     /// The object of the last interaction: of several visible candidates, an interaction takes
     /// the one nearest to it (the faucet of the sink just used).
     last_target: Option<ObjectId>,
+    /// The container this agent opened last, until the next navigation: a pickup that finds
+    /// nothing in it looks in the others of its class (the expert may have opened another).
+    last_opened: Option<ObjectId>,
 }
 
 /// The result of one low-level action.
@@ -126,6 +131,7 @@ impl<'e, E: Env + ?Sized, S: FrameSink> Body<'e, E, S> {
             recent_put: None,
             held: None,
             last_target: None,
+            last_opened: None,
         })
     }
 
@@ -171,6 +177,7 @@ impl<'e, E: Env + ?Sized, S: FrameSink> Body<'e, E, S> {
         match step.action.as_str() {
             "Navigation" => {
                 self.recent_put = None;
+                self.last_opened = None;
                 self.navigate(&step.object, &HashSet::new())
             }
             "PickupObject" | "OpenObject" | "CloseObject" | "ToggleObjectOn"
@@ -238,6 +245,16 @@ impl<'e, E: Env + ?Sized, S: FrameSink> Body<'e, E, S> {
         class: &str,
         avoid: &HashSet<Cell>,
     ) -> anyhow::Result<Result<(), StepFailure>> {
+        self.navigate_excluding(class, avoid, &[])
+    }
+
+    /// [`Body::navigate`], leaving `also` out of the targets.
+    fn navigate_excluding(
+        &mut self,
+        class: &str,
+        avoid: &HashSet<Cell>,
+        also: &[ObjectId],
+    ) -> anyhow::Result<Result<(), StepFailure>> {
         let class = mask::frame_class(class);
         for _ in 0..NAV_BUDGET {
             // Placed objects are done with, unless just put down to be taken back.
@@ -245,6 +262,7 @@ impl<'e, E: Env + ?Sized, S: FrameSink> Body<'e, E, S> {
                 .placed
                 .iter()
                 .filter(|p| Some(*p) != self.recent_put.as_ref())
+                .chain(also)
                 .cloned()
                 .collect();
             let targets: Vec<[f64; 3]> = self
@@ -405,37 +423,139 @@ impl<'e, E: Env + ?Sized, S: FrameSink> Body<'e, E, S> {
             if !self.bring_into_view(class)? {
                 continue;
             }
-            let ranked = self.candidates(step, class);
-            for object in ranked.into_iter().take(2) {
-                let Some(action) = Self::action_for(step, object.clone()) else {
-                    return Ok(Err(StepFailure::Invalid(step.to_string())));
-                };
-                match self.act(action)? {
-                    Acted::Ok => {
-                        self.last_target = Some(object.clone());
-                        match step.action.as_str() {
-                            "PickupObject" => {
-                                self.map.forget(&object);
-                                self.held = Some(object);
-                            }
-                            "PutObject" => {
-                                if let Some(h) = self.held.take() {
-                                    self.placed.push(h.clone());
-                                    self.recent_put = Some(h);
-                                }
-                            }
-                            _ => {}
-                        }
-                        return Ok(Ok(()));
-                    }
-                    // Already open, closed, on or off: the step's intent holds.
-                    Acted::Failed(ActionFailure::AlreadyInState { .. }) => return Ok(Ok(())),
-                    Acted::Failed(f) => last = f.to_string(),
-                    Acted::OutOfBudget => return Ok(Err(StepFailure::OutOfBudget)),
-                }
+            if let Some(done) = self.try_objects(step, class, &mut last)? {
+                return Ok(done);
+            }
+        }
+        if step.action == "PickupObject" {
+            if let Some(done) = self.search_containers(step, class, &mut last)? {
+                return Ok(done);
             }
         }
         Ok(Err(StepFailure::Refused(last)))
+    }
+
+    /// Act on the best two visible candidates; `None` when both were refused.
+    fn try_objects(
+        &mut self,
+        step: &PlanStep,
+        class: &str,
+        last: &mut String,
+    ) -> anyhow::Result<Option<Result<(), StepFailure>>> {
+        let ranked = self.candidates(step, class);
+        for object in ranked.into_iter().take(2) {
+            let Some(action) = Self::action_for(step, object.clone()) else {
+                return Ok(Some(Err(StepFailure::Invalid(step.to_string()))));
+            };
+            match self.act(action)? {
+                Acted::Ok => {
+                    self.last_target = Some(object.clone());
+                    match step.action.as_str() {
+                        "PickupObject" => {
+                            self.map.forget(&object);
+                            self.held = Some(object);
+                            self.last_opened = None;
+                        }
+                        "PutObject" => {
+                            if let Some(h) = self.held.take() {
+                                self.placed.push(h.clone());
+                                self.recent_put = Some(h);
+                            }
+                        }
+                        "OpenObject" => self.last_opened = Some(object),
+                        _ => {}
+                    }
+                    return Ok(Some(Ok(())));
+                }
+                // Already open, closed, on or off: the step's intent holds.
+                Acted::Failed(ActionFailure::AlreadyInState { .. }) => return Ok(Some(Ok(()))),
+                Acted::Failed(f) => *last = f.to_string(),
+                Acted::OutOfBudget => return Ok(Some(Err(StepFailure::OutOfBudget))),
+            }
+        }
+        Ok(None)
+    }
+
+    /// The object to pick up was not in the container just opened: close it and open the
+    /// other known containers of its class, nearest first, until the object shows.
+    fn search_containers(
+        &mut self,
+        step: &PlanStep,
+        class: &str,
+        last: &mut String,
+    ) -> anyhow::Result<Option<Result<(), StepFailure>>> {
+        let Some(first) = self.last_opened.clone() else {
+            return Ok(None);
+        };
+        let kind = first.object_type().to_string();
+        let anchor = self.map.object_position(&first);
+        let mut tried = vec![first];
+        for _ in 0..CONTAINER_TRIES {
+            // Close the empty one so the plan's later CloseObject finds the right one open.
+            if let Some(open) = tried.last().cloned() {
+                if self.sees_instance(&open) {
+                    if let Acted::OutOfBudget = self.act(Action::Close(open))? {
+                        return Ok(Some(Err(StepFailure::OutOfBudget)));
+                    }
+                }
+            }
+            let mut others: Vec<(f64, ObjectId)> = self
+                .map
+                .objects_of(&kind)
+                .into_iter()
+                .filter(|id| !tried.contains(id))
+                .map(|id| {
+                    let d = match (anchor, self.map.object_position(&id)) {
+                        (Some(a), Some(p)) => (p[0] - a[0]).hypot(p[2] - a[2]),
+                        _ => f64::INFINITY,
+                    };
+                    (d, id)
+                })
+                .collect();
+            others.sort_by(|a, b| a.0.total_cmp(&b.0).then_with(|| a.1.cmp(&b.1)));
+            let Some((_, next)) = others.into_iter().next() else {
+                break;
+            };
+            tried.push(next.clone());
+            let rest: Vec<ObjectId> = self
+                .map
+                .objects_of(&kind)
+                .into_iter()
+                .filter(|id| id != &next)
+                .collect();
+            match self.navigate_excluding(&kind, &HashSet::new(), &rest)? {
+                Ok(()) => {}
+                Err(StepFailure::OutOfBudget) => return Ok(Some(Err(StepFailure::OutOfBudget))),
+                Err(_) => continue,
+            }
+            if !self.sees_instance(&next) && !self.bring_into_view(&kind)? {
+                continue;
+            }
+            match self.act(Action::Open(next.clone()))? {
+                Acted::Ok => {
+                    self.last_target = Some(next.clone());
+                    self.last_opened = Some(next);
+                }
+                Acted::Failed(f) => {
+                    *last = f.to_string();
+                    continue;
+                }
+                Acted::OutOfBudget => return Ok(Some(Err(StepFailure::OutOfBudget))),
+            }
+            if self.bring_into_view(class)? {
+                if let Some(done) = self.try_objects(step, class, last)? {
+                    return Ok(Some(done));
+                }
+            }
+        }
+        Ok(None)
+    }
+
+    /// Whether `id` shows in the current frame.
+    fn sees_instance(&self, id: &ObjectId) -> bool {
+        self.obs.instances.iter().enumerate().any(|(i, inst)| {
+            inst.object.as_ref() == Some(id) && self.obs.frame.instance.contains(&(i as u32))
+        })
     }
 
     /// The objects an interaction on `class` tries, best first: the mask's IoU ranking; for a
