@@ -290,9 +290,13 @@ impl<'e, E: Env + ?Sized, S: FrameSink> Body<'e, E, S> {
             let action = match path {
                 Some(p) if p.is_empty() => return self.aim(&targets).map(Ok),
                 Some(p) => p[0].clone(),
+                // Explore first; with nothing left to explore, walk towards what was seen.
                 None => match self.explore_action()? {
                     Some(a) => a,
-                    None => return Ok(Err(StepFailure::NotFound(class))),
+                    None => match self.approach_action(&targets, avoid) {
+                        Some(a) => a,
+                        None => return Ok(Err(StepFailure::NotFound(class))),
+                    },
                 },
             };
             if let Acted::OutOfBudget = self.act(action)? {
@@ -300,6 +304,28 @@ impl<'e, E: Env + ?Sized, S: FrameSink> Body<'e, E, S> {
             }
         }
         Ok(Err(StepFailure::NotFound(class)))
+    }
+
+    /// Seen, no standing pose known, nothing left to explore: the first action towards the
+    /// nearest known cell at least a cell closer to the target (the floor around it gets seen
+    /// on the way).
+    fn approach_action(&self, targets: &[[f64; 3]], avoid: &HashSet<Cell>) -> Option<Action> {
+        let distance = |c: Cell| {
+            let (x, z) = (f64::from(c.0) * GRID_M, f64::from(c.1) * GRID_M);
+            targets
+                .iter()
+                .map(|p| (p[0] - x).hypot(p[2] - z))
+                .fold(f64::INFINITY, f64::min)
+        };
+        let now = distance(self.obs.pose.cell);
+        let map = &self.map;
+        shortest_path(
+            &self.obs.pose,
+            |c| map.traversable(c),
+            |(c, _)| !avoid.contains(&c) && distance(c) <= now - GRID_M,
+            SEARCH_STATES,
+        )
+        .and_then(|p| p.into_iter().next())
     }
 
     /// The next exploring action: look around where we stand (once per cell), else walk to
