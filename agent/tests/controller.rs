@@ -81,3 +81,71 @@ fn a_pickup_resolves_the_mask_to_the_object_in_view() {
     assert!(r.is_err());
     assert!(body.budget.steps <= 1000);
 }
+
+/// The oracle loop on one episode: its result and step records.
+#[allow(clippy::unwrap_used)]
+fn oracle(
+    task_part: &str,
+) -> (
+    envs::alfred::Trajectory,
+    agent::episode::EpisodeResult,
+    Vec<agent::episode::HighLevelRecord>,
+) {
+    let (mut sim, episode) = start(task_part);
+    let statics = StaticData::load(&default_dir()).unwrap();
+    let (result, log) = agent::episode::run_episode(
+        &mut sim,
+        &episode,
+        &statics.constants,
+        &agent::episode::Planner::Oracle,
+        &agent::episode::LoopOptions::default(),
+    )
+    .unwrap();
+    ((*episode.trajectory).clone(), result, log)
+}
+
+#[test]
+#[allow(clippy::unwrap_used)]
+fn a_pickup_looks_in_the_other_cabinets_when_the_opened_one_is_empty() {
+    let (t, result, log) = oracle("pick_and_place_simple-Cloth-None-BathtubBasin-405");
+    // Where the cloth is, from the data: the cabinet the expert opens before picking it up.
+    let expert_cabinet = t
+        .plan
+        .as_ref()
+        .unwrap()
+        .low_actions
+        .iter()
+        .find(|l| l.api_action.action == "OpenObject")
+        .and_then(|l| l.api_action.object_id.clone())
+        .unwrap();
+    let opened: Vec<String> = log
+        .iter()
+        .flat_map(|r| &r.actions)
+        .filter_map(|a| match &a.action {
+            envs::Action::Open(id) if a.failure.is_none() => Some(id.0.clone()),
+            _ => None,
+        })
+        .collect();
+    // The plan's "OpenObject cabinet" opens another cabinet first (the scenario this covers).
+    assert_ne!(opened.first(), Some(&expert_cabinet), "{opened:?}");
+    assert!(opened.contains(&expert_cabinet), "{opened:?}");
+    let pickup = log.iter().find(|r| r.step == "PickupObject cloth").unwrap();
+    assert_eq!(pickup.failure, None);
+    assert!(result.success, "{}", result.ended_because);
+}
+
+#[test]
+#[allow(clippy::unwrap_used)]
+fn a_navigation_target_never_seen_is_passed_over() {
+    // The stove burner lies under the pan the next step picks up: never in view.
+    let (_, result, log) = oracle("pick_cool_then_place_in_recep-Pan-None-DiningTable-7");
+    let nav = &log[0];
+    assert_eq!(nav.step, "Navigation stoveburner");
+    assert_eq!(
+        nav.failure.as_deref(),
+        Some("no reachable stoveburner was found")
+    );
+    assert_eq!(log[1].step, "PickupObject pan");
+    assert_eq!(log[1].failure, None);
+    assert!(result.success, "{}", result.ended_because);
+}

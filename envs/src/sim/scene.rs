@@ -279,7 +279,10 @@ fn coordinate_statics(trajectory: &Trajectory) -> Vec<(&str, [f64; 3])> {
         .iter()
         .flat_map(|hp| {
             let pa = &hp.planner_action;
-            [&pa.coordinate_object_id, &pa.coordinate_receptacle_object_id]
+            [
+                &pa.coordinate_object_id,
+                &pa.coordinate_receptacle_object_id,
+            ]
         })
         .flatten()
         .filter_map(coordinate_position)
