@@ -388,3 +388,37 @@ fn faucet_cleans_what_lies_in_the_nearest_visible_basin() {
     assert!(!w.object(&id(MUG)).unwrap().is_dirty);
     assert_eq!(contents(&sim, BASIN), vec![MUG.to_string()]);
 }
+
+#[test]
+fn statics_only_the_plan_coordinates_place_are_built() {
+    // FloorPlan7's layout lists no StoveBurner; the expert picks the pan up from one, and the
+    // plan's coordinateReceptacleObjectId ["StoveBurner", [3.8964, 3.8964, -5.6784, -5.6784,
+    // 3.8305896, 3.8305896]] (4× metres) puts it at (0.9741, 0.9576, -1.4196).
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/alfred");
+    let layouts = Layouts::load(&dir.join("layouts.json.gz")).unwrap();
+    let constants = Constants::load(&dir.join("constants.json")).unwrap();
+    assert!(!layouts
+        .get("FloorPlan7")
+        .unwrap()
+        .receptacle_poses
+        .keys()
+        .any(|k| k.starts_with("StoveBurner")));
+    let records = crate::alfred::read_records(&dir.join("valid_seen.jsonl.gz")).unwrap();
+    let t = records
+        .iter()
+        .map(|r| r.parse().unwrap())
+        .find(|t: &Trajectory| t.task.contains("Pan-None-DiningTable-7"))
+        .unwrap();
+    let mut sim = Simulator::new(Arc::new(layouts), Arc::new(constants));
+    sim.reset_trajectory(&t).unwrap();
+    let burner = id("StoveBurner|+00.97|+00.96|-01.42");
+    let b = sim.object_box(&burner).expect("the burner is in the scene");
+    assert!(b.contains_xz(0.9741, -1.4196), "{b:?}");
+    let state = sim.world_state().unwrap();
+    let pan = state
+        .objects
+        .iter()
+        .find(|o| o.id.as_str() == "Pan|+00.97|+00.96|-01.43")
+        .unwrap();
+    assert_eq!(pan.parent_receptacles.first(), Some(&burner));
+}
