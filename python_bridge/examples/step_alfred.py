@@ -1,7 +1,7 @@
 """Step an ALFRED expert trajectory on scene-llm's built-in simulator with the unmodified
 `ai2thor` client (5.x), as if it were Unity.
 
-    python python_bridge/examples/step_alfred.py target/release/thor-standin [INDEX]
+    python python_bridge/examples/step_alfred.py target/release/thor-standin [INDEX] [wsgi]
 
 Restores the scene the way ALFRED does, replays the expert's low-level actions, reads RGB,
 depth and instance masks, and checks the goal object was handled. Only imports ai2thor, numpy
@@ -31,7 +31,13 @@ def main():
     exe = sys.argv[1]
     traj = load(int(sys.argv[2]) if len(sys.argv) > 2 else 0)
     scene = traj["scene"]
+    extra = {}
+    if len(sys.argv) > 3 and sys.argv[3] == "wsgi":  # HTTP instead of the default named pipes
+        from ai2thor.wsgi_server import WsgiServer
+
+        extra["server_class"] = WsgiServer
     c = Controller(
+        **extra,
         local_executable_path=exe,
         x_display=":0",  # any string: the stand-in needs no X server
         scene="FloorPlan%d" % scene["scene_num"],

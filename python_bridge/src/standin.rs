@@ -47,6 +47,8 @@ pub enum Protocol {
     Fifo5,
     /// ai2thor 2.1.0 over HTTP: JSON metadata, 3-byte depth, RGB ids and `colorBounds`.
     Http2,
+    /// ai2thor 5.x with `server_class=WsgiServer`: HTTP with JSON metadata, 5.x's frames.
+    Wsgi5,
 }
 
 /// One stand-in session.
@@ -553,7 +555,7 @@ impl StandIn {
             "activeAgentId": 0,
             "sequenceId": self.sequence_id,
         });
-        let meta = if legacy {
+        let meta = if self.protocol != Protocol::Fifo5 {
             serde_json::to_vec(&message).map_err(|e| crate::BridgeError::Wire(e.to_string()))?
         } else {
             rmp_serde::to_vec_named(&message)?

@@ -36,17 +36,22 @@ fn expected_held(index: usize) -> Vec<String> {
 fn the_plain_python_example_steps_alfred_trajectories() {
     let home = tempfile::tempdir().unwrap();
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/step_alfred.py");
-    // A look_at task (lamps switched off) and a clean task (everything made dirty).
-    for index in [0usize, 109] {
+    // A look_at task (lamps switched off) and a clean task (everything made dirty) over the
+    // default named pipes, and the first again over 5.x's WSGI (HTTP) server.
+    for (index, transport) in [(0usize, "fifo"), (109, "fifo"), (0, "wsgi")] {
         let out = Command::new(python())
             .arg(&script)
             .arg(env!("CARGO_BIN_EXE_thor-standin"))
             .arg(index.to_string())
+            .arg(transport)
             .env("HOME", home.path())
             .output()
             .unwrap();
         let stderr = String::from_utf8_lossy(&out.stderr);
-        assert!(out.status.success(), "trajectory {index}: {stderr}");
+        assert!(
+            out.status.success(),
+            "trajectory {index} ({transport}): {stderr}"
+        );
         let report: Value = serde_json::from_slice(&out.stdout).unwrap();
         assert_eq!(report["failed_steps"], 0, "{report}");
         let held: Vec<String> = serde_json::from_value(report["held"].clone()).unwrap();

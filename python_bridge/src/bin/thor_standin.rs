@@ -4,7 +4,8 @@
 //!
 //! Environment (set by the ai2thor client): 5.x `AI2THOR_SERVER_TYPE=FIFO`,
 //! `AI2THOR_FIFO_SERVER_PIPE_PATH` (we write), `AI2THOR_FIFO_CLIENT_PIPE_PATH` (we read);
-//! 2.1.0 `AI2THOR_HOST`, `AI2THOR_PORT`, `AI2THOR_CLIENT_TOKEN`.
+//! or `AI2THOR_SERVER_TYPE=WSGI` with `AI2THOR_HOST`/`AI2THOR_PORT`; 2.1.0 `AI2THOR_HOST`,
+//! `AI2THOR_PORT`, `AI2THOR_CLIENT_TOKEN`.
 //! Ours: `SCENE_LLM_DATA` (the folder with layouts.json.gz and constants.json, default the
 //! bundled data/alfred) and `SCENE_LLM_RECORDINGS` (`:`-separated trajectory files whose
 //! scenes a restore is recognised from, default the bundled valid_seen.jsonl.gz).
@@ -48,6 +49,7 @@ fn run() -> Result<()> {
     let protocol =
         match std::env::var("AI2THOR_SERVER_TYPE").ok().as_deref() {
             Some("FIFO") => Protocol::Fifo5,
+            Some("WSGI") => Protocol::Wsgi5,
             None if std::env::var_os("AI2THOR_PORT").is_some() => Protocol::Http2,
             None => return Err(BridgeError::Launch(
                 "neither AI2THOR_SERVER_TYPE nor AI2THOR_PORT is set: thor-standin is started by \
@@ -56,8 +58,8 @@ fn run() -> Result<()> {
             )),
             Some(other) => {
                 return Err(BridgeError::Launch(format!(
-                    "AI2THOR_SERVER_TYPE={other}: thor-standin speaks ai2thor 5.x's FIFO protocol \
-                 and 2.1.0's HTTP one (leave 5.x's server_class at its default)"
+                    "AI2THOR_SERVER_TYPE={other}: thor-standin speaks ai2thor 5.x's FIFO and \
+                     WSGI protocols and 2.1.0's HTTP one"
                 )))
             }
         };
@@ -79,11 +81,12 @@ fn run() -> Result<()> {
         StandIn::new(Arc::new(layouts), Arc::new(constants), trajectories).with_protocol(protocol);
     match protocol {
         Protocol::Fifo5 => serve_fifo(&mut standin),
-        Protocol::Http2 => serve_http(&mut standin),
+        Protocol::Http2 | Protocol::Wsgi5 => serve_http(&mut standin),
     }
 }
 
-/// ai2thor 2.1.0: POST each result, read the next action from the response.
+/// ai2thor 2.1.0 (and 5.x's WSGI server): POST each result, read the next action from the
+/// response.
 fn serve_http(standin: &mut StandIn) -> Result<()> {
     let host = std::env::var("AI2THOR_HOST").unwrap_or_else(|_| "127.0.0.1".into());
     let port: u16 = var("AI2THOR_PORT")?

@@ -57,12 +57,14 @@ pub fn multipart(
     body
 }
 
-/// The persistent connection to the Python side.
+/// The connection to the Python side: kept alive (2.1.0's werkzeug), or opened again after a
+/// response that says `Connection: close` (newer werkzeug, as ai2thor 5.x's WSGI server runs).
 pub struct Client {
     host: String,
     port: u16,
     reader: BufReader<TcpStream>,
     writer: TcpStream,
+    closed: bool,
 }
 
 impl Client {
@@ -82,6 +84,7 @@ impl Client {
                         port,
                         reader: BufReader::with_capacity(1 << 16, stream),
                         writer,
+                        closed: false,
                     });
                 }
                 Err(e) => {
@@ -103,6 +106,9 @@ impl Client {
             let what = what.to_string();
             move |source| BridgeError::Io { what, source }
         };
+        if self.closed {
+            *self = Client::connect(&self.host, self.port)?;
+        }
         let head = format!(
             "POST /train HTTP/1.1\r\nHost: {}:{}\r\nContent-Type: multipart/form-data; boundary={boundary}\r\nContent-Length: {}\r\n\r\n",
             self.host,
@@ -149,6 +155,9 @@ impl Client {
             if let Some((k, v)) = line.split_once(':') {
                 if k.eq_ignore_ascii_case("content-length") {
                     length = v.trim().parse().ok();
+                }
+                if k.eq_ignore_ascii_case("connection") && v.trim().eq_ignore_ascii_case("close") {
+                    self.closed = true;
                 }
             }
         }
