@@ -7,9 +7,7 @@ use envs::alfred::{Constants, Layouts};
 
 /// The project's bundled data folder (`data/alfred`), overridable with `SCENE_LLM_DATA`.
 pub fn default_dir() -> PathBuf {
-    std::env::var_os("SCENE_LLM_DATA")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/alfred"))
+    envs::alfred::default_data_dir()
 }
 
 /// The bundled valid_seen trajectories.

@@ -525,11 +525,11 @@ impl<'e, E: Env + ?Sized, S: FrameSink> Body<'e, E, S> {
                     }
                 }
             }
-            let mut others: Vec<(f64, ObjectId)> = self
-                .map
-                .objects_of(&kind)
-                .into_iter()
+            let known = self.map.objects_of(&kind);
+            let mut others: Vec<(f64, ObjectId)> = known
+                .iter()
                 .filter(|id| !tried.contains(id))
+                .cloned()
                 .map(|id| {
                     let d = match (anchor, self.map.object_position(&id)) {
                         (Some(a), Some(p)) => (p[0] - a[0]).hypot(p[2] - a[2]),
@@ -543,12 +543,7 @@ impl<'e, E: Env + ?Sized, S: FrameSink> Body<'e, E, S> {
                 break;
             };
             tried.push(next.clone());
-            let rest: Vec<ObjectId> = self
-                .map
-                .objects_of(&kind)
-                .into_iter()
-                .filter(|id| id != &next)
-                .collect();
+            let rest: Vec<ObjectId> = known.into_iter().filter(|id| id != &next).collect();
             match self.navigate_excluding(&kind, &HashSet::new(), &rest)? {
                 Ok(()) => {}
                 Err(StepFailure::OutOfBudget) => return Ok(Some(Err(StepFailure::OutOfBudget))),

@@ -16,6 +16,14 @@ pub use metrics::{Budget, EpisodeScore, Limits, Metrics};
 pub use plans::{ground_truth_plan, plans_match, Plan, PlanStep};
 pub use trajectory::Trajectory;
 
+/// The project's bundled ALFRED files (`data/alfred`: valid_seen, layouts, constants),
+/// overridable with `SCENE_LLM_DATA`.
+pub fn default_data_dir() -> std::path::PathBuf {
+    std::env::var_os("SCENE_LLM_DATA")
+        .map(std::path::PathBuf::from)
+        .unwrap_or_else(|| std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/alfred"))
+}
+
 /// Read and parse a JSON file; errors name the file and `item`.
 fn read_json<T: serde::de::DeserializeOwned>(
     path: &std::path::Path,

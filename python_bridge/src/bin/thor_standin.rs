@@ -64,7 +64,7 @@ fn run() -> Result<()> {
             }
         };
 
-    let data = python_bridge::default_data_dir();
+    let data = envs::alfred::default_data_dir();
     let layouts = Layouts::load(&data.join("layouts.json.gz"))?;
     let constants = Constants::load(&data.join("constants.json"))?;
     let recordings: Vec<PathBuf> = match std::env::var_os("SCENE_LLM_RECORDINGS") {
@@ -104,18 +104,13 @@ fn serve_http(standin: &mut StandIn) -> Result<()> {
         let metadata = &reply[0].1;
         let body = http::multipart(&boundary, metadata, &token, &reply[1..]);
         let action = client.post(&boundary, &body)?;
-        // stop() answers with a document without an action.
-        let value: serde_json::Value = match serde_json::from_slice(&action) {
-            Ok(v) => v,
-            Err(_) => {
-                reply = standin.handle_json(&action)?;
-                continue;
-            }
+        reply = match serde_json::from_slice::<serde_json::Value>(&action) {
+            // stop() answers with a document without an action.
+            Ok(v) if v.get("action").is_none() => return Ok(()),
+            Ok(v) => standin.handle(&v)?,
+            // Unreadable: answered as THOR answers a malformed action.
+            Err(_) => standin.handle_json(&action)?,
         };
-        if value.get("action").is_none() {
-            return Ok(());
-        }
-        reply = standin.handle(&value)?;
     }
 }
 
