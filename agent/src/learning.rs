@@ -11,8 +11,9 @@ use candle_core::{Device, Tensor};
 use envs::alfred::{ground_truth_plan, plans_match, read_records, Constants, Trajectory};
 use envs::Simulator;
 use indicatif::{ProgressBar, ProgressStyle};
-use planner::data::{describe_frame, frame_pair, planning_pairs, PlanningPair};
+use planner::data::{describe_frame, frame_pair, plan_sequence, PlanningPair};
 use planner::model::LlamaConfig;
+use planner::prompt::StepWords;
 use planner::train::{Example, Stage, TrainConfig, Trainer};
 use planner::vocab;
 use rayon::prelude::*;
@@ -20,7 +21,7 @@ use serde::{Deserialize, Serialize};
 
 use agent::data::StaticData;
 use agent::pictures;
-use agent::planning::{bundled_tokenizer_3d, ModelPlanner};
+use agent::planning::{bundled_tokenizer_3d, step_words, ModelPlanner};
 
 fn bar(len: usize, what: &str) -> Result<ProgressBar> {
     let bar = ProgressBar::new(len as u64);
@@ -115,11 +116,12 @@ fn episode_inputs(
     out.into_iter().collect()
 }
 
-/// Planning and frame pairs, and the feature blocks they point at (scene tokens of trajectory
+/// Plan sequences and frame pairs, and the feature blocks they point at (scene tokens of trajectory
 /// i at 3i, its two frames at 3i + 1 and 3i + 2).
 fn pairs_of(
     inputs: &[EpisodeInput],
     constants: &Constants,
+    words: &StepWords,
 ) -> Result<(Vec<PlanningPair>, Vec<Vec<f32>>)> {
     let mut pairs = Vec::new();
     let mut features = Vec::with_capacity(inputs.len() * 3);
@@ -129,15 +131,17 @@ fn pairs_of(
         features.push(input.scene.clone());
         for (k, ann) in t.turk_annotations.anns.iter().enumerate() {
             let task_type = t.task_type.clone().unwrap_or_default();
-            pairs.extend(planning_pairs(
+            let mut sequence = plan_sequence(
                 &t.task,
                 k,
                 &task_type,
                 &ann.task_desc,
                 &input.description,
                 &plan,
-                Some(3 * i),
-            ));
+                words,
+            );
+            sequence.features = Some(3 * i);
+            pairs.push(sequence);
         }
         for (j, (f, description)) in input.frames.iter().enumerate() {
             features.push(f.clone());
@@ -236,7 +240,8 @@ pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
         )
     } else {
         let inputs = episode_inputs(&args.data, statics, args.limit)?;
-        let (pairs, features) = pairs_of(&inputs, &statics.constants)?;
+        let (pairs, features) =
+            pairs_of(&inputs, &statics.constants, &step_words(&statics.constants))?;
         save_features(&features_path, &features, dim)?;
         let mut w = std::io::BufWriter::new(std::fs::File::create(&pairs_path)?);
         for p in &pairs {
@@ -281,10 +286,18 @@ pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
             .with_context(|| format!("loading {}", init.display()))?
             .restart(config.clone())
     } else {
-        let steps = agent::planning::grammar_steps(&statics.constants);
+        let words = step_words(&statics.constants);
+        let steps: Vec<String> = agent::planning::grammar_steps(&statics.constants)
+            .iter()
+            .map(|s| words.speak(s))
+            .collect();
         let corpus = pairs
             .iter()
-            .flat_map(|p| [p.prompt.as_str(), p.answer.as_str()])
+            .flat_map(|p| {
+                [p.prompt.as_str(), p.answer.as_str()]
+                    .into_iter()
+                    .chain(p.follow.iter().flat_map(|(q, a)| [q.as_str(), a.as_str()]))
+            })
             .chain(steps.iter().map(String::as_str));
         let tokenizer = vocab::word_level_tokenizer(corpus, 1)?;
         let model = LlamaConfig::tiny(tokenizer.get_vocab_size(true));
@@ -386,6 +399,7 @@ fn sample(
         },
         prompt: p.prompt.clone(),
         answer: p.answer.clone(),
+        follow: p.follow.clone(),
     }
 }
 

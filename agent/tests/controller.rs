@@ -149,3 +149,61 @@ fn a_navigation_target_never_seen_is_passed_over() {
     assert_eq!(log[1].failure, None);
     assert!(result.success, "{}", result.ended_because);
 }
+
+#[test]
+#[allow(clippy::unwrap_used)]
+fn a_wash_uses_the_faucet_of_the_sink_it_put_into() {
+    // FloorPlan410 has two sinks; the data names only the faucet of the one at x = -1.42. The
+    // agent washes in the sink it finds (x = -2.94), whose faucet the scene adds.
+    let (_, result, log) =
+        oracle("pick_clean_then_place_in_recep-SoapBar-None-Toilet-410/trial_T20190906_201148");
+    let acted = |step: &str| -> Vec<String> {
+        log.iter()
+            .filter(|r| r.step == step)
+            .flat_map(|r| &r.actions)
+            .filter(|a| a.failure.is_none())
+            .filter_map(|a| a.action.target().map(|id| id.0.clone()))
+            .collect()
+    };
+    assert_eq!(
+        acted("PutObject soapbar sink"),
+        ["Sink|-02.94|+00.84|+01.78|SinkBasin"]
+    );
+    assert_eq!(
+        acted("ToggleObjectOn faucet"),
+        ["Faucet|-02.94|+01.00|+01.78"]
+    );
+    assert!(result.success, "{}", result.ended_because);
+}
+
+#[test]
+#[allow(clippy::unwrap_used)]
+fn what_was_put_into_a_basin_inside_its_counter_is_picked_up_again() {
+    // The bathroom sink's basin top lies inside the box of the furniture around it: the soap
+    // bar put into it rests on that box's top, where the frame shows it, and the pickup after
+    // washing takes it (it was hidden in that box before, and the pickup failed).
+    let (_, result, log) = oracle("pick_clean_then_place_in_recep-SoapBar-None-BathtubBasin-413");
+    let pickups: Vec<_> = log
+        .iter()
+        .filter(|r| r.step == "PickupObject soapbar")
+        .collect();
+    assert_eq!(pickups.len(), 2, "one before washing, one after");
+    assert!(pickups.iter().all(|r| r.failure.is_none()));
+    assert!(result.success, "{}", result.ended_because);
+}
+
+#[test]
+#[allow(clippy::unwrap_used)]
+fn an_object_a_few_pixels_high_is_still_seen() {
+    // The credit card is too thin for the map's every-third-pixel sampling from where it
+    // shows; every pixel of an object the sampling missed is filed as well.
+    let (_, result, log) = oracle("pick_and_place_simple-CreditCard-None-Drawer-227");
+    // (Without that, all three tries failed: "CreditCard was not in view".)
+    let pickups: Vec<_> = log
+        .iter()
+        .filter(|r| r.step == "PickupObject creditcard")
+        .collect();
+    assert!(pickups.len() <= 3, "{} tries", pickups.len());
+    assert_eq!(pickups.last().unwrap().failure, None);
+    assert!(result.success, "{}", result.ended_because);
+}

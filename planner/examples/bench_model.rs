@@ -121,6 +121,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         features: vec![0.1; SCENE_TOKENS * FEATURES],
         prompt: prompt.into(),
         answer: answer.into(),
+        follow: Vec::new(),
     };
     let tokens_per_example = SCENE_TOKENS
         + 2

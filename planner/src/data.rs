@@ -4,8 +4,8 @@
 //! - `describe_frame`: the "I saw" text of a frame — the visible objects, largest first, with a
 //!   coarse direction and distance.
 //! - `frame_pair`: frame tokens → that description (the egocentric query).
-//! - `planning_pairs`: static planning, as HLP scores it — from the initial frame's description,
-//!   the goal instruction and the completed ground-truth steps, the next step (or `Stop`).
+//! - `plan_sequence`: static planning, as HLP scores it — from the initial frame's description
+//!   and the goal instruction, each next ground-truth step after the completed ones, then `Stop`.
 
 use std::collections::BTreeMap;
 
@@ -13,7 +13,7 @@ use envs::alfred::Plan;
 use envs::Observation;
 use serde::{Deserialize, Serialize};
 
-use crate::prompt;
+use crate::prompt::{self, StepWords};
 use crate::semantic::class_phrase;
 
 /// Objects with fewer pixels than this are not mentioned.
@@ -72,7 +72,8 @@ pub fn describe_frame(obs: &Observation) -> String {
 /// The task type of frame–language pairs.
 pub const FRAME_PAIR: &str = "frame";
 
-/// One training example: the prompt after the 3D tokens, the answer, and which cached feature
+/// One training example: the prompt after the 3D tokens, the answer, then further
+/// (prompt, answer) segments of the same sequence (a whole plan), and which cached feature
 /// block (scene or frame tokens) goes before the prompt.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct PlanningPair {
@@ -82,6 +83,8 @@ pub struct PlanningPair {
     pub task_type: String,
     pub prompt: String,
     pub answer: String,
+    #[serde(default)]
+    pub follow: Vec<(String, String)>,
     #[serde(default)]
     pub features: Option<usize>,
 }
@@ -94,32 +97,41 @@ pub fn frame_pair(task: &str, features: usize, description: &str) -> PlanningPai
         task_type: FRAME_PAIR.to_string(),
         prompt: prompt::frame_query().after,
         answer: description.to_string(),
+        follow: Vec::new(),
         features: Some(features),
     }
 }
 
-/// The static-planning pairs of one episode: for k = 0..=n, the first k ground-truth steps done,
-/// the (k+1)-th step to produce; the last answer is `Stop`.
-pub fn planning_pairs(
+/// Static planning of one episode as one teacher-forced sequence: the planning query with no
+/// step done → the first ground-truth step, then ` Next-step:` → each further step, and
+/// finally `Stop`. Every answer (with its closing `.`) is supervised, so the sequence trains
+/// the same predictions as one query per step (see [`prompt::planning_query`]).
+pub fn plan_sequence(
     task: &str,
     repeat_idx: usize,
     task_type: &str,
     goal: &str,
     frame_description: &str,
     plan: &Plan,
-    features: Option<usize>,
-) -> Vec<PlanningPair> {
-    let steps: Vec<String> = plan.steps().map(|s| s.to_string()).collect();
-    (0..=steps.len())
-        .map(|k| PlanningPair {
-            task: task.to_string(),
-            repeat_idx,
-            task_type: task_type.to_string(),
-            prompt: prompt::planning_query(frame_description, goal, &steps[..k]).after,
-            answer: steps.get(k).cloned().unwrap_or_else(|| "Stop".to_string()),
-            features,
-        })
-        .collect()
+    words: &StepWords,
+) -> PlanningPair {
+    let mut answers = plan
+        .steps()
+        .map(|s| words.speak(&s.to_string()))
+        .chain(std::iter::once("Stop".to_string()))
+        .map(|s| format!("{s}{}", prompt::STEP_END));
+    let first = answers.next().unwrap_or_default();
+    PlanningPair {
+        task: task.to_string(),
+        repeat_idx,
+        task_type: task_type.to_string(),
+        prompt: prompt::planning_query(frame_description, goal, &[]).after,
+        answer: first,
+        follow: answers
+            .map(|a| (prompt::NEXT_STEP.to_string(), a))
+            .collect(),
+        features: None,
+    }
 }
 
 #[cfg(test)]
@@ -128,7 +140,7 @@ mod tests {
     use envs::alfred::PlanStep;
 
     #[test]
-    fn pairs_walk_the_plan_and_end_with_stop() {
+    fn a_plan_sequence_walks_the_plan_and_ends_with_stop() {
         let step = |a: &str, o: &str, r: Option<&str>| PlanStep {
             action: a.into(),
             object: o.into(),
@@ -141,23 +153,48 @@ mod tests {
                 vec![step("PutObject", "Mug", Some("Sink"))],
             ],
         };
-        let pairs = planning_pairs(
+        let words = StepWords::new(["CounterTop", "Mug", "Sink"]);
+        let p = plan_sequence(
             "t/trial",
             1,
             "pick_and_place_simple",
             "Put a mug in the sink.",
             "a mug ahead, near",
             &plan,
-            Some(7),
+            &words,
         );
-        assert_eq!(pairs.len(), 4);
-        assert_eq!(pairs[0].answer, "Navigation countertop");
-        assert!(pairs[0].prompt.contains("Completed steps: none."));
-        assert_eq!(pairs[2].answer, "PutObject mug sink");
-        assert!(pairs[2]
-            .prompt
-            .contains("Completed steps: Navigation countertop, PickupObject mug."));
-        assert_eq!(pairs[3].answer, "Stop");
-        assert!(pairs.iter().all(|p| p.features == Some(7)));
+        assert_eq!(
+            p.prompt,
+            " I saw a mug ahead, near. Task: Put a mug in the sink. Next-step:"
+        );
+        assert_eq!(p.answer, "Navigation counter top.");
+        let next = |a: &str| (" Next-step:".to_string(), a.to_string());
+        assert_eq!(
+            p.follow,
+            [
+                next("PickupObject mug."),
+                next("PutObject mug sink."),
+                next("Stop.")
+            ]
+        );
+        // The text up to each answer is that step's planning query.
+        let mut text = p.prompt.clone();
+        let done = [
+            "Navigation counter top",
+            "PickupObject mug",
+            "PutObject mug sink",
+        ]
+        .map(String::from);
+        for (k, (q, a)) in std::iter::once(&(String::new(), p.answer.clone()))
+            .chain(&p.follow)
+            .enumerate()
+        {
+            text.push_str(q);
+            let query =
+                prompt::planning_query("a mug ahead, near", "Put a mug in the sink.", &done[..k]);
+            assert_eq!(text, query.after, "step {k}");
+            text.push(' ');
+            text.push_str(a);
+        }
     }
 }

@@ -6,7 +6,7 @@ use std::collections::BTreeMap;
 
 use envs::alfred::plans::STEP_ACTIONS;
 
-use crate::error::Result;
+use crate::error::{PlannerError, Result};
 
 /// Every valid step as text: Navigation / interactions with each object class, Put with each
 /// receptacle class, and `Stop`.
@@ -61,6 +61,15 @@ impl StepGrammar {
                 if at == next {
                     nodes.push(Node::default());
                 }
+            }
+            if let Some(j) = nodes[at].step {
+                return Err(PlannerError::Tokenizer {
+                    path: "<step grammar>".into(),
+                    message: format!(
+                        "{:?} and {:?} tokenise alike: decoding could not tell them apart",
+                        steps[j], step
+                    ),
+                });
             }
             nodes[at].step = Some(i);
         }

@@ -46,13 +46,17 @@ impl TrainConfig {
     }
 }
 
-/// One supervised pair: scene tokens (rows of voxel features, possibly none), the prompt text
-/// after them, and the answer the model must produce.
+/// One supervised sequence: scene tokens (rows of voxel features, possibly none), the prompt
+/// text after them, the answer the model must produce, then optionally more (prompt, answer)
+/// segments of the same sequence (a whole plan). Every answer is supervised, and the end token
+/// after the last one.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Example {
     pub features: Vec<f32>,
     pub prompt: String,
     pub answer: String,
+    #[serde(default)]
+    pub follow: Vec<(String, String)>,
 }
 
 /// What a checkpoint's `state.json` holds.
@@ -190,17 +194,34 @@ impl Trainer {
         let mut rows = Vec::with_capacity(batch.len());
         let mut targets: Vec<u32> = Vec::new();
         let mut spans = Vec::with_capacity(batch.len());
-        for ex in batch {
-            let prompt = vocab::encode(&self.tokenizer, &ex.prompt)?;
-            let mut answer = vocab::encode(&self.tokenizer, &ex.answer)?;
-            answer.push(self.eos);
-            let text: Vec<u32> = prompt.iter().chain(&answer).copied().collect();
-            let x = self.sequence(ex, &text)?;
-            let total = x.dims()[0];
-            // The position whose output predicts answer[0].
-            spans.push((total - answer.len() - 1, answer.len()));
-            targets.extend_from_slice(&answer);
-            rows.push(x);
+        for (b, ex) in batch.iter().enumerate() {
+            let rows_3d = if ex.features.is_empty() {
+                0
+            } else {
+                ex.features.len() / self.state.feature_dim + 2
+            };
+            let mut text: Vec<u32> = Vec::new();
+            let segments = std::iter::once((&ex.prompt, &ex.answer))
+                .chain(ex.follow.iter().map(|(p, a)| (p, a)));
+            let last = ex.follow.len();
+            for (k, (prompt, answer)) in segments.enumerate() {
+                text.extend(vocab::encode(&self.tokenizer, prompt)?);
+                let mut answer = vocab::encode(&self.tokenizer, answer)?;
+                if k == last {
+                    answer.push(self.eos);
+                }
+                // The position whose output predicts answer[0].
+                let Some(at) = (rows_3d + text.len()).checked_sub(1) else {
+                    return Err(PlannerError::Tokenizer {
+                        path: "<example>".into(),
+                        message: "an answer with nothing before it to predict it from".into(),
+                    });
+                };
+                spans.push((b, at, answer.len()));
+                targets.extend_from_slice(&answer);
+                text.extend(answer);
+            }
+            rows.push(self.sequence(ex, &text)?);
         }
         let t_max = rows.iter().map(|r| r.dims()[0]).max().unwrap_or(0);
         let hidden = self.state.model.hidden_size;
@@ -224,10 +245,7 @@ impl Trainer {
         let flat = logits.reshape((batch.len() * t_max, vocab_size))?;
         let index: Vec<u32> = spans
             .iter()
-            .enumerate()
-            .flat_map(|(b, &(first, len))| {
-                (first..first + len).map(move |p| (b * t_max + p) as u32)
-            })
+            .flat_map(|&(b, first, len)| (first..first + len).map(move |p| (b * t_max + p) as u32))
             .collect();
         let index = Tensor::new(index.as_slice(), &self.device)?;
         let predicted = flat.index_select(&index, 0)?;
@@ -451,6 +469,7 @@ mod tests {
             features: vec![0.5; 2 * 6],
             prompt: p.into(),
             answer: a.into(),
+            follow: Vec::new(),
         };
         vec![
             ex(
@@ -528,6 +547,45 @@ mod tests {
         }
         let batched = f64::from(t.batch_loss(&data).unwrap().to_scalar::<f32>().unwrap());
         assert!((batched - sum / n).abs() < 1e-5, "{batched} vs {}", sum / n);
+    }
+
+    #[test]
+    fn a_segmented_sequence_supervises_exactly_its_answers() {
+        let t = trainer(Stage::Two);
+        let ex = |p: &str, a: &str, follow: &[(&str, &str)]| Example {
+            features: vec![0.5; 2 * 6],
+            prompt: p.into(),
+            answer: a.into(),
+            follow: follow
+                .iter()
+                .map(|(q, a)| (q.to_string(), a.to_string()))
+                .collect(),
+        };
+        let (p, a1, q, a2) = (
+            "task : chill the apple .",
+            "openobject fridge",
+            "next - step :",
+            "putobject plate sink",
+        );
+        // Mean loss × supervised tokens (answer words + the end token) = summed loss.
+        let sum = |e: &Example, n: usize| {
+            f64::from(t.loss(e).unwrap().to_scalar::<f32>().unwrap()) * n as f64
+        };
+        let segmented = sum(&ex(p, a1, &[(q, a2)]), 2 + 3 + 1);
+        // The same text with the question supervised too, minus the question's own share
+        // (worked out from two sequences that differ only in whether it is supervised).
+        let all = sum(&ex(p, &format!("{a1} {q} {a2}"), &[]), 2 + 4 + 3 + 1);
+        let from_q = sum(
+            &ex(&format!("{p} {a1}"), &format!("{q} {a2}"), &[]),
+            4 + 3 + 1,
+        );
+        let after_q = sum(&ex(&format!("{p} {a1} {q}"), a2, &[]), 3 + 1);
+        let question = from_q - after_q;
+        assert!(
+            (segmented - (all - question)).abs() < 1e-4,
+            "{segmented} vs {}",
+            all - question
+        );
     }
 
     #[test]

@@ -49,8 +49,28 @@ impl KnownMap {
         let (w, h) = (f.width as f64, f.height as f64);
         let mut rows: Vec<(Cell, [f64; 3], usize)> = Vec::new();
         let mut floor_min = f64::INFINITY;
+        // Every STRIDE-th pixel, then every pixel of an object the sampling missed: a key
+        // chain a few pixels high is still seen, as the expert sees it.
+        let mut sampled = vec![false; obs.instances.len()];
+        let strided = (STRIDE / 2..f.height)
+            .step_by(STRIDE)
+            .flat_map(|v| (STRIDE / 2..f.width).step_by(STRIDE).map(move |u| (u, v)));
         for v in (STRIDE / 2..f.height).step_by(STRIDE) {
             for u in (STRIDE / 2..f.width).step_by(STRIDE) {
+                if let Some(seen) = sampled.get_mut(f.instance[v * f.width + u] as usize) {
+                    *seen = true;
+                }
+            }
+        }
+        let missed = (0..f.height)
+            .flat_map(|v| (0..f.width).map(move |u| (u, v)))
+            .filter(|&(u, v)| {
+                let inst = f.instance[v * f.width + u] as usize;
+                !sampled.get(inst).copied().unwrap_or(true)
+                    && obs.instances.get(inst).is_some_and(|x| x.object.is_some())
+            });
+        {
+            for (u, v) in strided.chain(missed) {
                 let i = v * f.width + u;
                 let d = f64::from(f.depth_m[i]);
                 if !d.is_finite() || d <= 0.0 {

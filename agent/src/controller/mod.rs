@@ -446,6 +446,15 @@ impl<'e, E: Env + ?Sized, S: FrameSink> Body<'e, E, S> {
                     Err(_) => break,
                 }
             }
+            // Picking up again what was just put (washed, heated, cooled): look for that one
+            // before settling for another of its class.
+            if let Some(put) = self.recent_put.clone().filter(|p| {
+                attempt == 0
+                    && step.action == "PickupObject"
+                    && p.object_type().eq_ignore_ascii_case(class)
+            }) {
+                self.tilt_until(|o| shows(o, &put))?;
+            }
             if !self.bring_into_view(class)? {
                 continue;
             }
@@ -574,9 +583,7 @@ impl<'e, E: Env + ?Sized, S: FrameSink> Body<'e, E, S> {
 
     /// Whether `id` shows in the current frame.
     fn sees_instance(&self, id: &ObjectId) -> bool {
-        self.obs.instances.iter().enumerate().any(|(i, inst)| {
-            inst.object.as_ref() == Some(id) && self.obs.frame.instance.contains(&(i as u32))
-        })
+        shows(&self.obs, id)
     }
 
     /// The objects an interaction on `class` tries, best first: the mask's IoU ranking; for a
@@ -622,7 +629,11 @@ impl<'e, E: Env + ?Sized, S: FrameSink> Body<'e, E, S> {
 
     /// Tilt through the horizons until `class` shows in the segmentation.
     fn bring_into_view(&mut self, class: &str) -> anyhow::Result<bool> {
-        let sees = |o: &Observation| !mask::class_mask(o, class).is_empty();
+        self.tilt_until(|o| !mask::class_mask(o, class).is_empty())
+    }
+
+    /// Tilt through the horizons until `sees` holds for the frame.
+    fn tilt_until(&mut self, sees: impl Fn(&Observation) -> bool) -> anyhow::Result<bool> {
         if sees(&self.obs) {
             return Ok(true);
         }
@@ -651,4 +662,11 @@ impl<'e, E: Env + ?Sized, S: FrameSink> Body<'e, E, S> {
         }
         Ok(false)
     }
+}
+
+/// Whether `id` shows in the frame's segmentation.
+fn shows(obs: &Observation, id: &ObjectId) -> bool {
+    obs.instances.iter().enumerate().any(|(i, inst)| {
+        inst.object.as_ref() == Some(id) && obs.frame.instance.contains(&(i as u32))
+    })
 }

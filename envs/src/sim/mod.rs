@@ -528,7 +528,23 @@ impl State {
             let aimed = cam.position.y - d * f64::from(self.agent.horizon_deg).to_radians().tan();
             aimed.min(b.max.y - half_height).max(b.min.y + half_height)
         } else {
-            b.max.y + half_height
+            // A surface inside another solid (a basin in its counter) would hide what is put
+            // on it, where THOR shows it: rest it on the top of the solids around that point.
+            let mut top = b.max.y;
+            while let Some(above) = (0..self.objects.len())
+                .filter(|&j| j != r && j != object && !self.hidden(j))
+                .filter(|&j| !self.objects[j].class.flags.pickupable)
+                .map(|j| self.objects[j].aabb())
+                // Around it from below (a counter around its basin), not resting on it.
+                .filter(|a| {
+                    a.contains_xz(x, z) && a.min.y <= b.min.y + 0.02 && a.max.y > top + 1e-6
+                })
+                .map(|a| a.max.y)
+                .reduce(f64::max)
+            {
+                top = above;
+            }
+            top + half_height
         };
         [x, y, z]
     }

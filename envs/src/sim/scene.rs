@@ -225,6 +225,30 @@ pub fn build(trajectory: &Trajectory, layout: &Layout) -> Result<SceneSetup> {
         }
     }
 
+    // Every THOR sink has its faucet, but the data names only the faucets an expert used: a
+    // sink whose faucet is unnamed gets one just above its basin (in ALFRED's plans the faucet
+    // used is within 0.48 m of its sink and 0.16 m higher, median over train).
+    let basins: Vec<[f64; 3]> = objects
+        .iter()
+        .filter(|o| o.class.name == "SinkBasin")
+        .map(|o| o.position)
+        .collect();
+    if let Some(faucet) = classes::class("Faucet") {
+        for at in basins {
+            let has_faucet = objects.iter().any(|o| {
+                o.class.name == "Faucet"
+                    && (o.position[0] - at[0]).hypot(o.position[2] - at[2]) < FAUCET_OF_SINK_M
+            });
+            if !has_faucet {
+                let p = [at[0], at[1] + FAUCET_ABOVE_SINK_M, at[2]];
+                add(
+                    SimObject::new(ObjectId::at("Faucet", p), faucet, p, None),
+                    &mut objects,
+                );
+            }
+        }
+    }
+
     let first_static_pickupable = objects.len();
     for pose in &trajectory.scene.object_poses {
         let object_type = pose.object_name.split('_').next().unwrap_or("");
@@ -268,6 +292,10 @@ pub fn build(trajectory: &Trajectory, layout: &Layout) -> Result<SceneSetup> {
 
 /// A coordinate this close to a known static of its class is that static.
 const SAME_STATIC_M: f64 = 0.5;
+/// A faucet this close (on the floor) to a sink basin is that sink's.
+const FAUCET_OF_SINK_M: f64 = 0.6;
+/// How much higher than its sink's id position a synthesised faucet sits.
+const FAUCET_ABOVE_SINK_M: f64 = 0.16;
 
 /// (class, position) of the receptacles and objects the plan's coordinate fields name, in plan
 /// order. Basins are left out: their ids carry the parent's position, which a coordinate lacks.

@@ -422,3 +422,37 @@ fn statics_only_the_plan_coordinates_place_are_built() {
         .unwrap();
     assert_eq!(pan.parent_receptacles.first(), Some(&burner));
 }
+
+#[test]
+fn a_sink_whose_faucet_the_data_never_names_gets_one() {
+    // FloorPlan410 has two sinks, SinkBasins at (-1.42, 0.84, 1.78) and (-2.94, 0.84, 1.78);
+    // this trajectory's plan names one faucet, at (-1.42, 0.95, 1.51): 0.27 m from the first.
+    // The second sink gets one 0.16 m above its id position.
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/alfred");
+    let layouts = Layouts::load(&dir.join("layouts.json.gz")).unwrap();
+    let constants = Constants::load(&dir.join("constants.json")).unwrap();
+    let records = crate::alfred::read_records(&dir.join("valid_seen.jsonl.gz")).unwrap();
+    let t = records
+        .iter()
+        .map(|r| r.parse().unwrap())
+        .find(|t: &Trajectory| {
+            t.task
+                .contains("SoapBar-None-Toilet-410/trial_T20190906_201148")
+        })
+        .unwrap();
+    let mut sim = Simulator::new(Arc::new(layouts), Arc::new(constants));
+    sim.reset_trajectory(&t).unwrap();
+    let mut faucets: Vec<String> = sim
+        .world_state()
+        .unwrap()
+        .objects
+        .iter()
+        .filter(|o| o.id.object_type() == "Faucet")
+        .map(|o| o.id.0.clone())
+        .collect();
+    faucets.sort();
+    assert_eq!(
+        faucets,
+        ["Faucet|-01.42|+00.95|+01.51", "Faucet|-02.94|+01.00|+01.78"]
+    );
+}
