@@ -47,12 +47,10 @@ fn exploration_finds_a_class_the_start_frame_does_not_show() {
         !mask::class_mask(&body.obs, "Bed").is_empty(),
         "the bed is in view at the end"
     );
-    // Paths run on observed floor only, so walking never bumps into anything here.
-    assert!(
-        body.log.iter().all(|l| l.failure.is_none()),
-        "{:?}",
-        body.log
-    );
+    // Paths run on observed floor only; the cells whose obstacle points are all at their margin
+    // count as free until the third bump (two bumps here).
+    let bumps = body.log.iter().filter(|l| l.failure.is_some()).count();
+    assert!(bumps < 3, "{:?}", body.log);
 }
 
 #[test]
@@ -194,16 +192,63 @@ fn what_was_put_into_a_basin_inside_its_counter_is_picked_up_again() {
 
 #[test]
 #[allow(clippy::unwrap_used)]
-fn an_object_a_few_pixels_high_is_still_seen() {
-    // The credit card is too thin for the map's every-third-pixel sampling from where it
-    // shows; every pixel of an object the sampling missed is filed as well.
-    let (_, result, log) = oracle("pick_and_place_simple-CreditCard-None-Drawer-227");
-    // (Without that, all three tries failed: "CreditCard was not in view".)
-    let pickups: Vec<_> = log
+fn the_second_object_of_a_pair_goes_into_the_same_receptacle() {
+    // Two shelves of one unit, at 1.32 m and 1.62 m: the second key chain's put sees the upper
+    // shelf first; it goes back to where it put the first one, as the goal wants both in one.
+    let (_, result, log) =
+        oracle("pick_two_obj_and_place-KeyChain-None-Shelf-207/trial_T20190909_131701");
+    let puts: Vec<String> = log
         .iter()
-        .filter(|r| r.step == "PickupObject creditcard")
+        .filter(|r| r.step == "PutObject keychain shelf")
+        .flat_map(|r| &r.actions)
+        .filter(|a| a.failure.is_none())
+        .filter_map(|a| a.action.target().map(|id| id.0.clone()))
         .collect();
-    assert!(pickups.len() <= 3, "{} tries", pickups.len());
-    assert_eq!(pickups.last().unwrap().failure, None);
+    assert_eq!(
+        puts,
+        ["Shelf|-01.83|+01.32|-01.61", "Shelf|-01.83|+01.32|-01.61"]
+    );
     assert!(result.success, "{}", result.ended_because);
+}
+
+/// The expert's frames of one trajectory, with the pose each was seen from.
+#[allow(clippy::unwrap_used)]
+fn expert_frames(task_part: &str) -> Vec<envs::Observation> {
+    let (mut sim, episode) = start(task_part);
+    let mut frames = vec![sim.observe().unwrap()];
+    for a in envs::alfred::expert_actions(&episode.trajectory).unwrap() {
+        if sim.step(&a).unwrap().failure.is_none() {
+            frames.push(sim.observe().unwrap());
+        }
+    }
+    frames
+}
+
+#[test]
+#[allow(clippy::unwrap_used)]
+fn an_object_the_map_sampling_misses_is_still_filed() {
+    use agent::controller::map::KnownMap;
+    // A real frame of the credit card, with the card's pixels on the map's every-third-pixel
+    // grid (rows and columns 1, 4, 7, …) handed to the pixel beside them: what is left of the
+    // card lies between the samples, as a card a few pixels high does. It is filed all the same.
+    let frames = expert_frames("pick_and_place_simple-CreditCard-None-Drawer-227");
+    let mut o = frames
+        .into_iter()
+        .find(|o| !mask::class_instances(o, "CreditCard").is_empty())
+        .unwrap();
+    let k = o
+        .instances
+        .iter()
+        .position(|i| i.class == "CreditCard")
+        .unwrap() as u32;
+    let w = o.frame.width;
+    for i in 0..o.frame.instance.len() {
+        if o.frame.instance[i] == k && (i / w) % 3 == 1 && (i % w) % 3 == 1 {
+            o.frame.instance[i] = o.frame.instance[i - 1];
+        }
+    }
+    assert!(o.frame.instance.contains(&k), "some of the card is left");
+    let mut map = KnownMap::default();
+    map.update(&o);
+    assert!(map.objects_of("creditcard").len() == 1);
 }

@@ -172,6 +172,76 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         per_example / batched
     );
 
+    // A whole 10-step plan (then Stop) as one teacher-forced sequence against one query per step
+    // (the trainer's data before, the baseline): the same 11 supervised steps, 16 plans a batch.
+    let steps_text = [
+        "Navigation counter top",
+        "PickupObject knife",
+        "SliceObject apple",
+        "Navigation fridge",
+        "OpenObject fridge",
+        "PutObject knife fridge",
+        "CloseObject fridge",
+        "Navigation counter top",
+        "PickupObject apple sliced",
+        "Navigation microwave",
+        "Stop",
+    ];
+    let saw =
+        "a counter top ahead, near; a fridge on the left, far; a microwave on the right, far; \
+               a knife ahead, near; an apple ahead, near; a cabinet on the left, near";
+    let goal = "Put a heated slice of apple in the microwave";
+    let corpus: Vec<String> = steps_text
+        .iter()
+        .map(|s| s.to_string())
+        .chain([planner::prompt::planning_query(saw, goal, &[]).after])
+        .collect();
+    let plan_tok = vocab::word_level_tokenizer(corpus.iter().map(String::as_str), 1)?;
+    let plan_cfg = LlamaConfig::tiny(plan_tok.get_vocab_size(true).max(2000));
+    let plan_trainer = Trainer::new(
+        plan_cfg,
+        FEATURES,
+        plan_tok,
+        trainer.state().train.clone(),
+        1,
+    )?;
+    let features = vec![0.1; 64 * FEATURES];
+    let sequence = Example {
+        features: features.clone(),
+        prompt: planner::prompt::planning_query(saw, goal, &[]).after,
+        answer: format!("{}.", steps_text[0]),
+        follow: steps_text[1..]
+            .iter()
+            .map(|s| (planner::prompt::NEXT_STEP.to_string(), format!("{s}.")))
+            .collect(),
+    };
+    let done: Vec<String> = steps_text.iter().map(|s| s.to_string()).collect();
+    let per_step: Vec<Example> = (0..steps_text.len())
+        .map(|k| Example {
+            features: features.clone(),
+            prompt: planner::prompt::planning_query(saw, goal, &done[..k]).after,
+            answer: steps_text[k].to_string(),
+            follow: Vec::new(),
+        })
+        .collect();
+    let sequences = vec![sequence; 16];
+    let as_sequences = time(&|| {
+        plan_trainer.batch_loss(&sequences)?.backward()?;
+        Ok(())
+    })?;
+    let as_queries = time(&|| {
+        for ex in &per_step {
+            plan_trainer.batch_loss(&vec![ex.clone(); 16])?.backward()?;
+        }
+        Ok(())
+    })?;
+    println!(
+        "tiny, 16 plans of 11 steps (64 scene tokens): one sequence per plan {:.0} ms, one query per step {:.0} ms ({:.2}× faster as sequences)",
+        as_sequences * 1e3,
+        as_queries * 1e3,
+        as_queries / as_sequences
+    );
+
     let vm = VarMap::new();
     let vb = VarBuilder::from_varmap(&vm, DType::F32, &dev);
     let llama = Llama::load(vb.pp("llm"), &cfg)?;

@@ -12,6 +12,11 @@ const STRIDE: usize = 3;
 const OBSTACLE_MIN_M: f64 = 0.15;
 /// Points higher than this above the floor do not block (the agent passes under).
 const OBSTACLE_MAX_M: f64 = 1.8;
+/// Only points this close (on each axis) to a cell's centre block it, while the agent has
+/// bumped into fewer than `RELAXED_BUMPS` cells (THOR's reachable grid stands closer to
+/// furniture than a whole-cell rule allows).
+const OBSTACLE_CORE_M: f64 = 0.09;
+const RELAXED_BUMPS: usize = 3;
 /// Sampled obstacle points before a cell counts as blocked.
 const OBSTACLE_POINTS: u32 = 2;
 /// Depth beyond which floor points are too sparse to trust.
@@ -33,7 +38,11 @@ pub struct KnownMap {
     floor_y: Option<f64>,
     free: HashSet<Cell>,
     obstacle: HashMap<Cell, u32>,
+    /// The obstacle points near each cell's centre only.
+    obstacle_core: HashMap<Cell, u32>,
     bumped: HashSet<Cell>,
+    /// Failed forward moves so far.
+    bumps: usize,
     visited: HashSet<Cell>,
     /// Lower-case class → object → cell → where it was seen (an object seen again is
     /// re-filed where it is now).
@@ -111,8 +120,13 @@ impl KnownMap {
                 continue;
             }
             let height = p[1] - floor_y;
+            let core = (p[0] - f64::from(cell.0) * GRID_M).abs() <= OBSTACLE_CORE_M
+                && (p[2] - f64::from(cell.1) * GRID_M).abs() <= OBSTACLE_CORE_M;
             if (OBSTACLE_MIN_M..OBSTACLE_MAX_M).contains(&height) {
                 *self.obstacle.entry(cell).or_default() += 1;
+                if core {
+                    *self.obstacle_core.entry(cell).or_default() += 1;
+                }
             }
             let Some(id) = obs.instances.get(inst).and_then(|x| x.object.clone()) else {
                 continue;
@@ -138,6 +152,7 @@ impl KnownMap {
 
     /// A forward move into `cell` failed.
     pub fn bump(&mut self, cell: Cell) {
+        self.bumps += 1;
         self.bumped.insert(cell);
     }
 
@@ -158,9 +173,16 @@ impl KnownMap {
         if self.bumped.contains(&cell) {
             return false;
         }
+        // Obstacle points at a cell's margin (a table edge beside where the expert stands) do
+        // not block it, until the agent has bumped into a few: then every point does.
+        let points = if self.bumps < RELAXED_BUMPS {
+            &self.obstacle_core
+        } else {
+            &self.obstacle
+        };
         self.visited.contains(&cell)
             || (self.free.contains(&cell)
-                && self.obstacle.get(&cell).copied().unwrap_or(0) < OBSTACLE_POINTS)
+                && points.get(&cell).copied().unwrap_or(0) < OBSTACLE_POINTS)
     }
 
     /// Known traversable cells next to unknown ones: where exploring can learn something.

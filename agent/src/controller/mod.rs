@@ -15,7 +15,7 @@ pub mod path;
 use std::collections::HashSet;
 
 use envs::alfred::{Budget, Limits, PlanStep};
-use envs::geometry::{Cell, GRID_M, HORIZON_MAX_DEG, HORIZON_MIN_DEG};
+use envs::geometry::{Cell, Pose, GRID_M, HORIZON_MAX_DEG, HORIZON_MIN_DEG};
 use envs::{Action, ActionFailure, Env, ObjectId, Observation, StepOutcome};
 use serde::{Deserialize, Serialize};
 
@@ -31,6 +31,8 @@ const NAV_BUDGET: usize = 150;
 const POSE_TRIES: usize = 3;
 /// Other containers of the opened one's class a pickup looks in when its object is not inside.
 const CONTAINER_TRIES: usize = 4;
+/// How many other objects of the navigated class a pickup looks on.
+const SURFACE_TRIES: usize = 3;
 /// Look-arounds while exploring are more than this many cells apart.
 const LOOK_SPACING: i32 = 3;
 /// Breadth-first search bound (a room has a few hundred cells × 4 headings).
@@ -102,6 +104,13 @@ pub struct Body<'e, E: Env + ?Sized, S: FrameSink> {
     /// The container this agent opened last, until the next navigation: a pickup that finds
     /// nothing in it looks in the others of its class (the expert may have opened another).
     last_opened: Option<ObjectId>,
+    /// The receptacles this agent put something into: a later Navigation to or put into that
+    /// class goes to the same one (both objects of a pair in one receptacle, as the goal asks).
+    put_into: Vec<(ObjectId, Pose)>,
+    /// The class of the last Navigation: a pickup that finds nothing where it led looks on the
+    /// other known objects of that class (the expert's side table may be the other one).
+    /// (class, the object of that class nearest to where it ended).
+    last_nav: Option<(String, Option<ObjectId>)>,
 }
 
 /// The result of one low-level action.
@@ -132,6 +141,8 @@ impl<'e, E: Env + ?Sized, S: FrameSink> Body<'e, E, S> {
             held: None,
             last_target: None,
             last_opened: None,
+            put_into: Vec::new(),
+            last_nav: None,
         })
     }
 
@@ -178,7 +189,12 @@ impl<'e, E: Env + ?Sized, S: FrameSink> Body<'e, E, S> {
             "Navigation" => {
                 self.recent_put = None;
                 self.last_opened = None;
-                self.navigate(&step.object, &HashSet::new())
+                let others = self.other_than_used(&step.object);
+                let done = self.navigate_excluding(&step.object, &HashSet::new(), &others)?;
+                let kind = mask::frame_class(&step.object);
+                let reached = self.nearest_of(&kind).map(|(_, id)| id);
+                self.last_nav = Some((kind, reached));
+                Ok(done)
             }
             "PickupObject" | "OpenObject" | "CloseObject" | "ToggleObjectOn"
             | "ToggleObjectOff" | "SliceObject" => self.interact(step, &step.object),
@@ -455,6 +471,15 @@ impl<'e, E: Env + ?Sized, S: FrameSink> Body<'e, E, S> {
             }) {
                 self.tilt_until(|o| shows(o, &put))?;
             }
+            // A second put into a class goes into the same receptacle: tilt onto it, or walk
+            // to where it shows.
+            if let Some((used, pose)) = self.used_of(class).filter(|_| step.action == "PutObject") {
+                if !self.tilt_until(|o| shows(o, &used))? {
+                    if let Acted::OutOfBudget = self.return_to(&pose)? {
+                        return Ok(Err(StepFailure::OutOfBudget));
+                    }
+                }
+            }
             if !self.bring_into_view(class)? {
                 continue;
             }
@@ -464,6 +489,9 @@ impl<'e, E: Env + ?Sized, S: FrameSink> Body<'e, E, S> {
         }
         if step.action == "PickupObject" {
             if let Some(done) = self.search_containers(step, class, &mut last)? {
+                return Ok(done);
+            }
+            if let Some(done) = self.search_surfaces(step, class, &mut last)? {
                 return Ok(done);
             }
         }
@@ -492,6 +520,7 @@ impl<'e, E: Env + ?Sized, S: FrameSink> Body<'e, E, S> {
                             self.last_opened = None;
                         }
                         "PutObject" => {
+                            self.put_into.push((object.clone(), self.obs.pose));
                             if let Some(h) = self.held.take() {
                                 self.placed.push(h.clone());
                                 self.recent_put = Some(h);
@@ -581,6 +610,69 @@ impl<'e, E: Env + ?Sized, S: FrameSink> Body<'e, E, S> {
         Ok(None)
     }
 
+    /// The object to pick up never showed where the last Navigation led: walk to the other
+    /// known objects of that class, nearest first, and look for it on each.
+    fn search_surfaces(
+        &mut self,
+        step: &PlanStep,
+        class: &str,
+        last: &mut String,
+    ) -> anyhow::Result<Option<Result<(), StepFailure>>> {
+        let Some((kind, reached)) = self
+            .last_nav
+            .clone()
+            .filter(|(k, _)| !k.eq_ignore_ascii_case(class))
+        else {
+            return Ok(None);
+        };
+        let known = self.map.objects_of(&kind);
+        let mut tried: Vec<ObjectId> = reached.into_iter().collect();
+        for _ in 0..SURFACE_TRIES {
+            let Some(next) = self
+                .by_distance(&known)
+                .into_iter()
+                .map(|(_, id)| id)
+                .find(|id| !tried.contains(id))
+            else {
+                break;
+            };
+            tried.push(next.clone());
+            let rest: Vec<ObjectId> = known.iter().filter(|id| **id != next).cloned().collect();
+            match self.navigate_excluding(&kind, &HashSet::new(), &rest)? {
+                Ok(()) => {}
+                Err(StepFailure::OutOfBudget) => return Ok(Some(Err(StepFailure::OutOfBudget))),
+                Err(_) => continue,
+            }
+            if self.bring_into_view(class)? {
+                if let Some(done) = self.try_objects(step, class, last)? {
+                    return Ok(Some(done));
+                }
+            }
+        }
+        Ok(None)
+    }
+
+    /// `ids` with a known position, nearest to the camera first.
+    fn by_distance(&self, ids: &[ObjectId]) -> Vec<(f64, ObjectId)> {
+        let here = self.obs.camera.position;
+        let mut v: Vec<(f64, ObjectId)> = ids
+            .iter()
+            .filter_map(|id| {
+                let p = self.map.object_position(id)?;
+                Some(((p[0] - here.x).hypot(p[2] - here.z), id.clone()))
+            })
+            .collect();
+        v.sort_by(|a, b| a.0.total_cmp(&b.0).then_with(|| a.1.cmp(&b.1)));
+        v
+    }
+
+    /// The known object of `class` nearest to the camera.
+    fn nearest_of(&self, class: &str) -> Option<(f64, ObjectId)> {
+        self.by_distance(&self.map.objects_of(class))
+            .into_iter()
+            .next()
+    }
+
     /// Whether `id` shows in the current frame.
     fn sees_instance(&self, id: &ObjectId) -> bool {
         shows(&self.obs, id)
@@ -624,7 +716,75 @@ impl<'e, E: Env + ?Sized, S: FrameSink> Body<'e, E, S> {
             // Stable: IoU order breaks ties.
             ranked.sort_by(|a, b| d(a).total_cmp(&d(b)));
         }
+        if step.action == "PutObject" {
+            add_visible(&mut ranked);
+            if let Some((used, _)) = self.put_into.iter().rev().find(|(r, _)| ranked.contains(r)) {
+                let used = used.clone();
+                ranked.retain(|id| id != &used);
+                ranked.insert(0, used);
+            }
+        }
         ranked
+    }
+
+    /// The other known objects of `class` when this agent already put something into one of
+    /// that class and knows where it is: the ones a Navigation leaves out.
+    fn other_than_used(&self, class: &str) -> Vec<ObjectId> {
+        let Some((used, _)) = self.used_of(class) else {
+            return Vec::new();
+        };
+        self.map
+            .objects_of(&mask::frame_class(class))
+            .into_iter()
+            .filter(|id| *id != used)
+            .collect()
+    }
+
+    /// The last receptacle of `class` this agent put something into, if it knows where it is,
+    /// and the pose it put from.
+    fn used_of(&self, class: &str) -> Option<(ObjectId, Pose)> {
+        let kind = mask::frame_class(class);
+        self.put_into
+            .iter()
+            .rev()
+            .find(|(r, _)| {
+                r.object_type().eq_ignore_ascii_case(&kind) && self.map.object_position(r).is_some()
+            })
+            .cloned()
+    }
+
+    /// Walk back to `pose` (cell and heading) and look as it looked.
+    fn return_to(&mut self, pose: &Pose) -> anyhow::Result<Acted> {
+        for _ in 0..NAV_BUDGET {
+            let map = &self.map;
+            let goal = (pose.cell, pose.heading);
+            let Some(path) = shortest_path(
+                &self.obs.pose,
+                |c| map.traversable(c),
+                |s| s == goal,
+                SEARCH_STATES,
+            ) else {
+                return Ok(Acted::Ok);
+            };
+            let Some(a) = path.into_iter().next() else {
+                break;
+            };
+            if let Acted::OutOfBudget = self.act(a)? {
+                return Ok(Acted::OutOfBudget);
+            }
+        }
+        while self.obs.pose.horizon_deg != pose.horizon_deg {
+            let a = if pose.horizon_deg > self.obs.pose.horizon_deg {
+                Action::LookDown
+            } else {
+                Action::LookUp
+            };
+            match self.act(a)? {
+                Acted::Ok => {}
+                other => return Ok(other),
+            }
+        }
+        Ok(Acted::Ok)
     }
 
     /// Tilt through the horizons until `class` shows in the segmentation.
