@@ -16,4 +16,4 @@ for f in pairs.jsonl features.safetensors; do
   [ -e "$out/stage2/$f" ] || cp "$out/stage1/$f" "$out/stage2/$f"
 done
 $bin train --data "$train" --out "$out/stage2" --stage 2 --init "$out/stage1" \
-  --steps "${STEPS:-2500}" --batch 16 --lr 1e-3 --checkpoint-every 250
+  --steps "${STEPS:-1800}" --batch 16 --lr 1e-3 --checkpoint-every 250
