@@ -280,6 +280,13 @@ fn main() -> Result<()> {
             thor_config,
             thor_executable,
         } => {
+            // Each worker runs whole episodes: its model queries (small matrices, one token at a
+            // time) go faster on its own thread than split across cores every other worker also
+            // uses — 1.5× on the bundled valid_seen with 2 workers on 2 cores. candle reads this
+            // variable at each matmul; set here before any worker starts. A user's value wins.
+            if workers > 1 && std::env::var_os("RAYON_NUM_THREADS").is_none() {
+                std::env::set_var("RAYON_NUM_THREADS", "1");
+            }
             let backend =
                 evaluate_cmd::backend(env, thor_config.as_deref(), thor_executable.as_deref())?;
             let statics = StaticData::load(&data_dir)?;
