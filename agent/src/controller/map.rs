@@ -64,11 +64,9 @@ impl KnownMap {
         let strided = (STRIDE / 2..f.height)
             .step_by(STRIDE)
             .flat_map(|v| (STRIDE / 2..f.width).step_by(STRIDE).map(move |u| (u, v)));
-        for v in (STRIDE / 2..f.height).step_by(STRIDE) {
-            for u in (STRIDE / 2..f.width).step_by(STRIDE) {
-                if let Some(seen) = sampled.get_mut(f.instance[v * f.width + u] as usize) {
-                    *seen = true;
-                }
+        for (u, v) in strided.clone() {
+            if let Some(seen) = sampled.get_mut(f.instance[v * f.width + u] as usize) {
+                *seen = true;
             }
         }
         let missed = (0..f.height)
@@ -78,22 +76,20 @@ impl KnownMap {
                 !sampled.get(inst).copied().unwrap_or(true)
                     && obs.instances.get(inst).is_some_and(|x| x.object.is_some())
             });
-        {
-            for (u, v) in strided.chain(missed) {
-                let i = v * f.width + u;
-                let d = f64::from(f.depth_m[i]);
-                if !d.is_finite() || d <= 0.0 {
-                    continue;
-                }
-                let x = (2.0 * (u as f64 + 0.5) / w - 1.0) * cam.tan_half_fov;
-                let y = (1.0 - 2.0 * (v as f64 + 0.5) / h) * cam.tan_half_fov;
-                let p = cam.position + (cam.forward + cam.right * x + cam.up * y) * d;
-                let inst = f.instance[i] as usize;
-                if obs.instances.get(inst).is_some_and(|x| x.class == "Floor") {
-                    floor_min = floor_min.min(p.y);
-                }
-                rows.push((cell_of(p.x, p.z), [p.x, p.y, p.z], inst));
+        for (u, v) in strided.chain(missed) {
+            let i = v * f.width + u;
+            let d = f64::from(f.depth_m[i]);
+            if !d.is_finite() || d <= 0.0 {
+                continue;
             }
+            let x = (2.0 * (u as f64 + 0.5) / w - 1.0) * cam.tan_half_fov;
+            let y = (1.0 - 2.0 * (v as f64 + 0.5) / h) * cam.tan_half_fov;
+            let p = cam.position + (cam.forward + cam.right * x + cam.up * y) * d;
+            let inst = f.instance[i] as usize;
+            if obs.instances.get(inst).is_some_and(|x| x.class == "Floor") {
+                floor_min = floor_min.min(p.y);
+            }
+            rows.push((cell_of(p.x, p.z), [p.x, p.y, p.z], inst));
         }
         if floor_min.is_finite() {
             self.floor_y = Some(self.floor_y.map_or(floor_min, |y: f64| y.min(floor_min)));
