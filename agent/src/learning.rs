@@ -444,6 +444,70 @@ pub struct HlpReport {
     pub hlp_accuracy: f64,
     pub by_task_type: BTreeMap<String, (usize, f64)>,
     pub planner: String,
+    /// The symbolic planner over every instance choice (symbolic only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub choices: Option<ChoiceCeiling>,
+}
+
+/// How far the generator's instance choices bound exact match: over every combination of
+/// instances the templates allow, per episode, averaged over the episodes.
+#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
+pub struct ChoiceCeiling {
+    /// Some choice gives the ground-truth plan (what the templates can express).
+    pub any_matches: f64,
+    /// The share of choices that give it: the expected HLP if the planner guessed uniformly.
+    pub uniform_choice: f64,
+    /// The plan most choices give is the ground truth.
+    pub most_frequent_matches: f64,
+    /// The most frequent plan's share of the choices: what the best guess can expect when the
+    /// generator chose uniformly (its actual choices, measured on train, are near uniform).
+    pub best_guess_expected: f64,
+    /// The same over the episodes where some choice gives the ground truth (where the templates
+    /// are not what limits).
+    pub best_guess_expected_expressible: f64,
+}
+
+impl ChoiceCeiling {
+    /// One episode's figures from the plans of every choice.
+    fn of_episode(plans: &[String], truth: &str) -> ChoiceCeiling {
+        if plans.is_empty() {
+            return ChoiceCeiling::default();
+        }
+        let mut counts: BTreeMap<&str, usize> = BTreeMap::new();
+        for p in plans {
+            *counts.entry(p).or_default() += 1;
+        }
+        let n = plans.len() as f64;
+        let hits = plans.iter().filter(|p| plans_match(p, truth)).count();
+        // Ties go to the first most frequent plan in plan order: deterministic.
+        let top = counts.values().copied().max().unwrap_or(0);
+        let first_top = plans.iter().find(|p| counts[p.as_str()] == top);
+        ChoiceCeiling {
+            any_matches: f64::from(u8::from(hits > 0)),
+            uniform_choice: hits as f64 / n,
+            most_frequent_matches: f64::from(u8::from(
+                first_top.is_some_and(|p| plans_match(p, truth)),
+            )),
+            best_guess_expected: top as f64 / n,
+            best_guess_expected_expressible: if hits > 0 { top as f64 / n } else { 0.0 },
+        }
+    }
+
+    fn mean(all: &[ChoiceCeiling]) -> ChoiceCeiling {
+        let n = all.len().max(1) as f64;
+        let sum = |f: fn(&ChoiceCeiling) -> f64| all.iter().map(f).sum::<f64>() / n;
+        ChoiceCeiling {
+            any_matches: sum(|c| c.any_matches),
+            uniform_choice: sum(|c| c.uniform_choice),
+            most_frequent_matches: sum(|c| c.most_frequent_matches),
+            best_guess_expected: sum(|c| c.best_guess_expected),
+            best_guess_expected_expressible: all
+                .iter()
+                .map(|c| c.best_guess_expected_expressible)
+                .sum::<f64>()
+                / all.iter().map(|c| c.any_matches).sum::<f64>().max(1.0),
+        }
+    }
 }
 
 /// Which planner `scene-llm plan` runs.
@@ -459,15 +523,34 @@ pub enum PlannerKind {
 
 /// Static HLP: each episode's whole plan from the initial state, completed steps fed back, no
 /// environment feedback; exact match against the ground truth.
-pub fn plan(
-    statics: &StaticData,
-    data: &Path,
-    kind: PlannerKind,
-    checkpoint: Option<&Path>,
-    limit: Option<usize>,
-    json: Option<&Path>,
-    verbose: bool,
-) -> Result<()> {
+fn beams(width: usize) -> String {
+    if width > 1 {
+        format!(", {width} beams")
+    } else {
+        String::new()
+    }
+}
+
+/// How `scene-llm plan` runs.
+pub struct PlanOptions<'a> {
+    pub kind: PlannerKind,
+    pub checkpoint: Option<&'a Path>,
+    pub limit: Option<usize>,
+    pub json: Option<&'a Path>,
+    pub verbose: bool,
+    /// Beams of the model's plan search (1: greedy).
+    pub beam: usize,
+}
+
+pub fn plan(statics: &StaticData, data: &Path, options: &PlanOptions) -> Result<()> {
+    let PlanOptions {
+        kind,
+        checkpoint,
+        limit,
+        json,
+        verbose,
+        beam,
+    } = *options;
     let model = match kind {
         PlannerKind::SceneLlm | PlannerKind::TextOnly => {
             let dir = checkpoint.map_or_else(agent::data::default_checkpoint, Path::to_path_buf);
@@ -483,21 +566,36 @@ pub fn plan(
         .collect();
     let progress = bar(episodes.len(), "episodes planned")?;
     let results: Mutex<Vec<(String, bool)>> = Mutex::new(Vec::new());
+    let ceilings: Mutex<Vec<ChoiceCeiling>> = Mutex::new(Vec::new());
     episodes.par_iter().try_for_each(|&(i, k)| -> Result<()> {
         let input = &inputs[i];
         let t = &input.trajectory;
         let goal = &t.turk_annotations.anns[k].task_desc;
         let gt = ground_truth_plan(t, &statics.constants)?.to_plan_string();
+        // The symbolic planner's first steps over every instance choice, for --verbose.
+        let mut first_steps: BTreeMap<String, usize> = BTreeMap::new();
         let done: Vec<String> = match &model {
             Some(m) => {
                 let scene: &[f32] = match kind {
                     PlannerKind::SceneLlm => &input.scene,
                     _ => &[],
                 };
-                m.static_plan(scene, &input.description, goal)?
+                m.static_plan_beam(scene, &input.description, goal, beam)?
             }
             None => {
                 let g = envs::alfred::Goal::from_trajectory(t)?;
+                let every: Vec<String> = planner::symbolic::plans_of_every_choice(&g, &input.state)
+                    .iter()
+                    .map(envs::alfred::Plan::to_plan_string)
+                    .collect();
+                for p in &every {
+                    let first = p.split(", ").next().unwrap_or_default();
+                    *first_steps.entry(first.to_string()).or_default() += 1;
+                }
+                ceilings
+                    .lock()
+                    .unwrap_or_else(std::sync::PoisonError::into_inner)
+                    .push(ChoiceCeiling::of_episode(&every, &gt));
                 planner::symbolic::plan(&g, &input.state)
                     .map(|p| p.steps().map(ToString::to_string).collect())
                     .unwrap_or_default()
@@ -513,6 +611,13 @@ pub fn plan(
                     goal,
                     done.join(", ")
                 );
+                if !first_steps.is_empty() {
+                    let counts: Vec<String> = first_steps
+                        .iter()
+                        .map(|(s, n)| format!("{s} ×{n}"))
+                        .collect();
+                    eprintln!("  first step over every choice: {}", counts.join(", "));
+                }
             });
         }
         let task_type = t.task_type.clone().unwrap_or_default();
@@ -544,11 +649,18 @@ pub fn plan(
         planner: {
             let dir = checkpoint.map_or_else(agent::data::default_checkpoint, Path::to_path_buf);
             match kind {
-                PlannerKind::SceneLlm => format!("scene-llm ({})", dir.display()),
-                PlannerKind::TextOnly => format!("text-only ({})", dir.display()),
+                PlannerKind::SceneLlm => format!("scene-llm ({}){}", dir.display(), beams(beam)),
+                PlannerKind::TextOnly => format!("text-only ({}){}", dir.display(), beams(beam)),
                 PlannerKind::Symbolic => "symbolic".to_string(),
             }
         },
+        choices: (kind == PlannerKind::Symbolic).then(|| {
+            ChoiceCeiling::mean(
+                &ceilings
+                    .into_inner()
+                    .unwrap_or_else(std::sync::PoisonError::into_inner),
+            )
+        }),
     };
     println!(
         "static HLP: {hits}/{} = {:.2}%",
@@ -558,8 +670,51 @@ pub fn plan(
     for (tt, (n, acc)) in &report.by_task_type {
         println!("  {tt}: {:.2}% of {n}", 100.0 * acc);
     }
+    if let Some(c) = &report.choices {
+        println!(
+            "over every instance choice: some choice matches {:.2}%; a uniform choice {:.2}%; \
+             the most frequent plan {:.2}%; its expected share (the best guess under a uniform \
+             choice) {:.2}%, {:.2}% where some choice matches",
+            100.0 * c.any_matches,
+            100.0 * c.uniform_choice,
+            100.0 * c.most_frequent_matches,
+            100.0 * c.best_guess_expected,
+            100.0 * c.best_guess_expected_expressible
+        );
+    }
     if let Some(path) = json {
         std::fs::write(path, serde_json::to_string_pretty(&report)? + "\n")?;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_choice_ceiling_counts_plans_by_how_many_choices_make_them() {
+        let (a, b) = (
+            "Navigation countertop, PickupObject mug".to_string(),
+            "Navigation cabinet, OpenObject cabinet, PickupObject mug, CloseObject cabinet",
+        );
+        let plans = vec![a.clone(), a.clone(), b.to_string()];
+        // The truth is the plan of one choice in three; the most frequent plan is the other.
+        let rare = ChoiceCeiling::of_episode(&plans, b);
+        assert_eq!(rare.any_matches, 1.0);
+        assert!((rare.uniform_choice - 1.0 / 3.0).abs() < 1e-12);
+        assert_eq!(rare.most_frequent_matches, 0.0);
+        assert!((rare.best_guess_expected - 2.0 / 3.0).abs() < 1e-12);
+        // A truth no choice makes still has a best guess, but is not expressible.
+        let never = ChoiceCeiling::of_episode(&plans, "Navigation fridge, PickupObject mug");
+        assert_eq!((never.any_matches, never.uniform_choice), (0.0, 0.0));
+        assert!((never.best_guess_expected - 2.0 / 3.0).abs() < 1e-12);
+        let mean = ChoiceCeiling::mean(&[rare, never, ChoiceCeiling::of_episode(&plans, &a)]);
+        assert!((mean.any_matches - 2.0 / 3.0).abs() < 1e-12);
+        assert!((mean.uniform_choice - 1.0 / 3.0).abs() < 1e-12);
+        assert!((mean.most_frequent_matches - 1.0 / 3.0).abs() < 1e-12);
+        assert!((mean.best_guess_expected - 2.0 / 3.0).abs() < 1e-12);
+        // Over the two expressible episodes only.
+        assert!((mean.best_guess_expected_expressible - 2.0 / 3.0).abs() < 1e-12);
+    }
 }

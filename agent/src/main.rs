@@ -103,6 +103,9 @@ enum Command {
         /// Print every predicted plan beside the expected one.
         #[arg(long)]
         verbose: bool,
+        /// Beams of the model's search for the most probable plan (1: greedy).
+        #[arg(long, default_value_t = 1)]
+        beam: usize,
     },
     /// Run ALFRED episodes with the agent loop (Scene-LLM or the oracle plan) and the
     /// low-level controller; every finished episode is appended to the results file at once.
@@ -250,17 +253,22 @@ fn main() -> Result<()> {
             limit,
             json,
             verbose,
+            beam,
         } => {
             let statics = StaticData::load(&data_dir)?;
             let data = data.unwrap_or_else(data::default_trajectories);
+            anyhow::ensure!(beam >= 1, "--beam must be at least 1");
             learning::plan(
                 &statics,
                 &data,
-                planner,
-                checkpoint.as_deref(),
-                limit,
-                json.as_deref(),
-                verbose,
+                &learning::PlanOptions {
+                    kind: planner,
+                    checkpoint: checkpoint.as_deref(),
+                    limit,
+                    json: json.as_deref(),
+                    verbose,
+                    beam,
+                },
             )?;
         }
         Command::Eval {

@@ -228,31 +228,181 @@ impl ModelPlanner {
         Ok((step, tokens.len()))
     }
 
-    /// A whole static plan: next steps until `Stop`, each answer fed back as a completed step.
-    /// The query for each step extends the previous one by its answer, so one KV cache serves
-    /// the whole plan (the same logits as asking [`ModelPlanner::next_step`] each time).
+    /// A whole static plan: next steps until `Stop`, each answer fed back as a completed step
+    /// (greedy: [`ModelPlanner::static_plan_beam`] with one beam).
     pub fn static_plan(&self, scene: &[f32], description: &str, goal: &str) -> Result<Vec<String>> {
+        self.static_plan_beam(scene, description, goal, 1)
+    }
+
+    /// The most probable whole plan `width` beams find, searched token by token under the step
+    /// grammar. The query for each step extends the previous one by its answer, so each beam
+    /// keeps one KV cache for its whole plan (the same logits as asking
+    /// [`ModelPlanner::next_step`] each time); the `. Next-step:` between steps is given, not
+    /// scored. With one beam this is greedy decoding.
+    pub fn static_plan_beam(
+        &self,
+        scene: &[f32],
+        description: &str,
+        goal: &str,
+        width: usize,
+    ) -> Result<Vec<String>> {
+        Ok(self.static_plan_scored(scene, description, goal, width)?.0)
+    }
+
+    /// [`ModelPlanner::static_plan_beam`] with the plan's log-probability.
+    pub fn static_plan_scored(
+        &self,
+        scene: &[f32],
+        description: &str,
+        goal: &str,
+        width: usize,
+    ) -> Result<(Vec<String>, f64)> {
         let prompt = planner::prompt::planning_query(description, goal, &[]).after;
         let prefix = self.prefix(scene, &prompt)?;
         let mut cache = Cache::default();
-        let mut logits = self.next_logits(&prefix, 0, &mut cache)?;
-        let mut pos = prefix.dims()[0];
-        let mut done: Vec<String> = Vec::new();
+        let logits = self.next_logits(&prefix, 0, &mut cache)?;
         let between: Vec<u32> = std::iter::once(self.step_end)
             .chain(vocab::encode(self.trainer.tokenizer(), NEXT_STEP)?)
             .collect();
-        while done.len() < MAX_PLAN_STEPS {
-            let (step, n) = self.decode_step(logits, pos, &mut cache)?;
-            if step == "Stop" {
-                break;
+        let mut beams = vec![Beam {
+            cache,
+            pos: prefix.dims()[0],
+            log_probs: log_softmax(&logits),
+            node: 0,
+            done: Vec::new(),
+            score: 0.0,
+            finished: false,
+        }];
+        while beams.iter().any(|b| !b.finished) {
+            // Every one-token extension of every live beam; finished beams compete as they are.
+            let mut options: Vec<(f64, usize, Option<Extension>)> = Vec::new();
+            for (i, b) in beams.iter().enumerate() {
+                if b.finished {
+                    options.push((b.score, i, None));
+                    continue;
+                }
+                for (t, next) in self.grammar.next_tokens(b.node) {
+                    let lp = b
+                        .log_probs
+                        .get(t as usize)
+                        .copied()
+                        .unwrap_or(f32::NEG_INFINITY);
+                    options.push((b.score + f64::from(lp), i, Some((t, next))));
+                }
             }
-            done.push(step);
-            pos += n;
-            logits = self.next_logits(&self.embed(&between)?, pos, &mut cache)?;
-            pos += between.len();
+            options.sort_by(|a, b| {
+                b.0.total_cmp(&a.0)
+                    .then(a.1.cmp(&b.1))
+                    .then(a.2.map(|o| o.0).cmp(&b.2.map(|o| o.0)))
+            });
+            options.truncate(width.max(1));
+            let mut next_beams = Vec::with_capacity(options.len());
+            for (score, i, extension) in options {
+                let parent = &beams[i];
+                let Some((token, node)) = extension else {
+                    next_beams.push(parent.clone());
+                    continue;
+                };
+                let mut b = parent.clone();
+                b.score = score;
+                match node {
+                    Some(node) => {
+                        let x = self.embed(&[token])?;
+                        b.log_probs = log_softmax(&self.next_logits(&x, b.pos, &mut b.cache)?);
+                        b.pos += 1;
+                        b.node = node;
+                    }
+                    None => {
+                        let step = self.grammar.step_at(b.node).unwrap_or("Stop").to_string();
+                        b.node = 0;
+                        if step == "Stop" {
+                            b.finished = true;
+                        } else {
+                            b.done.push(step);
+                            if b.done.len() >= MAX_PLAN_STEPS {
+                                b.finished = true;
+                            } else {
+                                let x = self.embed(&between)?;
+                                b.log_probs =
+                                    log_softmax(&self.next_logits(&x, b.pos, &mut b.cache)?);
+                                b.pos += between.len();
+                            }
+                        }
+                    }
+                }
+                next_beams.push(b);
+            }
+            beams = next_beams;
         }
-        Ok(done)
+        Ok(beams
+            .into_iter()
+            .next()
+            .map(|b| (b.done, b.score))
+            .unwrap_or_default())
     }
+}
+
+impl ModelPlanner {
+    /// The log-probability the model gives `plan` followed by `Stop` (the sum over every step's
+    /// tokens and closing token; the `. Next-step:` between steps is given), by teacher forcing.
+    pub fn plan_log_prob(
+        &self,
+        scene: &[f32],
+        description: &str,
+        goal: &str,
+        plan: &[String],
+    ) -> Result<f64> {
+        let prompt = planner::prompt::planning_query(description, goal, &[]).after;
+        let prefix = self.prefix(scene, &prompt)?;
+        let mut cache = Cache::default();
+        let mut log_probs = log_softmax(&self.next_logits(&prefix, 0, &mut cache)?);
+        let mut pos = prefix.dims()[0];
+        let between: Vec<u32> = std::iter::once(self.step_end)
+            .chain(vocab::encode(self.trainer.tokenizer(), NEXT_STEP)?)
+            .collect();
+        let mut total = 0.0;
+        let stop = "Stop".to_string();
+        for (i, step) in plan.iter().chain([&stop]).enumerate() {
+            for t in vocab::encode(self.trainer.tokenizer(), &self.words.speak(step))? {
+                total += f64::from(log_probs[t as usize]);
+                log_probs = log_softmax(&self.next_logits(&self.embed(&[t])?, pos, &mut cache)?);
+                pos += 1;
+            }
+            total += f64::from(log_probs[self.step_end as usize]);
+            if i < plan.len() {
+                log_probs =
+                    log_softmax(&self.next_logits(&self.embed(&between)?, pos, &mut cache)?);
+                pos += between.len();
+            }
+        }
+        Ok(total)
+    }
+}
+
+/// A token that extends a beam, and the trie node it leads to (`None`: it closes the step).
+type Extension = (u32, Option<usize>);
+
+/// One partial plan of the beam search.
+#[derive(Clone)]
+struct Beam {
+    cache: Cache,
+    /// Positions fed so far.
+    pos: usize,
+    /// Log-probabilities of the next token.
+    log_probs: Vec<f32>,
+    /// Trie node of the step being spelled.
+    node: usize,
+    done: Vec<String>,
+    /// Sum of the chosen tokens' log-probabilities.
+    score: f64,
+    finished: bool,
+}
+
+fn log_softmax(logits: &[f32]) -> Vec<f32> {
+    let max = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let sum: f32 = logits.iter().map(|&l| (l - max).exp()).sum();
+    let log_z = max + sum.ln();
+    logits.iter().map(|&l| l - log_z).collect()
 }
 
 /// The grammar asks for the first logits once only; a second ask is a bug, reported as data.
@@ -272,6 +422,27 @@ mod tests {
         let constants = statics.constants.as_ref().clone();
         let planner = ModelPlanner::load(&crate::data::default_checkpoint(), &constants).unwrap();
         (planner, constants)
+    }
+
+    #[test]
+    fn a_beam_search_scores_its_plan_as_teacher_forcing_does() {
+        let (m, _) = bundled();
+        let description = "a counter top ahead, near; a fridge on the left, far";
+        for goal in [
+            "Put a washed apple in the fridge.",
+            "Put two pencils on the desk.",
+            "Slice a tomato and put a slice in the microwave.",
+        ] {
+            for width in [1, 4] {
+                let (plan, score) = m.static_plan_scored(&[], description, goal, width).unwrap();
+                let forced = m.plan_log_prob(&[], description, goal, &plan).unwrap();
+                assert!(forced.is_finite() && forced < 0.0, "{forced}");
+                assert!(
+                    (score - forced).abs() < 1e-3,
+                    "{goal}, {width}: {score} vs {forced}"
+                );
+            }
+        }
     }
 
     #[test]

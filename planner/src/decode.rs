@@ -80,6 +80,31 @@ impl StepGrammar {
         &self.steps
     }
 
+    /// The token that closes a step.
+    pub fn end(&self) -> u32 {
+        self.end
+    }
+
+    /// The tokens allowed after the partial step at trie node `node` (the root, `0`, is an
+    /// empty step), each with the node it leads to: `None` for the end token, offered where a
+    /// step is complete.
+    pub fn next_tokens(&self, node: usize) -> Vec<(u32, Option<usize>)> {
+        let Some(n) = self.nodes.get(node) else {
+            return Vec::new();
+        };
+        let mut out: Vec<(u32, Option<usize>)> =
+            n.children.iter().map(|(&t, &c)| (t, Some(c))).collect();
+        if n.step.is_some() {
+            out.push((self.end, None));
+        }
+        out
+    }
+
+    /// The step trie node `node` completes, if any.
+    pub fn step_at(&self, node: usize) -> Option<&str> {
+        self.nodes.get(node)?.step.map(|i| self.steps[i].as_str())
+    }
+
     /// Greedy decoding under the grammar. `next_logits(tokens so far)` gives the scores of the
     /// next token; returns the chosen step's text and its tokens.
     pub fn decode(

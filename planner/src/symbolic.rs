@@ -7,7 +7,7 @@
 //! where it lay).
 
 use envs::alfred::{Goal, Plan, PlanStep, TaskType};
-use envs::{ObjectState, WorldState};
+use envs::{ObjectId, ObjectState, WorldState};
 
 fn step(action: &str, object: &str, receptacle: Option<&str>) -> PlanStep {
     PlanStep {
@@ -33,24 +33,59 @@ fn openable(class: &str) -> bool {
     )
 }
 
+/// The instances a plan uses where the scene has several of a class. `None` takes the one
+/// nearest the agent.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct Choice {
+    pub target: Option<ObjectId>,
+    pub knife: Option<ObjectId>,
+    pub second: Option<ObjectId>,
+    pub mrecep: Option<ObjectId>,
+}
+
+/// Which instance a role takes, in the order `plan` asks for them.
+#[derive(Clone, Copy)]
+enum Role {
+    Target,
+    Knife,
+    Second,
+    Mrecep,
+}
+
 struct Planner<'a> {
     state: &'a WorldState,
+    choice: &'a Choice,
     groups: Vec<Vec<PlanStep>>,
     /// Objects already used, so `two_obj` takes a second instance.
     used: Vec<&'a str>,
 }
 
 impl<'a> Planner<'a> {
-    fn nearest(&self, matches: impl Fn(&ObjectState) -> bool) -> Option<&'a ObjectState> {
+    /// The chosen instance for `role` when it matches, else the one nearest the agent.
+    fn pick(&self, role: Role, matches: impl Fn(&ObjectState) -> bool) -> Option<&'a ObjectState> {
+        let chosen = match role {
+            Role::Target => &self.choice.target,
+            Role::Knife => &self.choice.knife,
+            Role::Second => &self.choice.second,
+            Role::Mrecep => &self.choice.mrecep,
+        };
         let (ax, az) = (self.state.agent.x_m(), self.state.agent.z_m());
-        self.state
+        let all: Vec<&'a ObjectState> = self
+            .state
             .objects
             .iter()
             .filter(|o| matches(o) && !self.used.contains(&o.id.as_str()))
-            .min_by(|a, b| {
-                let d = |o: &ObjectState| (o.position[0] - ax).hypot(o.position[2] - az);
-                d(a).total_cmp(&d(b))
-            })
+            .collect();
+        if let Some(o) = chosen
+            .as_ref()
+            .and_then(|id| all.iter().find(|o| &o.id == id))
+        {
+            return Some(o);
+        }
+        all.into_iter().min_by(|a, b| {
+            let d = |o: &ObjectState| (o.position[0] - ax).hypot(o.position[2] - az);
+            d(a).total_cmp(&d(b))
+        })
     }
 
     fn parent_of(&self, o: &ObjectState) -> Option<&'a ObjectState> {
@@ -102,8 +137,14 @@ impl<'a> Planner<'a> {
 /// The plan for `goal` in `state` (the scene as the episode starts), or `None` when the scene
 /// lacks a needed object.
 pub fn plan(goal: &Goal, state: &WorldState) -> Option<Plan> {
+    plan_with(goal, state, &Choice::default())
+}
+
+/// The plan for `goal` with the instances of `choice` (the nearest where it names none).
+pub fn plan_with(goal: &Goal, state: &WorldState, choice: &Choice) -> Option<Plan> {
     let mut p = Planner {
         state,
+        choice,
         groups: Vec::new(),
         used: Vec::new(),
     };
@@ -113,9 +154,9 @@ pub fn plan(goal: &Goal, state: &WorldState) -> Option<Plan> {
         let class = class.to_string();
         move |o: &ObjectState| o.object_type == class
     };
-    let target = p.nearest(is(&whole))?;
+    let target = p.pick(Role::Target, is(&whole))?;
     if sliced {
-        let knife = p.nearest(|o| o.object_type == "Knife" || o.object_type == "ButterKnife")?;
+        let knife = p.pick(Role::Knife, is_knife)?;
         let knife_home = p.parent_of(knife).map(|r| r.object_type.clone());
         p.fetch(knife, &knife.object_type);
         p.navigate(&whole);
@@ -139,7 +180,7 @@ pub fn plan(goal: &Goal, state: &WorldState) -> Option<Plan> {
         TaskType::PickAndPlaceSimple => p.put(class, &goal.parent),
         TaskType::PickTwoObjAndPlace => {
             p.put(class, &goal.parent);
-            let second = p.nearest(is(&whole))?;
+            let second = p.pick(Role::Second, is(&whole))?;
             p.fetch(second, class);
             p.put(class, &goal.parent);
         }
@@ -189,7 +230,7 @@ pub fn plan(goal: &Goal, state: &WorldState) -> Option<Plan> {
         TaskType::PickAndPlaceWithMovableRecep => {
             // The generator goes to the movable receptacle itself (no receptacle subgoal
             // follows), skipping the trip when it stands where the object was.
-            let m = p.nearest(is(&goal.mrecep))?;
+            let m = p.pick(Role::Mrecep, is(&goal.mrecep))?;
             let m_class = m.object_type.clone();
             let m_parent = p.parent_of(m);
             if m_parent.map(|r| &r.id) != p.parent_of(target).map(|r| &r.id) {
@@ -214,10 +255,68 @@ pub fn plan(goal: &Goal, state: &WorldState) -> Option<Plan> {
     Some(Plan { grouped: p.groups })
 }
 
+fn is_knife(o: &ObjectState) -> bool {
+    o.object_type == "Knife" || o.object_type == "ButterKnife"
+}
+
+/// At most this many instance choices are enumerated per episode.
+pub const MAX_CHOICES: usize = 4096;
+
+/// Every plan the generator could have made for `goal` in `state`, one per combination of
+/// instances (target, knife, second target, movable receptacle), with repeats: a plan made by
+/// more combinations was more likely under a uniform choice.
+pub fn plans_of_every_choice(goal: &Goal, state: &WorldState) -> Vec<Plan> {
+    let whole = goal.object.trim_end_matches("Sliced");
+    let ids = |m: &dyn Fn(&ObjectState) -> bool| -> Vec<Option<ObjectId>> {
+        state
+            .objects
+            .iter()
+            .filter(|o| m(o))
+            .map(|o| Some(o.id.clone()))
+            .collect()
+    };
+    let one = vec![None];
+    let targets = ids(&|o| o.object_type == whole);
+    let knives = if goal.object.ends_with("Sliced") {
+        ids(&is_knife)
+    } else {
+        one.clone()
+    };
+    let seconds = if goal.task_type == TaskType::PickTwoObjAndPlace {
+        targets.clone()
+    } else {
+        one.clone()
+    };
+    let mreceps = if goal.task_type == TaskType::PickAndPlaceWithMovableRecep {
+        ids(&|o| o.object_type == goal.mrecep)
+    } else {
+        one
+    };
+    let mut plans = Vec::new();
+    'all: for target in &targets {
+        for knife in &knives {
+            for second in seconds.iter().filter(|s| s.is_none() || *s != target) {
+                for mrecep in &mreceps {
+                    if plans.len() == MAX_CHOICES {
+                        break 'all;
+                    }
+                    let choice = Choice {
+                        target: target.clone(),
+                        knife: knife.clone(),
+                        second: second.clone(),
+                        mrecep: mrecep.clone(),
+                    };
+                    plans.extend(plan_with(goal, state, &choice));
+                }
+            }
+        }
+    }
+    plans
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use envs::ObjectId;
 
     fn obj(id: &str, parent: Option<&str>, open: bool) -> ObjectState {
         let oid = ObjectId(id.to_string());
@@ -284,6 +383,21 @@ mod tests {
             "Navigation cabinet, OpenObject cabinet, PickupObject mug, CloseObject cabinet, \
              Navigation fridge, OpenObject fridge, PutObject mug fridge, CloseObject fridge, \
              OpenObject fridge, PickupObject mug, CloseObject fridge, Navigation sinkbasin, PutObject mug sink"
+        );
+        // Either mug could have been the generator's: one plan per choice, the cabinet's first.
+        let every: Vec<String> =
+            plans_of_every_choice(&goal(TaskType::PickAndPlaceSimple, "Mug", "Fridge"), &state)
+                .iter()
+                .map(Plan::to_plan_string)
+                .collect();
+        assert_eq!(
+            every,
+            [
+                "Navigation cabinet, OpenObject cabinet, PickupObject mug, CloseObject cabinet, \
+                 Navigation fridge, OpenObject fridge, PutObject mug fridge, CloseObject fridge",
+                "Navigation countertop, PickupObject mug, \
+                 Navigation fridge, OpenObject fridge, PutObject mug fridge, CloseObject fridge",
+            ]
         );
         // No mug at all: no plan.
         assert!(plan(
