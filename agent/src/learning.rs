@@ -574,6 +574,7 @@ pub fn plan(statics: &StaticData, data: &Path, options: &PlanOptions) -> Result<
         let gt = ground_truth_plan(t, &statics.constants)?.to_plan_string();
         // The symbolic planner's first steps over every instance choice, for --verbose.
         let mut first_steps: BTreeMap<String, usize> = BTreeMap::new();
+        let mut expressible = true;
         let done: Vec<String> = match &model {
             Some(m) => {
                 let scene: &[f32] = match kind {
@@ -592,6 +593,7 @@ pub fn plan(statics: &StaticData, data: &Path, options: &PlanOptions) -> Result<
                     let first = p.split(", ").next().unwrap_or_default();
                     *first_steps.entry(first.to_string()).or_default() += 1;
                 }
+                expressible = every.iter().any(|p| plans_match(p, &gt));
                 ceilings
                     .lock()
                     .unwrap_or_else(std::sync::PoisonError::into_inner)
@@ -616,7 +618,11 @@ pub fn plan(statics: &StaticData, data: &Path, options: &PlanOptions) -> Result<
                         .iter()
                         .map(|(s, n)| format!("{s} ×{n}"))
                         .collect();
-                    eprintln!("  first step over every choice: {}", counts.join(", "));
+                    eprintln!(
+                        "  first step over every choice: {}{}",
+                        counts.join(", "),
+                        if expressible { "" } else { " (no choice gives the ground truth)" }
+                    );
                 }
             });
         }

@@ -1,8 +1,13 @@
-//! The 3D tokens the model reads: voxel features at a coarse grid, object voxels only, capped.
+//! The 3D tokens the model reads: voxel features on the paper's 0.18 m grid, object voxels
+//! only, capped.
 //!
-//! The paper feeds every 0.18 m voxel to a 7B model; the `tiny` CPU backbone cannot afford a
-//! thousand tokens per query, so queries use a coarser grid and keep the voxels whose largest
-//! cluster is an object (floor and walls say little about a plan), the best-supported first.
+//! The paper feeds every voxel to a 7B model; the `tiny` CPU backbone cannot afford the ~500 a
+//! look-around sees per query, so a query keeps `MAX_TOKENS` voxels whose largest cluster is an
+//! object (floor and walls say little about a plan), chosen so that small objects survive the
+//! cap: first the largest voxel of every object class, then the voxel each of those rests on,
+//! then the rest by point count. Keeping only the best-supported voxels, or a coarser grid,
+//! leaves the furniture: on valid_seen's look-arounds the task's object was among a 0.5 m
+//! grid's 64 best-supported voxels in 69 of 251 trajectories, among these tokens in 186.
 
 use envs::Observation;
 
@@ -11,8 +16,8 @@ use crate::points::{Coordinates, FramePoints};
 use crate::semantic::SemanticTable;
 use crate::voxels::{FrameVoxels, SceneMemory, VoxelFeature, VoxelKey, Voxelizer};
 
-/// Grid of the query tokens.
-pub const TOKEN_RESOLUTION_M: f32 = 0.5;
+/// Grid of the query tokens: the paper's.
+pub const TOKEN_RESOLUTION_M: f32 = crate::voxels::DEFAULT_RESOLUTION_M;
 /// At most this many 3D tokens per query.
 pub const MAX_TOKENS: usize = 64;
 
@@ -70,18 +75,104 @@ impl Tokenizer3d {
         self.features(memory.tokens().into_iter())
     }
 
-    /// Object voxels, the `MAX_TOKENS` with most points, written in key order.
+    /// Object voxels, at most `MAX_TOKENS` (see the module note for the order they are chosen
+    /// in), written in key order.
     fn features<'a>(&self, voxels: impl Iterator<Item = (VoxelKey, &'a VoxelFeature)>) -> Vec<f32> {
-        let mut kept: Vec<(VoxelKey, &VoxelFeature)> = voxels
+        let kept: Vec<(VoxelKey, &VoxelFeature)> = voxels
             .filter(|(_, f)| !self.structure.contains(&f.dominant_class()))
             .collect();
-        kept.sort_by(|a, b| b.1.points.cmp(&a.1.points).then(a.0.cmp(&b.0)));
-        kept.truncate(MAX_TOKENS);
-        kept.sort_by_key(|(k, _)| *k);
-        let mut out = Vec::with_capacity(kept.len() * self.feature_dim());
-        for (_, f) in kept {
-            f.write_vector(&self.table, &mut out);
+        let chosen = choose_tokens(&kept, MAX_TOKENS);
+        let mut out = Vec::with_capacity(chosen.len() * self.feature_dim());
+        for i in chosen {
+            kept[i].1.write_vector(&self.table, &mut out);
         }
         out
+    }
+}
+
+/// How far below a voxel its support is looked for, in voxels.
+const SUPPORT_DEPTH: i32 = 2;
+
+/// Indices into `voxels` (sorted by key, as memories and frames give them) of the tokens to
+/// keep, in key order: the largest voxel of each dominant class, then the nearest voxel under
+/// each of those (what it rests on), then the rest by point count; ties by key.
+pub fn choose_tokens(voxels: &[(VoxelKey, &VoxelFeature)], cap: usize) -> Vec<usize> {
+    let mut by_points: Vec<usize> = (0..voxels.len()).collect();
+    by_points.sort_by(|&a, &b| {
+        voxels[b]
+            .1
+            .points
+            .cmp(&voxels[a].1.points)
+            .then(voxels[a].0.cmp(&voxels[b].0))
+    });
+    let mut taken = vec![false; voxels.len()];
+    let mut chosen = Vec::with_capacity(cap.min(voxels.len()));
+    let mut take = |i: usize, chosen: &mut Vec<usize>| {
+        if !taken[i] && chosen.len() < cap {
+            taken[i] = true;
+            chosen.push(i);
+        }
+    };
+    let mut classes = std::collections::BTreeSet::new();
+    let firsts: Vec<usize> = by_points
+        .iter()
+        .copied()
+        .filter(|&i| classes.insert(voxels[i].1.dominant_class()))
+        .collect();
+    for &i in &firsts {
+        take(i, &mut chosen);
+    }
+    for &i in &firsts {
+        let [x, y, z] = voxels[i].0;
+        let below = (1..=SUPPORT_DEPTH)
+            .find_map(|d| voxels.binary_search_by(|(k, _)| k.cmp(&[x, y - d, z])).ok());
+        if let Some(j) = below {
+            take(j, &mut chosen);
+        }
+    }
+    for &i in &by_points {
+        take(i, &mut chosen);
+    }
+    chosen.sort_unstable_by_key(|&i| voxels[i].0);
+    chosen
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn voxel(class: u16, points: u32) -> VoxelFeature {
+        VoxelFeature {
+            points,
+            classes: vec![(class, points)],
+            color: [0.0; 3],
+            position: [0.0; 3],
+        }
+    }
+
+    #[test]
+    fn small_objects_and_what_they_rest_on_survive_the_cap() {
+        // A counter (class 1) of three voxels and an apple (class 2) of 5 points on its middle one.
+        let (c0, c1, c2, apple) = (voxel(1, 100), voxel(1, 70), voxel(1, 80), voxel(2, 5));
+        let voxels = vec![
+            ([0, 0, 0], &c0),
+            ([1, 0, 0], &c1),
+            ([1, 1, 0], &apple),
+            ([2, 0, 0], &c2),
+        ];
+        // Best-supported first would keep the counter's 100, 80 and 70-point voxels; the apple
+        // comes in as its class's only voxel, the 70-point voxel as what it rests on.
+        assert_eq!(choose_tokens(&voxels, 3), vec![0, 1, 2]);
+        // With room for one more, the rest go by points; at two, the classes come first.
+        assert_eq!(choose_tokens(&voxels, 4), vec![0, 1, 2, 3]);
+        assert_eq!(choose_tokens(&voxels, 2), vec![0, 2]);
+        // The support is looked for two voxels down, no further.
+        let high = vec![
+            ([1, 0, 0], &c1),
+            ([1, 3, 0], &apple),
+            ([2, 0, 0], &c2),
+            ([3, 0, 0], &c0),
+        ];
+        assert_eq!(choose_tokens(&high, 3), vec![1, 2, 3]);
     }
 }
