@@ -172,7 +172,7 @@ pub fn run_episode_with<E: Env + ?Sized>(
     let truth_steps: Vec<PlanStep> = truth.steps().cloned().collect();
     env.reset(episode)?;
     let tracker = match planner {
-        Planner::SceneLlm(_) => Some(SceneTracker::new(crate::planning::bundled_tokenizer_3d()?)?),
+        Planner::SceneLlm(m) => Some(SceneTracker::new(m.tokenizer_3d()?)?),
         Planner::Oracle => None,
     };
     let mut body = Body::new(env, tracker, options.limits)?;

@@ -21,7 +21,8 @@ use serde::{Deserialize, Serialize};
 
 use agent::data::StaticData;
 use agent::pictures;
-use agent::planning::{bundled_tokenizer_3d, step_words, ModelPlanner};
+use agent::planning::{step_words, tokenizer_3d, ModelPlanner};
+use planner::tokens::TokenRecipe;
 
 fn bar(len: usize, what: &str) -> Result<ProgressBar> {
     let bar = ProgressBar::new(len as u64);
@@ -66,6 +67,7 @@ fn episode_inputs(
     records_path: &Path,
     statics: &StaticData,
     limit: Option<usize>,
+    recipe: TokenRecipe,
 ) -> Result<Vec<EpisodeInput>> {
     let mut records = read_records(records_path)
         .with_context(|| format!("reading {}", records_path.display()))?;
@@ -73,7 +75,7 @@ fn episode_inputs(
         records.truncate(n);
     }
     let sim = Simulator::new(statics.layouts.clone(), statics.constants.clone());
-    let tokens = bundled_tokenizer_3d()?;
+    let tokens = tokenizer_3d(recipe)?;
     let progress = bar(records.len(), "trajectories looked around")?;
     let out: Vec<Result<EpisodeInput>> = records
         .par_iter()
@@ -212,6 +214,10 @@ pub struct TrainArgs {
     pub checkpoint_every: usize,
     /// Start from these weights (stage 2 after stage 1).
     pub init: Option<PathBuf>,
+    /// Stop at this step, short of the schedule's `steps` (a resumable pause).
+    pub until: Option<usize>,
+    /// How the 3D tokens are made.
+    pub tokens: TokenRecipe,
 }
 
 pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
@@ -232,14 +238,14 @@ pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
         weight_decay: 0.01,
     };
     let features_path = args.out.join("features.safetensors");
-    let dim = bundled_tokenizer_3d()?.feature_dim();
+    let dim = tokenizer_3d(args.tokens)?.feature_dim();
     let (pairs, features) = if pairs_path.exists() && features_path.exists() {
         (
             read_pairs(&pairs_path)?,
             load_features(&features_path, dim)?,
         )
     } else {
-        let inputs = episode_inputs(&args.data, statics, args.limit)?;
+        let inputs = episode_inputs(&args.data, statics, args.limit, args.tokens)?;
         let (pairs, features) =
             pairs_of(&inputs, &statics.constants, &step_words(&statics.constants))?;
         save_features(&features_path, &features, dim)?;
@@ -277,7 +283,8 @@ pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
         "no planning or frame pairs from {}",
         args.data.display()
     );
-    let mut trainer = if args.out.join("state.json").exists() {
+    let resumed = args.out.join("state.json").exists();
+    let mut trainer = if resumed {
         let t = Trainer::resume(&args.out, Some(config.clone()))?;
         eprintln!("resuming {} at step {}", args.out.display(), t.step_count());
         t
@@ -303,6 +310,17 @@ pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
         let model = LlamaConfig::tiny(tokenizer.get_vocab_size(true));
         Trainer::new(model, dim, tokenizer, config, args.seed)?
     };
+    // The cached features of OUT were made with the recipe its checkpoint records.
+    if resumed {
+        anyhow::ensure!(
+            trainer.state().tokens == args.tokens,
+            "{} was trained on 3D tokens {:?}, not the {:?} asked for (--tokens)",
+            args.out.join("state.json").display(),
+            trainer.state().tokens,
+            args.tokens
+        );
+    }
+    trainer.set_token_recipe(args.tokens);
     let log_path = args.out.join("loss.csv");
     // Rows past the checkpoint (written before a kill) are redone: drop them.
     if log_path.exists() {
@@ -327,7 +345,8 @@ pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
     }
     let progress = bar(args.steps, "steps")?;
     progress.set_position(trainer.step_count() as u64);
-    while trainer.step_count() < args.steps {
+    let last = args.until.unwrap_or(args.steps).min(args.steps);
+    while trainer.step_count() < last {
         let step = trainer.step_count();
         // A deterministic pseudo-random batch per step (resumable: depends on the step only).
         let batch: Vec<Example> = (0..args.batch)
@@ -353,7 +372,7 @@ pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
         log.flush()?;
         progress.set_message(format!("loss {loss:.3}"));
         progress.inc(1);
-        if (step + 1) % args.checkpoint_every == 0 || step + 1 == args.steps {
+        if (step + 1) % args.checkpoint_every == 0 || step + 1 == last {
             trainer.save(&args.out)?;
             plot_loss(&log_path, &args.out.join("loss.png"))?;
         }
@@ -558,7 +577,10 @@ pub fn plan(statics: &StaticData, data: &Path, options: &PlanOptions) -> Result<
         }
         PlannerKind::Symbolic => None,
     };
-    let inputs = episode_inputs(data, statics, limit)?;
+    let recipe = model
+        .as_ref()
+        .map_or(TokenRecipe::PAPER, |m| m.trainer.state().tokens);
+    let inputs = episode_inputs(data, statics, limit, recipe)?;
     let episodes: Vec<(usize, usize)> = inputs
         .iter()
         .enumerate()
@@ -621,7 +643,11 @@ pub fn plan(statics: &StaticData, data: &Path, options: &PlanOptions) -> Result<
                     eprintln!(
                         "  first step over every choice: {}{}",
                         counts.join(", "),
-                        if expressible { "" } else { " (no choice gives the ground truth)" }
+                        if expressible {
+                            ""
+                        } else {
+                            " (no choice gives the ground truth)"
+                        }
                     );
                 }
             });

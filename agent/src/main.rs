@@ -84,6 +84,12 @@ enum Command {
         /// Start from this checkpoint's weights (stage 2 after stage 1).
         #[arg(long)]
         init: Option<PathBuf>,
+        /// Stop at this step, short of the schedule's --steps (resume later to go on).
+        #[arg(long)]
+        until: Option<usize>,
+        /// How the 3D tokens are made (recorded in the checkpoint).
+        #[arg(long, value_enum, default_value = "paper")]
+        tokens: TokensArg,
     },
     /// Static high-level planning: each episode's whole plan from the initial state, scored by
     /// exact match (HLP) against the ground truth.
@@ -215,6 +221,15 @@ enum VisibilityArg {
     Geometric,
 }
 
+/// The 3D-token recipes `train` offers.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum TokensArg {
+    /// The paper's 0.18 m grid; every class once and what it rests on, then by points.
+    Paper,
+    /// A 0.5 m grid, the voxels with most points (the earlier bundled checkpoints).
+    Coarse,
+}
+
 fn main() -> Result<()> {
     let cli = Cli::parse();
     let data_dir = cli.data_dir.unwrap_or_else(data::default_dir);
@@ -230,6 +245,8 @@ fn main() -> Result<()> {
             limit,
             checkpoint_every,
             init,
+            until,
+            tokens,
         } => {
             let statics = StaticData::load(&data_dir)?;
             let args = learning::TrainArgs {
@@ -243,6 +260,11 @@ fn main() -> Result<()> {
                 limit,
                 checkpoint_every,
                 init,
+                until,
+                tokens: match tokens {
+                    TokensArg::Paper => planner::tokens::TokenRecipe::PAPER,
+                    TokensArg::Coarse => planner::tokens::TokenRecipe::COARSE,
+                },
             };
             learning::train(&statics, &args)?;
         }

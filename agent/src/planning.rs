@@ -10,7 +10,7 @@ use envs::Observation;
 use planner::decode::{valid_steps, StepGrammar};
 use planner::model::{Cache, Ops};
 use planner::prompt::{StepWords, NEXT_STEP, STEP_END};
-use planner::tokens::Tokenizer3d;
+use planner::tokens::{TokenRecipe, Tokenizer3d};
 use planner::train::Trainer;
 use planner::{vocab, SceneMemory, SemanticTable};
 
@@ -61,11 +61,11 @@ pub fn parse_step(text: &str) -> Option<PlanStep> {
 }
 
 /// The 3D tokenizer over the bundled semantic table.
-pub fn bundled_tokenizer_3d() -> Result<Tokenizer3d> {
+pub fn tokenizer_3d(recipe: TokenRecipe) -> Result<Tokenizer3d> {
     let path = planner::semantic::bundled_path();
     let table =
         SemanticTable::load(&path).with_context(|| format!("loading {}", path.display()))?;
-    Ok(Tokenizer3d::new(table)?)
+    Ok(Tokenizer3d::new(table, recipe)?)
 }
 
 /// The scene memory on the token grid, updated with every frame the body sees.
@@ -137,6 +137,11 @@ impl ModelPlanner {
             words,
             step_end,
         })
+    }
+
+    /// The 3D tokens this checkpoint was trained on.
+    pub fn tokenizer_3d(&self) -> Result<Tokenizer3d> {
+        tokenizer_3d(self.trainer.state().tokens)
     }
 
     /// `[3D] features [/3D]` (if any) followed by the prompt's embeddings, as (T, H).

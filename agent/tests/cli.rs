@@ -133,7 +133,7 @@ fn train_resumes_and_plan_reports_hlp() {
     let dir = tempfile::tempdir().unwrap();
     let ckpt = dir.path().join("ckpt");
     let data = agent::data::default_trajectories();
-    let train = |steps: &str| {
+    let train_with = |steps: &str, extra: &[&str]| {
         scene_llm()
             .args([
                 "train",
@@ -148,11 +148,13 @@ fn train_resumes_and_plan_reports_hlp() {
                 "--data",
             ])
             .arg(&data)
+            .args(extra)
             .arg("--out")
             .arg(&ckpt)
             .output()
             .unwrap()
     };
+    let train = |steps: &str| train_with(steps, &[]);
     let run = train("2");
     assert!(
         run.status.success(),
@@ -183,6 +185,28 @@ fn train_resumes_and_plan_reports_hlp() {
         1 + 4,
         "one header and a row per step:\n{csv}"
     );
+    // The checkpoint records its 3D tokens; resuming it on others is refused.
+    let state: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(ckpt.join("state.json")).unwrap()).unwrap();
+    assert_eq!(state["tokens"]["choice"], "classes_first");
+    let run = train_with("6", &["--tokens", "coarse"]);
+    assert!(!run.status.success());
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(
+        stderr.contains("state.json") && stderr.contains("--tokens"),
+        "{stderr}"
+    );
+    // A pause short of the schedule checkpoints where it stops.
+    let run = train_with("8", &["--until", "5"]);
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let state: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(ckpt.join("state.json")).unwrap()).unwrap();
+    assert_eq!(state["step"], 5);
+    assert_eq!(state["train"]["total_steps"], 8);
 
     let out = dir.path().join("hlp.json");
     let run = scene_llm()

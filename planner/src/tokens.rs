@@ -1,5 +1,5 @@
 //! The 3D tokens the model reads: voxel features on the paper's 0.18 m grid, object voxels
-//! only, capped.
+//! only, capped ([`TokenRecipe::PAPER`]; checkpoints record their recipe).
 //!
 //! The paper feeds every voxel to a 7B model; the `tiny` CPU backbone cannot afford the ~500 a
 //! look-around sees per query, so a query keeps `MAX_TOKENS` voxels whose largest cluster is an
@@ -10,37 +10,79 @@
 //! grid's 64 best-supported voxels in 69 of 251 trajectories, among these tokens in 186.
 
 use envs::Observation;
+use serde::{Deserialize, Serialize};
 
 use crate::error::Result;
 use crate::points::{Coordinates, FramePoints};
 use crate::semantic::SemanticTable;
 use crate::voxels::{FrameVoxels, SceneMemory, VoxelFeature, VoxelKey, Voxelizer};
 
-/// Grid of the query tokens: the paper's.
-pub const TOKEN_RESOLUTION_M: f32 = crate::voxels::DEFAULT_RESOLUTION_M;
 /// At most this many 3D tokens per query.
 pub const MAX_TOKENS: usize = 64;
+
+/// Which voxels become tokens when there are more than `MAX_TOKENS`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TokenChoice {
+    /// The voxels with most points.
+    MostPoints,
+    /// Every class once and what it rests on, then by points ([`choose_tokens`]).
+    ClassesFirst,
+}
+
+/// How a checkpoint's 3D tokens are made; recorded in its `state.json`, since a model only
+/// reads the tokens it was trained on.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TokenRecipe {
+    pub resolution_m: f32,
+    pub choice: TokenChoice,
+}
+
+impl TokenRecipe {
+    /// The paper's 0.18 m grid, classes first.
+    pub const PAPER: TokenRecipe = TokenRecipe {
+        resolution_m: crate::voxels::DEFAULT_RESOLUTION_M,
+        choice: TokenChoice::ClassesFirst,
+    };
+    /// A 0.5 m grid, most points first: what checkpoints made before the recipe was recorded
+    /// read.
+    pub const COARSE: TokenRecipe = TokenRecipe {
+        resolution_m: 0.5,
+        choice: TokenChoice::MostPoints,
+    };
+
+    /// The recipe of a `state.json` that names none.
+    pub fn unrecorded() -> TokenRecipe {
+        TokenRecipe::COARSE
+    }
+}
 
 /// Turns frames into frame tokens and a scene memory into scene tokens.
 #[derive(Clone)]
 pub struct Tokenizer3d {
     voxelizer: Voxelizer,
+    recipe: TokenRecipe,
     table: SemanticTable,
     /// Table rows that are room structure, not objects.
     structure: Vec<u16>,
 }
 
 impl Tokenizer3d {
-    pub fn new(table: SemanticTable) -> Result<Tokenizer3d> {
+    pub fn new(table: SemanticTable, recipe: TokenRecipe) -> Result<Tokenizer3d> {
         let structure = ["Floor", "Wall"]
             .iter()
             .filter_map(|c| table.index_of(c).map(|i| i as u16))
             .collect();
         Ok(Tokenizer3d {
-            voxelizer: Voxelizer::new(TOKEN_RESOLUTION_M)?,
+            voxelizer: Voxelizer::new(recipe.resolution_m)?,
+            recipe,
             table,
             structure,
         })
+    }
+
+    pub fn recipe(&self) -> TokenRecipe {
+        self.recipe
     }
 
     pub fn table(&self) -> &SemanticTable {
@@ -60,7 +102,7 @@ impl Tokenizer3d {
 
     /// A fresh scene memory on the token grid.
     pub fn memory(&self) -> Result<SceneMemory> {
-        SceneMemory::new(TOKEN_RESOLUTION_M)
+        SceneMemory::new(self.recipe.resolution_m)
     }
 
     /// Frame tokens, positions in camera coordinates (the egocentric query).
@@ -81,13 +123,37 @@ impl Tokenizer3d {
         let kept: Vec<(VoxelKey, &VoxelFeature)> = voxels
             .filter(|(_, f)| !self.structure.contains(&f.dominant_class()))
             .collect();
-        let chosen = choose_tokens(&kept, MAX_TOKENS);
+        let chosen = match self.recipe.choice {
+            TokenChoice::ClassesFirst => choose_tokens(&kept, MAX_TOKENS),
+            TokenChoice::MostPoints => most_points(&kept, MAX_TOKENS),
+        };
         let mut out = Vec::with_capacity(chosen.len() * self.feature_dim());
         for i in chosen {
             kept[i].1.write_vector(&self.table, &mut out);
         }
         out
     }
+}
+
+/// Indices of `voxels`, most points first (ties by key).
+fn by_points(voxels: &[(VoxelKey, &VoxelFeature)]) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..voxels.len()).collect();
+    order.sort_by(|&a, &b| {
+        voxels[b]
+            .1
+            .points
+            .cmp(&voxels[a].1.points)
+            .then(voxels[a].0.cmp(&voxels[b].0))
+    });
+    order
+}
+
+/// Indices of the `cap` voxels with most points (ties by key), in key order.
+fn most_points(voxels: &[(VoxelKey, &VoxelFeature)], cap: usize) -> Vec<usize> {
+    let mut order = by_points(voxels);
+    order.truncate(cap);
+    order.sort_unstable_by_key(|&i| voxels[i].0);
+    order
 }
 
 /// How far below a voxel its support is looked for, in voxels.
@@ -97,14 +163,7 @@ const SUPPORT_DEPTH: i32 = 2;
 /// keep, in key order: the largest voxel of each dominant class, then the nearest voxel under
 /// each of those (what it rests on), then the rest by point count; ties by key.
 pub fn choose_tokens(voxels: &[(VoxelKey, &VoxelFeature)], cap: usize) -> Vec<usize> {
-    let mut by_points: Vec<usize> = (0..voxels.len()).collect();
-    by_points.sort_by(|&a, &b| {
-        voxels[b]
-            .1
-            .points
-            .cmp(&voxels[a].1.points)
-            .then(voxels[a].0.cmp(&voxels[b].0))
-    });
+    let by_points = by_points(voxels);
     let mut taken = vec![false; voxels.len()];
     let mut chosen = Vec::with_capacity(cap.min(voxels.len()));
     let mut take = |i: usize, chosen: &mut Vec<usize>| {
@@ -174,5 +233,7 @@ mod tests {
             ([3, 0, 0], &c0),
         ];
         assert_eq!(choose_tokens(&high, 3), vec![1, 2, 3]);
+        // The coarse recipe's choice keeps the best-supported voxels only.
+        assert_eq!(most_points(&voxels, 3), vec![0, 1, 3]);
     }
 }

@@ -13,6 +13,7 @@ use tokenizers::Tokenizer;
 
 use crate::error::{PlannerError, Result};
 use crate::model::{Llama, LlamaConfig, Ops, Projector};
+use crate::tokens::TokenRecipe;
 use crate::vocab;
 
 /// Which parameters train.
@@ -65,6 +66,9 @@ pub struct TrainState {
     pub step: usize,
     pub model: LlamaConfig,
     pub feature_dim: usize,
+    /// How the 3D tokens it reads are made.
+    #[serde(default = "TokenRecipe::unrecorded")]
+    pub tokens: TokenRecipe,
     pub train: TrainConfig,
 }
 
@@ -119,6 +123,7 @@ impl Trainer {
                 step: 0,
                 model,
                 feature_dim,
+                tokens: TokenRecipe::PAPER,
                 train,
             },
             moments: HashMap::new(),
@@ -331,6 +336,11 @@ impl Trainer {
     }
 
     /// Start a new run (step 0, fresh optimiser) from these weights: stage 2 after stage 1.
+    /// Record how the 3D tokens this model reads are made (saved with the next checkpoint).
+    pub fn set_token_recipe(&mut self, recipe: TokenRecipe) {
+        self.state.tokens = recipe;
+    }
+
     pub fn restart(mut self, train: TrainConfig) -> Trainer {
         self.state.train = train;
         self.state.step = 0;
@@ -463,6 +473,21 @@ fn seeded_init(map: &VarMap, seed: u64, std: f64) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_state_that_names_no_token_recipe_read_the_coarse_tokens() {
+        let state = r#"{"step": 3, "model": {"vocab_size": 10, "hidden_size": 8,
+            "intermediate_size": 16, "num_layers": 1, "num_heads": 2, "num_kv_heads": 1,
+            "rope_theta": 10000.0, "rms_norm_eps": 1e-5, "max_position": 64,
+            "tie_embeddings": true, "rope_interleaved": false}, "feature_dim": 7,
+            "train": {"stage": "Two", "learning_rate": 0.001, "warmup_steps": 1,
+            "total_steps": 3, "clip_norm": 1.0, "weight_decay": 0.01}}"#;
+        let s: TrainState = serde_json::from_str(state).unwrap();
+        assert_eq!(s.tokens, TokenRecipe::COARSE);
+        assert_eq!((s.tokens.resolution_m, s.step), (0.5, 3));
+        let back: TrainState = serde_json::from_str(&serde_json::to_string(&s).unwrap()).unwrap();
+        assert_eq!(back, s);
+    }
 
     fn examples() -> Vec<Example> {
         let ex = |p: &str, a: &str| Example {
