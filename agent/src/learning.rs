@@ -597,6 +597,7 @@ pub fn plan(statics: &StaticData, data: &Path, options: &PlanOptions) -> Result<
         // The symbolic planner's first steps over every instance choice, for --verbose.
         let mut first_steps: BTreeMap<String, usize> = BTreeMap::new();
         let mut expressible = true;
+        let mut best_share = 0.0;
         let done: Vec<String> = match &model {
             Some(m) => {
                 let scene: &[f32] = match kind {
@@ -616,10 +617,12 @@ pub fn plan(statics: &StaticData, data: &Path, options: &PlanOptions) -> Result<
                     *first_steps.entry(first.to_string()).or_default() += 1;
                 }
                 expressible = every.iter().any(|p| plans_match(p, &gt));
+                let ceiling = ChoiceCeiling::of_episode(&every, &gt);
+                best_share = ceiling.best_guess_expected;
                 ceilings
                     .lock()
                     .unwrap_or_else(std::sync::PoisonError::into_inner)
-                    .push(ChoiceCeiling::of_episode(&every, &gt));
+                    .push(ceiling);
                 planner::symbolic::plan(&g, &input.state)
                     .map(|p| p.steps().map(ToString::to_string).collect())
                     .unwrap_or_default()
@@ -641,7 +644,8 @@ pub fn plan(statics: &StaticData, data: &Path, options: &PlanOptions) -> Result<
                         .map(|(s, n)| format!("{s} ×{n}"))
                         .collect();
                     eprintln!(
-                        "  first step over every choice: {}{}",
+                        "  first step over every choice: {}; the most frequent plan's share \
+                         {best_share:.3}{}",
                         counts.join(", "),
                         if expressible {
                             ""
