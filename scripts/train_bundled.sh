@@ -1,6 +1,10 @@
 #!/usr/bin/env bash
-# Reproduces the bundled checkpoint: stage 1 (projection only, frame pairs), then stage 2
-# (everything, planning + frame pairs) from it. Usage: scripts/train_bundled.sh TRAIN_JSONL_GZ OUT
+# Reproduces the bundled checkpoint (data/model), as it was made:
+#   1. stage 1, 100 steps: projection only, frame pairs, coarse 3D tokens (0.5 m, most points);
+#   2. stage 2, 1,800 steps from it: everything, plan sequences + frame pairs, coarse tokens;
+#   3. stage 2 continued on a schedule of 3,600 steps at a peak of 5e-4, paused at step 2,100;
+#   4. stage 2 from those weights on the paper's tokens (0.18 m, classes first), 1,300 steps.
+# Usage: scripts/train_bundled.sh TRAIN_JSONL_GZ OUT
 set -euo pipefail
 train=${1:?train split, e.g. ../shared/alfred/train.jsonl.gz}
 out=${2:?output folder}
@@ -9,11 +13,19 @@ bin=target/release/scene-llm
 # seen spending most of their time in page faults (system CPU), 1.3 s/step becoming 8–10 s/step.
 export MALLOC_MMAP_THRESHOLD_=33554432 MALLOC_TRIM_THRESHOLD_=4294967296 MALLOC_TOP_PAD_=268435456
 cargo build --release -p agent
-$bin train --data "$train" --out "$out/stage1" --stage 1 --steps 100 --batch 16 --lr 1e-3 --checkpoint-every 50
+$bin train --data "$train" --out "$out/stage1" --stage 1 --tokens coarse --steps 100 --batch 16 \
+  --lr 1e-3 --checkpoint-every 50
 mkdir -p "$out/stage2"
 # The generated pairs and features are the same for both stages.
 for f in pairs.jsonl features.safetensors; do
   [ -e "$out/stage2/$f" ] || cp "$out/stage1/$f" "$out/stage2/$f"
 done
-$bin train --data "$train" --out "$out/stage2" --stage 2 --init "$out/stage1" \
-  --steps "${STEPS:-1800}" --batch 16 --lr 1e-3 --checkpoint-every 250
+$bin train --data "$train" --out "$out/stage2" --stage 2 --init "$out/stage1" --tokens coarse \
+  --steps 1800 --batch 16 --lr 1e-3 --checkpoint-every 250
+# Continue with the optimiser's moments on a longer, lower schedule, paused at 2,100.
+[ -e "$out/stage2-cont/state.json" ] || cp -r "$out/stage2" "$out/stage2-cont"
+$bin train --data "$train" --out "$out/stage2-cont" --stage 2 --tokens coarse \
+  --steps 3600 --until 2100 --batch 16 --lr 5e-4 --checkpoint-every 300
+# The paper's tokens: new features, the same texts, fresh moments and warm-up.
+$bin train --data "$train" --out "$out/stage2-paper" --stage 2 --init "$out/stage2-cont" --tokens paper \
+  --steps 1300 --batch 16 --lr 5e-4 --checkpoint-every 200
