@@ -596,8 +596,7 @@ pub fn plan(statics: &StaticData, data: &Path, options: &PlanOptions) -> Result<
         let gt = ground_truth_plan(t, &statics.constants)?.to_plan_string();
         // The symbolic planner's first steps over every instance choice, for --verbose.
         let mut first_steps: BTreeMap<String, usize> = BTreeMap::new();
-        let mut expressible = true;
-        let mut best_share = 0.0;
+        let mut ceiling: Option<ChoiceCeiling> = None;
         let done: Vec<String> = match &model {
             Some(m) => {
                 let scene: &[f32] = match kind {
@@ -616,13 +615,12 @@ pub fn plan(statics: &StaticData, data: &Path, options: &PlanOptions) -> Result<
                     let first = p.split(", ").next().unwrap_or_default();
                     *first_steps.entry(first.to_string()).or_default() += 1;
                 }
-                expressible = every.iter().any(|p| plans_match(p, &gt));
-                let ceiling = ChoiceCeiling::of_episode(&every, &gt);
-                best_share = ceiling.best_guess_expected;
+                let c = ChoiceCeiling::of_episode(&every, &gt);
                 ceilings
                     .lock()
                     .unwrap_or_else(std::sync::PoisonError::into_inner)
-                    .push(ceiling);
+                    .push(c.clone());
+                ceiling = Some(c);
                 planner::symbolic::plan(&g, &input.state)
                     .map(|p| p.steps().map(ToString::to_string).collect())
                     .unwrap_or_default()
@@ -638,16 +636,17 @@ pub fn plan(statics: &StaticData, data: &Path, options: &PlanOptions) -> Result<
                     goal,
                     done.join(", ")
                 );
-                if !first_steps.is_empty() {
+                if let Some(c) = ceiling.as_ref().filter(|_| !first_steps.is_empty()) {
                     let counts: Vec<String> = first_steps
                         .iter()
                         .map(|(s, n)| format!("{s} ×{n}"))
                         .collect();
                     eprintln!(
                         "  first step over every choice: {}; the most frequent plan's share \
-                         {best_share:.3}{}",
+                         {:.3}{}",
                         counts.join(", "),
-                        if expressible {
+                        c.best_guess_expected,
+                        if c.any_matches > 0.0 {
                             ""
                         } else {
                             " (no choice gives the ground truth)"

@@ -262,17 +262,11 @@ impl ModelPlanner {
         goal: &str,
         width: usize,
     ) -> Result<(Vec<String>, f64)> {
-        let prompt = planner::prompt::planning_query(description, goal, &[]).after;
-        let prefix = self.prefix(scene, &prompt)?;
-        let mut cache = Cache::default();
-        let logits = self.next_logits(&prefix, 0, &mut cache)?;
-        let between: Vec<u32> = std::iter::once(self.step_end)
-            .chain(vocab::encode(self.trainer.tokenizer(), NEXT_STEP)?)
-            .collect();
+        let (cache, pos, log_probs, between) = self.plan_start(scene, description, goal)?;
         let mut beams = vec![Beam {
             cache,
-            pos: prefix.dims()[0],
-            log_probs: log_softmax(&logits),
+            pos,
+            log_probs,
             node: 0,
             done: Vec::new(),
             score: 0.0,
@@ -345,9 +339,25 @@ impl ModelPlanner {
             .map(|b| (b.done, b.score))
             .unwrap_or_default())
     }
-}
 
-impl ModelPlanner {
+    /// A static plan's start: the cache after the planning query, its length, the first
+    /// step's token log-probabilities, and the tokens given between steps (`. Next-step:`).
+    fn plan_start(
+        &self,
+        scene: &[f32],
+        description: &str,
+        goal: &str,
+    ) -> Result<(Cache, usize, Vec<f32>, Vec<u32>)> {
+        let prompt = planner::prompt::planning_query(description, goal, &[]).after;
+        let prefix = self.prefix(scene, &prompt)?;
+        let mut cache = Cache::default();
+        let log_probs = log_softmax(&self.next_logits(&prefix, 0, &mut cache)?);
+        let between: Vec<u32> = std::iter::once(self.step_end)
+            .chain(vocab::encode(self.trainer.tokenizer(), NEXT_STEP)?)
+            .collect();
+        Ok((cache, prefix.dims()[0], log_probs, between))
+    }
+
     /// The log-probability the model gives `plan` followed by `Stop` (the sum over every step's
     /// tokens and closing token; the `. Next-step:` between steps is given), by teacher forcing.
     pub fn plan_log_prob(
@@ -357,23 +367,25 @@ impl ModelPlanner {
         goal: &str,
         plan: &[String],
     ) -> Result<f64> {
-        let prompt = planner::prompt::planning_query(description, goal, &[]).after;
-        let prefix = self.prefix(scene, &prompt)?;
-        let mut cache = Cache::default();
-        let mut log_probs = log_softmax(&self.next_logits(&prefix, 0, &mut cache)?);
-        let mut pos = prefix.dims()[0];
-        let between: Vec<u32> = std::iter::once(self.step_end)
-            .chain(vocab::encode(self.trainer.tokenizer(), NEXT_STEP)?)
-            .collect();
+        let (mut cache, mut pos, mut log_probs, between) =
+            self.plan_start(scene, description, goal)?;
+        let lp = |log_probs: &[f32], t: u32| {
+            f64::from(
+                log_probs
+                    .get(t as usize)
+                    .copied()
+                    .unwrap_or(f32::NEG_INFINITY),
+            )
+        };
         let mut total = 0.0;
         let stop = "Stop".to_string();
         for (i, step) in plan.iter().chain([&stop]).enumerate() {
             for t in vocab::encode(self.trainer.tokenizer(), &self.words.speak(step))? {
-                total += f64::from(log_probs[t as usize]);
+                total += lp(&log_probs, t);
                 log_probs = log_softmax(&self.next_logits(&self.embed(&[t])?, pos, &mut cache)?);
                 pos += 1;
             }
-            total += f64::from(log_probs[self.step_end as usize]);
+            total += lp(&log_probs, self.step_end);
             if i < plan.len() {
                 log_probs =
                     log_softmax(&self.next_logits(&self.embed(&between)?, pos, &mut cache)?);

@@ -80,11 +80,6 @@ impl StepGrammar {
         &self.steps
     }
 
-    /// The token that closes a step.
-    pub fn end(&self) -> u32 {
-        self.end
-    }
-
     /// The tokens allowed after the partial step at trie node `node` (the root, `0`, is an
     /// empty step), each with the node it leads to: `None` for the end token, offered where a
     /// step is complete.

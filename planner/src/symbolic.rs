@@ -43,32 +43,20 @@ pub struct Choice {
     pub mrecep: Option<ObjectId>,
 }
 
-/// Which instance a role takes, in the order `plan` asks for them.
-#[derive(Clone, Copy)]
-enum Role {
-    Target,
-    Knife,
-    Second,
-    Mrecep,
-}
-
 struct Planner<'a> {
     state: &'a WorldState,
-    choice: &'a Choice,
     groups: Vec<Vec<PlanStep>>,
     /// Objects already used, so `two_obj` takes a second instance.
     used: Vec<&'a str>,
 }
 
 impl<'a> Planner<'a> {
-    /// The chosen instance for `role` when it matches, else the one nearest the agent.
-    fn pick(&self, role: Role, matches: impl Fn(&ObjectState) -> bool) -> Option<&'a ObjectState> {
-        let chosen = match role {
-            Role::Target => &self.choice.target,
-            Role::Knife => &self.choice.knife,
-            Role::Second => &self.choice.second,
-            Role::Mrecep => &self.choice.mrecep,
-        };
+    /// The `chosen` instance when it matches and is unused, else the one nearest the agent.
+    fn pick(
+        &self,
+        chosen: &Option<ObjectId>,
+        matches: impl Fn(&ObjectState) -> bool,
+    ) -> Option<&'a ObjectState> {
         let (ax, az) = (self.state.agent.x_m(), self.state.agent.z_m());
         let all: Vec<&'a ObjectState> = self
             .state
@@ -144,7 +132,6 @@ pub fn plan(goal: &Goal, state: &WorldState) -> Option<Plan> {
 pub fn plan_with(goal: &Goal, state: &WorldState, choice: &Choice) -> Option<Plan> {
     let mut p = Planner {
         state,
-        choice,
         groups: Vec::new(),
         used: Vec::new(),
     };
@@ -154,9 +141,9 @@ pub fn plan_with(goal: &Goal, state: &WorldState, choice: &Choice) -> Option<Pla
         let class = class.to_string();
         move |o: &ObjectState| o.object_type == class
     };
-    let target = p.pick(Role::Target, is(&whole))?;
+    let target = p.pick(&choice.target, is(&whole))?;
     if sliced {
-        let knife = p.pick(Role::Knife, is_knife)?;
+        let knife = p.pick(&choice.knife, is_knife)?;
         let knife_home = p.parent_of(knife).map(|r| r.object_type.clone());
         p.fetch(knife, &knife.object_type);
         p.navigate(&whole);
@@ -180,7 +167,7 @@ pub fn plan_with(goal: &Goal, state: &WorldState, choice: &Choice) -> Option<Pla
         TaskType::PickAndPlaceSimple => p.put(class, &goal.parent),
         TaskType::PickTwoObjAndPlace => {
             p.put(class, &goal.parent);
-            let second = p.pick(Role::Second, is(&whole))?;
+            let second = p.pick(&choice.second, is(&whole))?;
             p.fetch(second, class);
             p.put(class, &goal.parent);
         }
@@ -230,7 +217,7 @@ pub fn plan_with(goal: &Goal, state: &WorldState, choice: &Choice) -> Option<Pla
         TaskType::PickAndPlaceWithMovableRecep => {
             // The generator goes to the movable receptacle itself (no receptacle subgoal
             // follows), skipping the trip when it stands where the object was.
-            let m = p.pick(Role::Mrecep, is(&goal.mrecep))?;
+            let m = p.pick(&choice.mrecep, is(&goal.mrecep))?;
             let m_class = m.object_type.clone();
             let m_parent = p.parent_of(m);
             if m_parent.map(|r| &r.id) != p.parent_of(target).map(|r| &r.id) {

@@ -335,12 +335,12 @@ impl Trainer {
         Trainer::open(dir, None, false)
     }
 
-    /// Start a new run (step 0, fresh optimiser) from these weights: stage 2 after stage 1.
     /// Record how the 3D tokens this model reads are made (saved with the next checkpoint).
     pub fn set_token_recipe(&mut self, recipe: TokenRecipe) {
         self.state.tokens = recipe;
     }
 
+    /// Start a new run (step 0, fresh optimiser) from these weights: stage 2 after stage 1.
     pub fn restart(mut self, train: TrainConfig) -> Trainer {
         self.state.train = train;
         self.state.step = 0;
