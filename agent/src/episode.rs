@@ -75,8 +75,15 @@ pub struct EpisodeResult {
     pub fails: usize,
     pub executed_plan: String,
     pub ground_truth_plan: String,
-    /// Dynamic HLP: the executed plan equals the ground truth.
+    /// Dynamic HLP, low end: the executed plan equals the ground truth.
     pub plan_match: bool,
+    /// Dynamic HLP, high end: the completed steps are the ground truth or a prefix of it.
+    #[serde(default)]
+    pub plan_prefix_match: bool,
+    /// The plan the agent pursued (its completed steps, and the step it ended on when that
+    /// failed) names the task's object, destination, movable receptacle and lamp.
+    #[serde(default)]
+    pub parameters_match: bool,
     pub ended_because: String,
     pub seconds: f64,
 }
@@ -103,6 +110,8 @@ impl EpisodeResult {
                 .map(|p| p.to_plan_string())
                 .unwrap_or_default(),
             plan_match: false,
+            plan_prefix_match: false,
+            parameters_match: false,
             ended_because: format!("error: {reason}"),
             seconds: 0.0,
         }
@@ -266,6 +275,17 @@ pub fn run_episode_with<E: Env + ?Sized>(
         .collect::<Vec<_>>()
         .join(", ");
     let truth_string = truth.to_plan_string();
+    // Goal understanding is judged on what the agent set out to do, so the step the episode
+    // ended on counts even when the controller could not complete it.
+    let pursued = match last_failed.as_deref() {
+        Some(step) if executed.is_empty() => step.to_string(),
+        Some(step) => format!("{executed}, {step}"),
+        None => executed.clone(),
+    };
+    let parameters_match = t.pddl_params.as_ref().is_some_and(|p| {
+        envs::alfred::parameters_named(&pursued, t.task_type.as_deref().unwrap_or_default(), p)
+            .all()
+    });
     let result = EpisodeResult {
         task: t.task.clone(),
         repeat_idx: episode.repeat_idx,
@@ -278,6 +298,8 @@ pub fn run_episode_with<E: Env + ?Sized>(
         path_len_expert: envs::alfred::expert_actions(t)?.len(),
         fails: body.budget.fails,
         plan_match: envs::alfred::plans_match(&executed, &truth_string),
+        plan_prefix_match: envs::alfred::plan_is_prefix(&executed, &truth_string),
+        parameters_match,
         executed_plan: executed,
         ground_truth_plan: truth_string,
         ended_because: ended,

@@ -94,7 +94,15 @@ pub struct Summary {
     pub goal_condition_rate: f64,
     pub plw_success_rate: f64,
     pub plw_goal_condition_rate: f64,
+    /// Dynamic HLP, low end: the executed plan is exactly the ground truth.
     pub hlp_accuracy: f64,
+    /// Dynamic HLP, high end: the completed steps are the ground truth or a prefix of it.
+    #[serde(default)]
+    pub hlp_prefix_accuracy: f64,
+    /// The pursued plan names the task's parameters (object, destination, movable, lamp).
+    #[serde(default)]
+    pub parameters_accuracy: f64,
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub by_task_type: BTreeMap<String, Summary>,
 }
 
@@ -115,18 +123,18 @@ impl Summary {
     fn flat(results: &[EpisodeResult]) -> Summary {
         let scores: Vec<_> = results.iter().map(EpisodeResult::score).collect();
         let m = Metrics::of(&scores);
-        let hlp = results.iter().filter(|r| r.plan_match).count();
+        let share = |f: fn(&EpisodeResult) -> bool| {
+            results.iter().filter(|r| f(r)).count() as f64 / results.len().max(1) as f64
+        };
         Summary {
             episodes: m.episodes,
             success_rate: m.success_rate,
             goal_condition_rate: m.goal_condition_rate,
             plw_success_rate: m.plw_success_rate,
             plw_goal_condition_rate: m.plw_goal_condition_rate,
-            hlp_accuracy: if results.is_empty() {
-                0.0
-            } else {
-                hlp as f64 / results.len() as f64
-            },
+            hlp_accuracy: share(|r| r.plan_match),
+            hlp_prefix_accuracy: share(|r| r.plan_prefix_match),
+            parameters_accuracy: share(|r| r.parameters_match),
             by_task_type: BTreeMap::new(),
         }
     }
@@ -134,13 +142,16 @@ impl Summary {
     pub fn print(&self) {
         let row = |name: &str, s: &Summary| {
             println!(
-                "{name:<36} {:>5}  SR {:6.2}  GC {:6.2}  PLW-SR {:6.2}  PLW-GC {:6.2}  HLP {:6.2}",
+                "{name:<36} {:>5}  SR {:6.2}  GC {:6.2}  PLW-SR {:6.2}  PLW-GC {:6.2}  \
+                 HLP {:6.2}–{:6.2}  params {:6.2}",
                 s.episodes,
                 100.0 * s.success_rate,
                 100.0 * s.goal_condition_rate,
                 100.0 * s.plw_success_rate,
                 100.0 * s.plw_goal_condition_rate,
-                100.0 * s.hlp_accuracy
+                100.0 * s.hlp_accuracy,
+                100.0 * s.hlp_prefix_accuracy,
+                100.0 * s.parameters_accuracy
             )
         };
         row("all", self);

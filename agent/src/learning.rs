@@ -6,7 +6,7 @@ use std::io::{BufRead, Write};
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
-use anyhow::{Context, Result};
+use anyhow::{bail, Context, Result};
 use candle_core::{Device, Tensor};
 use envs::alfred::{ground_truth_plan, plans_match, read_records, Constants, Trajectory};
 use envs::Simulator;
@@ -69,8 +69,17 @@ fn episode_inputs(
     limit: Option<usize>,
     recipe: TokenRecipe,
 ) -> Result<Vec<EpisodeInput>> {
-    let mut records = read_records(records_path)
+    let records = read_records(records_path)
         .with_context(|| format!("reading {}", records_path.display()))?;
+    inputs_of(records, statics, limit, recipe)
+}
+
+fn inputs_of(
+    mut records: Vec<envs::alfred::Record>,
+    statics: &StaticData,
+    limit: Option<usize>,
+    recipe: TokenRecipe,
+) -> Result<Vec<EpisodeInput>> {
     if let Some(n) = limit {
         records.truncate(n);
     }
@@ -457,12 +466,38 @@ fn plot_loss(csv: &Path, png: &Path) -> Result<()> {
     pictures::write_rgb(png, w, h, &rgb)
 }
 
+/// Static planning scores over a set of episodes.
+#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
+pub struct PlanScores {
+    pub episodes: usize,
+    /// The whole static plan is exactly the ground truth.
+    pub hlp_accuracy: f64,
+    /// The static plan names the task's object, destination, movable receptacle and lamp.
+    pub parameters_accuracy: f64,
+}
+
+impl PlanScores {
+    /// From (exact match, parameters named) per episode.
+    fn of(hits: &[(bool, bool)]) -> PlanScores {
+        let n = hits.len().max(1) as f64;
+        PlanScores {
+            episodes: hits.len(),
+            hlp_accuracy: hits.iter().filter(|h| h.0).count() as f64 / n,
+            parameters_accuracy: hits.iter().filter(|h| h.1).count() as f64 / n,
+        }
+    }
+}
+
 #[derive(Serialize, Deserialize)]
 pub struct HlpReport {
     pub episodes: usize,
     pub hlp_accuracy: f64,
-    pub by_task_type: BTreeMap<String, (usize, f64)>,
+    pub parameters_accuracy: f64,
+    pub by_task_type: BTreeMap<String, PlanScores>,
     pub planner: String,
+    /// With `--goals`: the same episodes under their original words, and the unknown words.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub wording: Option<WordingReport>,
     /// The symbolic planner over every instance choice (symbolic only).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub choices: Option<ChoiceCeiling>,
@@ -557,8 +592,51 @@ pub struct PlanOptions<'a> {
     pub limit: Option<usize>,
     pub json: Option<&'a Path>,
     pub verbose: bool,
+    /// Reworded goals: plan only their episodes, under both wordings.
+    pub goals: Option<&'a Path>,
     /// Beams of the model's plan search (1: greedy).
     pub beam: usize,
+}
+
+/// One line of a reworded-goals file (`data/paraphrases/valid_seen.jsonl`).
+#[derive(Clone, Debug, Deserialize)]
+pub struct Rewording {
+    pub task: String,
+    pub repeat_idx: usize,
+    pub paraphrase: String,
+}
+
+/// Read a reworded-goals file; errors name the file and the line.
+pub fn read_rewordings(path: &Path) -> Result<Vec<Rewording>> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let all = text
+        .lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+        .map(|(i, l)| {
+            serde_json::from_str::<Rewording>(l).with_context(|| {
+                format!(
+                    "{} line {}: not a {{task, repeat_idx, paraphrase}} record",
+                    path.display(),
+                    i + 1
+                )
+            })
+        })
+        .collect::<Result<Vec<_>>>()?;
+    anyhow::ensure!(!all.is_empty(), "{}: no reworded goals", path.display());
+    Ok(all)
+}
+
+/// The reworded goals' side of a `plan --goals` report.
+#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
+pub struct WordingReport {
+    /// The same episodes under the annotation's own words.
+    pub original: PlanScores,
+    /// Words of the reworded goals the tokenizer could not spell (`<unk>`), and of the originals.
+    pub unknown_words: usize,
+    pub unknown_words_original: usize,
+    pub words: usize,
 }
 
 pub fn plan(statics: &StaticData, data: &Path, options: &PlanOptions) -> Result<()> {
@@ -568,6 +646,7 @@ pub fn plan(statics: &StaticData, data: &Path, options: &PlanOptions) -> Result<
         limit,
         json,
         verbose,
+        goals,
         beam,
     } = *options;
     let model = match kind {
@@ -580,106 +659,177 @@ pub fn plan(statics: &StaticData, data: &Path, options: &PlanOptions) -> Result<
     let recipe = model
         .as_ref()
         .map_or(TokenRecipe::PAPER, |m| m.trainer.state().tokens);
-    let inputs = episode_inputs(data, statics, limit, recipe)?;
-    let episodes: Vec<(usize, usize)> = inputs
-        .iter()
-        .enumerate()
-        .flat_map(|(i, e)| (0..e.trajectory.turk_annotations.anns.len()).map(move |k| (i, k)))
-        .collect();
-    let progress = bar(episodes.len(), "episodes planned")?;
-    let results: Mutex<Vec<(String, bool)>> = Mutex::new(Vec::new());
-    let ceilings: Mutex<Vec<ChoiceCeiling>> = Mutex::new(Vec::new());
-    episodes.par_iter().try_for_each(|&(i, k)| -> Result<()> {
-        let input = &inputs[i];
-        let t = &input.trajectory;
-        let goal = &t.turk_annotations.anns[k].task_desc;
-        let gt = ground_truth_plan(t, &statics.constants)?.to_plan_string();
-        // The symbolic planner's first steps over every instance choice, for --verbose.
-        let mut first_steps: BTreeMap<String, usize> = BTreeMap::new();
-        let mut ceiling: Option<ChoiceCeiling> = None;
-        let done: Vec<String> = match &model {
-            Some(m) => {
-                let scene: &[f32] = match kind {
-                    PlannerKind::SceneLlm => &input.scene,
-                    _ => &[],
-                };
-                m.static_plan_beam(scene, &input.description, goal, beam)?
+    let rewordings = goals.map(read_rewordings).transpose()?;
+    let mut records = read_records(data).with_context(|| format!("reading {}", data.display()))?;
+    if let Some(r) = &rewordings {
+        let wanted: std::collections::HashSet<&str> = r.iter().map(|w| w.task.as_str()).collect();
+        let mut kept = Vec::new();
+        for record in records {
+            if wanted.contains(record.parse()?.task.as_str()) {
+                kept.push(record);
             }
-            None => {
-                let g = envs::alfred::Goal::from_trajectory(t)?;
-                let every: Vec<String> = planner::symbolic::plans_of_every_choice(&g, &input.state)
-                    .iter()
-                    .map(envs::alfred::Plan::to_plan_string)
-                    .collect();
-                for p in &every {
-                    let first = p.split(", ").next().unwrap_or_default();
-                    *first_steps.entry(first.to_string()).or_default() += 1;
-                }
-                let c = ChoiceCeiling::of_episode(&every, &gt);
-                ceilings
-                    .lock()
-                    .unwrap_or_else(std::sync::PoisonError::into_inner)
-                    .push(c.clone());
-                ceiling = Some(c);
-                planner::symbolic::plan(&g, &input.state)
-                    .map(|p| p.steps().map(ToString::to_string).collect())
-                    .unwrap_or_default()
-            }
-        };
-        let ok = plans_match(&done.join(", "), &gt);
-        if verbose {
-            progress.suspend(|| {
-                eprintln!(
-                    "{} {}#{k}: {}\n  predicted: {}\n  expected:  {gt}",
-                    if ok { "OK  " } else { "MISS" },
-                    t.task,
-                    goal,
-                    done.join(", ")
-                );
-                if let Some(c) = ceiling.as_ref().filter(|_| !first_steps.is_empty()) {
-                    let counts: Vec<String> = first_steps
-                        .iter()
-                        .map(|(s, n)| format!("{s} ×{n}"))
-                        .collect();
-                    eprintln!(
-                        "  first step over every choice: {}; the most frequent plan's share \
-                         {:.3}{}",
-                        counts.join(", "),
-                        c.best_guess_expected,
-                        if c.any_matches > 0.0 {
-                            ""
-                        } else {
-                            " (no choice gives the ground truth)"
-                        }
-                    );
-                }
-            });
         }
-        let task_type = t.task_type.clone().unwrap_or_default();
-        results
-            .lock()
-            .unwrap_or_else(std::sync::PoisonError::into_inner)
-            .push((task_type, ok));
-        progress.inc(1);
-        Ok(())
-    })?;
+        records = kept;
+    }
+    let inputs = inputs_of(records, statics, limit, recipe)?;
+    // (trajectory, annotation, the reworded goal when planning under it)
+    let episodes: Vec<(usize, usize, Option<String>)> = match &rewordings {
+        None => inputs
+            .iter()
+            .enumerate()
+            .flat_map(|(i, e)| {
+                (0..e.trajectory.turk_annotations.anns.len()).map(move |k| (i, k, None))
+            })
+            .collect(),
+        Some(all) => {
+            let index: BTreeMap<&str, usize> = inputs
+                .iter()
+                .enumerate()
+                .map(|(i, e)| (e.trajectory.task.as_str(), i))
+                .collect();
+            let mut out = Vec::new();
+            for w in all {
+                let Some(&i) = index.get(w.task.as_str()) else {
+                    if limit.is_some() {
+                        continue;
+                    }
+                    bail!(
+                        "{}: task {} is not in {}",
+                        goals.map_or_else(String::new, |g| g.display().to_string()),
+                        w.task,
+                        data.display()
+                    );
+                };
+                let anns = inputs[i].trajectory.turk_annotations.anns.len();
+                anyhow::ensure!(
+                    w.repeat_idx < anns,
+                    "{}: {} has {anns} annotations, not repeat_idx {}",
+                    goals.map_or_else(String::new, |g| g.display().to_string()),
+                    w.task,
+                    w.repeat_idx
+                );
+                out.push((i, w.repeat_idx, None));
+                out.push((i, w.repeat_idx, Some(w.paraphrase.clone())));
+            }
+            out
+        }
+    };
+    let progress = bar(episodes.len(), "episodes planned")?;
+    // (task type, reworded, (exact match, parameters named))
+    let results: Mutex<Vec<(String, bool, (bool, bool))>> = Mutex::new(Vec::new());
+    let ceilings: Mutex<Vec<ChoiceCeiling>> = Mutex::new(Vec::new());
+    episodes
+        .par_iter()
+        .try_for_each(|(i, k, reworded)| -> Result<()> {
+            let (i, k) = (*i, *k);
+            let input = &inputs[i];
+            let t = &input.trajectory;
+            let goal = reworded
+                .as_deref()
+                .unwrap_or(&t.turk_annotations.anns[k].task_desc);
+            let gt = ground_truth_plan(t, &statics.constants)?.to_plan_string();
+            // The symbolic planner's first steps over every instance choice, for --verbose.
+            let mut first_steps: BTreeMap<String, usize> = BTreeMap::new();
+            let mut ceiling: Option<ChoiceCeiling> = None;
+            let done: Vec<String> = match &model {
+                Some(m) => {
+                    let scene: &[f32] = match kind {
+                        PlannerKind::SceneLlm => &input.scene,
+                        _ => &[],
+                    };
+                    m.static_plan_beam(scene, &input.description, goal, beam)?
+                }
+                None => {
+                    let g = envs::alfred::Goal::from_trajectory(t)?;
+                    let every: Vec<String> =
+                        planner::symbolic::plans_of_every_choice(&g, &input.state)
+                            .iter()
+                            .map(envs::alfred::Plan::to_plan_string)
+                            .collect();
+                    for p in &every {
+                        let first = p.split(", ").next().unwrap_or_default();
+                        *first_steps.entry(first.to_string()).or_default() += 1;
+                    }
+                    let c = ChoiceCeiling::of_episode(&every, &gt);
+                    ceilings
+                        .lock()
+                        .unwrap_or_else(std::sync::PoisonError::into_inner)
+                        .push(c.clone());
+                    ceiling = Some(c);
+                    planner::symbolic::plan(&g, &input.state)
+                        .map(|p| p.steps().map(ToString::to_string).collect())
+                        .unwrap_or_default()
+                }
+            };
+            let ok = plans_match(&done.join(", "), &gt);
+            let named = t.pddl_params.as_ref().is_some_and(|p| {
+                envs::alfred::parameters_named(
+                    &done.join(", "),
+                    t.task_type.as_deref().unwrap_or_default(),
+                    p,
+                )
+                .all()
+            });
+            if verbose {
+                progress.suspend(|| {
+                    eprintln!(
+                        "{} {}#{k}: {}\n  predicted: {}\n  expected:  {gt}",
+                        if ok { "OK  " } else { "MISS" },
+                        t.task,
+                        goal,
+                        done.join(", ")
+                    );
+                    if let Some(c) = ceiling.as_ref().filter(|_| !first_steps.is_empty()) {
+                        let counts: Vec<String> = first_steps
+                            .iter()
+                            .map(|(s, n)| format!("{s} ×{n}"))
+                            .collect();
+                        eprintln!(
+                            "  first step over every choice: {}; the most frequent plan's share \
+                         {:.3}{}",
+                            counts.join(", "),
+                            c.best_guess_expected,
+                            if c.any_matches > 0.0 {
+                                ""
+                            } else {
+                                " (no choice gives the ground truth)"
+                            }
+                        );
+                    }
+                });
+            }
+            let task_type = t.task_type.clone().unwrap_or_default();
+            results
+                .lock()
+                .unwrap_or_else(std::sync::PoisonError::into_inner)
+                .push((task_type, reworded.is_some(), (ok, named)));
+            progress.inc(1);
+            Ok(())
+        })?;
     progress.finish_and_clear();
     let results = results
         .into_inner()
         .unwrap_or_else(std::sync::PoisonError::into_inner);
-    let mut by: BTreeMap<String, (usize, usize)> = BTreeMap::new();
-    for (tt, ok) in &results {
-        let e = by.entry(tt.clone()).or_default();
-        e.0 += 1;
-        e.1 += usize::from(*ok);
+    // With reworded goals the headline figures are the reworded wording's.
+    let headline = rewordings.is_some();
+    let mut by: BTreeMap<String, Vec<(bool, bool)>> = BTreeMap::new();
+    for (tt, _, hit) in results.iter().filter(|r| r.1 == headline) {
+        by.entry(tt.clone()).or_default().push(*hit);
     }
-    let hits = results.iter().filter(|r| r.1).count();
+    let all: Vec<(bool, bool)> = results
+        .iter()
+        .filter(|r| r.1 == headline)
+        .map(|r| r.2)
+        .collect();
+    let hits = all.iter().filter(|h| h.0).count();
+    let overall = PlanScores::of(&all);
     let report = HlpReport {
-        episodes: results.len(),
-        hlp_accuracy: hits as f64 / results.len().max(1) as f64,
+        episodes: overall.episodes,
+        hlp_accuracy: overall.hlp_accuracy,
+        parameters_accuracy: overall.parameters_accuracy,
         by_task_type: by
             .into_iter()
-            .map(|(k, (n, h))| (k, (n, h as f64 / n as f64)))
+            .map(|(k, v)| (k, PlanScores::of(&v)))
             .collect(),
         planner: {
             let dir = checkpoint.map_or_else(agent::data::default_checkpoint, Path::to_path_buf);
@@ -688,6 +838,31 @@ pub fn plan(statics: &StaticData, data: &Path, options: &PlanOptions) -> Result<
                 PlannerKind::TextOnly => format!("text-only ({}){}", dir.display(), beams(beam)),
                 PlannerKind::Symbolic => "symbolic".to_string(),
             }
+        },
+        wording: match (&rewordings, &model) {
+            (Some(all), model) => {
+                let original: Vec<(bool, bool)> =
+                    results.iter().filter(|r| !r.1).map(|r| r.2).collect();
+                let mut report = WordingReport {
+                    original: PlanScores::of(&original),
+                    ..WordingReport::default()
+                };
+                for w in all {
+                    report.words += planner::vocab::words(&w.paraphrase).len();
+                    if let Some(m) = model {
+                        report.unknown_words += m.unknown_words(&w.paraphrase)?;
+                        let t = inputs
+                            .iter()
+                            .find(|e| e.trajectory.task == w.task)
+                            .map(|e| &e.trajectory);
+                        if let Some(a) = t.and_then(|t| t.turk_annotations.anns.get(w.repeat_idx)) {
+                            report.unknown_words_original += m.unknown_words(&a.task_desc)?;
+                        }
+                    }
+                }
+                Some(report)
+            }
+            _ => None,
         },
         choices: (kind == PlannerKind::Symbolic).then(|| {
             ChoiceCeiling::mean(
@@ -698,12 +873,30 @@ pub fn plan(statics: &StaticData, data: &Path, options: &PlanOptions) -> Result<
         }),
     };
     println!(
-        "static HLP: {hits}/{} = {:.2}%",
+        "static HLP: {hits}/{} = {:.2}%; parameters named: {:.2}%",
         report.episodes,
-        100.0 * report.hlp_accuracy
+        100.0 * report.hlp_accuracy,
+        100.0 * report.parameters_accuracy
     );
-    for (tt, (n, acc)) in &report.by_task_type {
-        println!("  {tt}: {:.2}% of {n}", 100.0 * acc);
+    for (tt, s) in &report.by_task_type {
+        println!(
+            "  {tt}: HLP {:.2}%, parameters {:.2}% of {}",
+            100.0 * s.hlp_accuracy,
+            100.0 * s.parameters_accuracy,
+            s.episodes
+        );
+    }
+    if let Some(w) = &report.wording {
+        println!(
+            "  (reworded goals) the same {} episodes in their original words: HLP {:.2}%, \
+             parameters {:.2}%; unknown words {} of {} reworded ({} in the originals)",
+            w.original.episodes,
+            100.0 * w.original.hlp_accuracy,
+            100.0 * w.original.parameters_accuracy,
+            w.unknown_words,
+            w.words,
+            w.unknown_words_original
+        );
     }
     if let Some(c) = &report.choices {
         println!(

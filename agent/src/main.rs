@@ -109,6 +109,11 @@ enum Command {
         /// Print every predicted plan beside the expected one.
         #[arg(long)]
         verbose: bool,
+        /// Reworded goals (JSON lines of task, repeat_idx, paraphrase, e.g.
+        /// data/paraphrases/valid_seen.jsonl): plan only their episodes, under the reworded and
+        /// the original words, and report both.
+        #[arg(long)]
+        goals: Option<PathBuf>,
         /// Beams of the model's search for the most probable plan (1: greedy).
         #[arg(long, default_value_t = 1)]
         beam: usize,
@@ -275,6 +280,7 @@ fn main() -> Result<()> {
             limit,
             json,
             verbose,
+            goals,
             beam,
         } => {
             let statics = StaticData::load(&data_dir)?;
@@ -289,6 +295,7 @@ fn main() -> Result<()> {
                     limit,
                     json: json.as_deref(),
                     verbose,
+                    goals: goals.as_deref(),
                     beam,
                 },
             )?;

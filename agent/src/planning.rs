@@ -139,6 +139,17 @@ impl ModelPlanner {
         })
     }
 
+    /// How many of `text`'s words the checkpoint's tokenizer cannot spell (its unknown token).
+    pub fn unknown_words(&self, text: &str) -> Result<usize> {
+        let tokenizer = self.trainer.tokenizer();
+        let unk = ["<unk>", "[UNK]", "<|unk|>"]
+            .iter()
+            .filter_map(|t| tokenizer.token_to_id(t))
+            .collect::<Vec<u32>>();
+        let ids = vocab::encode(tokenizer, text)?;
+        Ok(ids.iter().filter(|i| unk.contains(i)).count())
+    }
+
     /// The 3D tokens this checkpoint was trained on.
     pub fn tokenizer_3d(&self) -> Result<Tokenizer3d> {
         tokenizer_3d(self.trainer.state().tokens)

@@ -229,7 +229,11 @@ fn train_resumes_and_plan_reports_hlp() {
     );
     let hlp = report["hlp_accuracy"].as_f64().unwrap();
     assert!((0.0..=1.0).contains(&hlp));
-    assert!(report["by_task_type"].is_object());
+    let params = report["parameters_accuracy"].as_f64().unwrap();
+    assert!((0.0..=1.0).contains(&params));
+    let by = report["by_task_type"].as_object().unwrap();
+    let counted: u64 = by.values().map(|s| s["episodes"].as_u64().unwrap()).sum();
+    assert_eq!(counted, 6);
 
     // The text-only ablation runs the same checkpoint without 3D tokens.
     let run = scene_llm()
@@ -253,7 +257,8 @@ fn train_resumes_and_plan_reports_hlp() {
 
     // The symbolic planner needs no checkpoint; a missing checkpoint is a clear error.
     let run = scene_llm()
-        .args(["plan", "--planner", "symbolic", "--limit", "2"])
+        .args(["plan", "--planner", "symbolic", "--limit", "2", "--json"])
+        .arg(&out)
         .output()
         .unwrap();
     assert!(
@@ -262,6 +267,10 @@ fn train_resumes_and_plan_reports_hlp() {
         String::from_utf8_lossy(&run.stderr)
     );
     assert!(String::from_utf8_lossy(&run.stdout).contains("static HLP"));
+    // The templates plan from the task's parameters, so they name every one of them.
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    assert_eq!(report["parameters_accuracy"], 1.0);
     let missing = dir.path().join("no-such-checkpoint");
     let run = scene_llm()
         .args(["plan", "--limit", "2", "--checkpoint"])

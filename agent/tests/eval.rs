@@ -100,11 +100,22 @@ fn a_killed_evaluation_resumes_to_the_same_metrics() {
         "plw_success_rate",
         "plw_goal_condition_rate",
         "hlp_accuracy",
+        "hlp_prefix_accuracy",
+        "parameters_accuracy",
         "by_task_type",
     ] {
         assert!(a.get(key).is_some(), "missing {key}");
     }
     assert_eq!(a["episodes"], 14);
+    // The oracle completes ground-truth steps in order: every episode's completed steps are a
+    // prefix of the truth, and an episode that succeeded pursued its task's parameters.
+    assert_eq!(a["hlp_prefix_accuracy"], 1.0);
+    let (sr, params) = (
+        a["success_rate"].as_f64().unwrap(),
+        a["parameters_accuracy"].as_f64().unwrap(),
+    );
+    assert!(params >= sr && sr > 0.5, "SR {sr}, parameters {params}");
+    assert!(a["hlp_accuracy"].as_f64().unwrap() <= a["hlp_prefix_accuracy"].as_f64().unwrap());
 
     // Shards merge into the same metrics.
     let mut shards = Vec::new();

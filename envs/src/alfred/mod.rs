@@ -5,6 +5,7 @@ pub mod dataset;
 pub mod goals;
 pub mod layout;
 pub mod metrics;
+pub mod parameters;
 pub mod plans;
 pub mod trajectory;
 
@@ -13,7 +14,8 @@ pub use dataset::{episodes, expert_actions, read_records, Episode, Record, Split
 pub use goals::{Goal, GoalProgress, TaskType};
 pub use layout::{Layout, Layouts};
 pub use metrics::{Budget, EpisodeScore, Limits, Metrics};
-pub use plans::{ground_truth_plan, plans_match, Plan, PlanStep};
+pub use parameters::{parameters_named, ParametersNamed};
+pub use plans::{ground_truth_plan, plan_is_prefix, plans_match, Plan, PlanStep};
 pub use trajectory::Trajectory;
 
 /// The project's bundled ALFRED files (`data/alfred`: valid_seen, layouts, constants),

@@ -178,6 +178,18 @@ pub fn plans_match(predicted: &str, ground_truth: &str) -> bool {
     }
 }
 
+/// The upper end of dynamic HLP: the completed steps agree with the ground truth as far as they
+/// go (the whole plan, or a prefix of it; no steps at all is the empty prefix).
+pub fn plan_is_prefix(completed: &str, ground_truth: &str) -> bool {
+    match (
+        parse_plan_string(completed),
+        parse_plan_string(ground_truth),
+    ) {
+        (Some(c), Some(g)) => g.starts_with(&c),
+        _ => false,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -217,6 +229,17 @@ mod tests {
             gt
         ));
         assert_eq!(parse_plan_string("PickupObject"), None);
+        assert!(plan_is_prefix(
+            "Navigation countertop, PickupObject fork",
+            gt
+        ));
+        assert!(plan_is_prefix(gt, gt));
+        assert!(plan_is_prefix("", gt));
+        assert!(!plan_is_prefix(
+            "Navigation countertop, PickupObject knife",
+            gt
+        ));
+        assert!(!plan_is_prefix(&format!("{gt}, PickupObject fork"), gt));
         let step = PlanStep {
             action: "PutObject".into(),
             object: "ButterKnife".into(),
