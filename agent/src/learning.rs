@@ -227,6 +227,83 @@ pub struct TrainArgs {
     pub until: Option<usize>,
     /// How the 3D tokens are made.
     pub tokens: TokenRecipe,
+    /// Read the goal as goal tokens of the frozen encoder (`data/encoder`) instead of words.
+    pub goal_tokens: bool,
+}
+
+/// Move each planning sequence's goal out of its prompt words into a goal-token block:
+/// `pairs[i].goal` indexes the returned blocks (one per distinct goal text). The blocks are
+/// cached in `out` (`goals.json` lists the texts, `goals.safetensors` holds their states).
+fn goal_blocks(pairs: &mut [PlanningPair], data: &Path, out: &Path) -> Result<Vec<Vec<f32>>> {
+    let mut goal_of: std::collections::HashMap<(String, usize), String> =
+        std::collections::HashMap::new();
+    for record in read_records(data).with_context(|| format!("reading {}", data.display()))? {
+        let t = record.parse()?;
+        for (k, a) in t.turk_annotations.anns.iter().enumerate() {
+            goal_of.insert((t.task.clone(), k), a.task_desc.clone());
+        }
+    }
+    let mut texts: Vec<String> = Vec::new();
+    let mut index: BTreeMap<String, usize> = BTreeMap::new();
+    for p in pairs.iter_mut() {
+        if p.task_type == planner::data::FRAME_PAIR {
+            continue;
+        }
+        let goal = goal_of
+            .get(&(p.task.clone(), p.repeat_idx))
+            .with_context(|| {
+                format!(
+                    "{}: no annotation {} of {} for a cached planning pair (was OUT made from \
+                     other data?)",
+                    data.display(),
+                    p.repeat_idx,
+                    p.task
+                )
+            })?;
+        let stripped = planner::prompt::without_task(&p.prompt, goal);
+        anyhow::ensure!(
+            stripped != p.prompt,
+            "the planning prompt of {}#{} does not hold its goal {goal:?}",
+            p.task,
+            p.repeat_idx
+        );
+        p.prompt = stripped;
+        let next = texts.len();
+        let i = *index.entry(goal.clone()).or_insert(next);
+        if i == next {
+            texts.push(goal.clone());
+        }
+        p.goal = Some(i);
+    }
+    let (texts_path, states_path) = (out.join("goals.json"), out.join("goals.safetensors"));
+    let dim = 384;
+    if texts_path.exists() && states_path.exists() {
+        let cached: Vec<String> = serde_json::from_str(&std::fs::read_to_string(&texts_path)?)
+            .with_context(|| format!("reading {}", texts_path.display()))?;
+        if cached == texts {
+            return load_features(&states_path, dim);
+        }
+    }
+    let encoder = planner::text_encoder::TextEncoder::load(&planner::text_encoder::bundled_dir())
+        .context("loading the goal encoder")?;
+    anyhow::ensure!(
+        encoder.dim() == dim,
+        "the goal encoder is {} wide, not {dim}",
+        encoder.dim()
+    );
+    let progress = bar(texts.len(), "goals encoded")?;
+    let blocks = texts
+        .par_iter()
+        .map(|t| {
+            progress.inc(1);
+            Ok(encoder.token_states(t)?)
+        })
+        .collect::<Result<Vec<_>>>()?;
+    progress.finish_and_clear();
+    save_features(&states_path, &blocks, dim)?;
+    std::fs::write(&texts_path, serde_json::to_string(&texts)?)
+        .with_context(|| format!("writing {}", texts_path.display()))?;
+    Ok(blocks)
 }
 
 pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
@@ -248,7 +325,7 @@ pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
     };
     let features_path = args.out.join("features.safetensors");
     let dim = tokenizer_3d(args.tokens)?.feature_dim();
-    let (pairs, features) = if pairs_path.exists() && features_path.exists() {
+    let (mut pairs, features) = if pairs_path.exists() && features_path.exists() {
         (
             read_pairs(&pairs_path)?,
             load_features(&features_path, dim)?,
@@ -277,6 +354,11 @@ pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
             features.len()
         );
     }
+    let goals = if args.goal_tokens {
+        goal_blocks(&mut pairs, &args.data, &args.out)?
+    } else {
+        Vec::new()
+    };
     let mean_tokens =
         features.iter().map(|f| f.len() / dim).sum::<usize>() as f64 / features.len().max(1) as f64;
     eprintln!(
@@ -330,6 +412,24 @@ pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
         );
     }
     trainer.set_token_recipe(args.tokens);
+    if args.goal_tokens {
+        trainer.enable_goal_tokens(384, args.seed)?;
+    }
+    anyhow::ensure!(
+        (trainer.state().goal_dim > 0) == args.goal_tokens,
+        "{} reads the goal as {}; pass --goal-tokens {}",
+        args.out.display(),
+        if trainer.state().goal_dim > 0 {
+            "goal tokens"
+        } else {
+            "words"
+        },
+        if args.goal_tokens {
+            "only with a model that reads them"
+        } else {
+            "to go on"
+        }
+    );
     let log_path = args.out.join("loss.csv");
     // Rows past the checkpoint (written before a kill) are redone: drop them.
     if log_path.exists() {
@@ -368,6 +468,7 @@ pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
                     &plan_pairs,
                     &frame_pairs,
                     &features,
+                    &goals,
                 )
             })
             .collect();
@@ -410,6 +511,7 @@ fn sample(
     plan_pairs: &[&PlanningPair],
     frame_pairs: &[&PlanningPair],
     features: &[Vec<f32>],
+    goals: &[Vec<f32>],
 ) -> Example {
     let h = (step as u64 * 1_000_003 + slot as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ seed;
     let h2 = h.rotate_left(29).wrapping_mul(0xbf58_476d_1ce4_e5b9);
@@ -425,6 +527,11 @@ fn sample(
             Some(i) if !drop => features[i].clone(),
             _ => Vec::new(),
         },
+        goal: p
+            .goal
+            .and_then(|i| goals.get(i))
+            .cloned()
+            .unwrap_or_default(),
         prompt: p.prompt.clone(),
         answer: p.answer.clone(),
         follow: p.follow.clone(),
@@ -848,14 +955,18 @@ pub fn plan(statics: &StaticData, data: &Path, options: &PlanOptions) -> Result<
                     ..WordingReport::default()
                 };
                 for w in all {
+                    // Only the episodes planned (--limit may leave some out).
+                    let Some(t) = inputs
+                        .iter()
+                        .find(|e| e.trajectory.task == w.task)
+                        .map(|e| &e.trajectory)
+                    else {
+                        continue;
+                    };
                     report.words += planner::vocab::words(&w.paraphrase).len();
                     if let Some(m) = model {
                         report.unknown_words += m.unknown_words(&w.paraphrase)?;
-                        let t = inputs
-                            .iter()
-                            .find(|e| e.trajectory.task == w.task)
-                            .map(|e| &e.trajectory);
-                        if let Some(a) = t.and_then(|t| t.turk_annotations.anns.get(w.repeat_idx)) {
+                        if let Some(a) = t.turk_annotations.anns.get(w.repeat_idx) {
                             report.unknown_words_original += m.unknown_words(&a.task_desc)?;
                         }
                     }

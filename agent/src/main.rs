@@ -90,6 +90,10 @@ enum Command {
         /// How the 3D tokens are made (recorded in the checkpoint).
         #[arg(long, value_enum, default_value = "paper")]
         tokens: TokensArg,
+        /// Read the goal as goal tokens: the frozen MiniLM encoder's state of every WordPiece
+        /// token (data/encoder), projected like the 3D tokens, instead of the decoder's words.
+        #[arg(long)]
+        goal_tokens: bool,
     },
     /// Static high-level planning: each episode's whole plan from the initial state, scored by
     /// exact match (HLP) against the ground truth.
@@ -252,6 +256,7 @@ fn main() -> Result<()> {
             init,
             until,
             tokens,
+            goal_tokens,
         } => {
             let statics = StaticData::load(&data_dir)?;
             let args = learning::TrainArgs {
@@ -270,6 +275,7 @@ fn main() -> Result<()> {
                     TokensArg::Paper => planner::tokens::TokenRecipe::PAPER,
                     TokensArg::Coarse => planner::tokens::TokenRecipe::COARSE,
                 },
+                goal_tokens,
             };
             learning::train(&statics, &args)?;
         }

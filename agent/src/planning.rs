@@ -10,6 +10,7 @@ use envs::Observation;
 use planner::decode::{valid_steps, StepGrammar};
 use planner::model::{Cache, Ops};
 use planner::prompt::{StepWords, NEXT_STEP, STEP_END};
+use planner::text_encoder::TextEncoder;
 use planner::tokens::{TokenRecipe, Tokenizer3d};
 use planner::train::Trainer;
 use planner::{vocab, SceneMemory, SemanticTable};
@@ -105,6 +106,8 @@ impl FrameSink for Option<SceneTracker> {
 /// A trained checkpoint with its step grammar.
 pub struct ModelPlanner {
     pub trainer: Trainer,
+    /// The frozen goal encoder, for a checkpoint that reads the goal as goal tokens.
+    goal_encoder: Option<TextEncoder>,
     grammar: StepGrammar,
     words: StepWords,
     /// The token that closes a step ([`STEP_END`]).
@@ -131,16 +134,42 @@ impl ModelPlanner {
             vocab::encode(trainer.tokenizer(), &words.speak(s))
         })
         .with_context(|| format!("the step grammar of {}", dir.display()))?;
+        let goal_encoder = if trainer.state().goal_dim > 0 {
+            let own = dir.join("encoder");
+            let at = if own.exists() {
+                own
+            } else {
+                planner::text_encoder::bundled_dir()
+            };
+            let encoder = TextEncoder::load(&at)
+                .with_context(|| format!("loading the goal encoder {}", at.display()))?;
+            anyhow::ensure!(
+                encoder.dim() == trainer.state().goal_dim,
+                "{}: goal tokens of width {}, but the encoder {} gives {}",
+                dir.join("state.json").display(),
+                trainer.state().goal_dim,
+                at.display(),
+                encoder.dim()
+            );
+            Some(encoder)
+        } else {
+            None
+        };
         Ok(ModelPlanner {
             trainer,
+            goal_encoder,
             grammar,
             words,
             step_end,
         })
     }
 
-    /// How many of `text`'s words the checkpoint's tokenizer cannot spell (its unknown token).
+    /// How many of `text`'s words the checkpoint's tokenizer cannot spell (its unknown token):
+    /// the goal encoder's WordPiece when the goal is read as goal tokens.
     pub fn unknown_words(&self, text: &str) -> Result<usize> {
+        if let Some(e) = &self.goal_encoder {
+            return Ok(e.unknown_words(text)?);
+        }
         let tokenizer = self.trainer.tokenizer();
         let unk = ["<unk>", "[UNK]", "<|unk|>"]
             .iter()
@@ -166,6 +195,26 @@ impl ModelPlanner {
         }
         parts.push(self.embed(&vocab::encode(self.trainer.tokenizer(), prompt)?)?);
         Ok(Tensor::cat(&parts, 0)?)
+    }
+
+    /// The planning query: the goal's words, or `[goal] goal tokens [/goal]` before the rest.
+    fn planning_prefix(
+        &self,
+        scene: &[f32],
+        description: &str,
+        goal: &str,
+        spoken: &[String],
+    ) -> Result<Tensor> {
+        let prompt = planner::prompt::planning_query(description, goal, spoken).after;
+        let Some(encoder) = &self.goal_encoder else {
+            return Ok(self.prefix(scene, &prompt)?);
+        };
+        let states = encoder.token_states(goal)?;
+        let rest = self.prefix(scene, &planner::prompt::without_task(&prompt, goal))?;
+        Ok(Tensor::cat(
+            &[&self.trainer.goal_block(&states)?, &rest],
+            0,
+        )?)
     }
 
     fn embed(&self, ids: &[u32]) -> planner::Result<Tensor> {
@@ -216,8 +265,7 @@ impl ModelPlanner {
         done: &[String],
     ) -> Result<String> {
         let spoken: Vec<String> = done.iter().map(|s| self.words.speak(s)).collect();
-        let prompt = planner::prompt::planning_query(description, goal, &spoken).after;
-        let prefix = self.prefix(scene, &prompt)?;
+        let prefix = self.planning_prefix(scene, description, goal, &spoken)?;
         let mut cache = Cache::default();
         let logits = self.next_logits(&prefix, 0, &mut cache)?;
         Ok(self.decode_step(logits, prefix.dims()[0], &mut cache)?.0)
@@ -359,8 +407,7 @@ impl ModelPlanner {
         description: &str,
         goal: &str,
     ) -> Result<(Cache, usize, Vec<f32>, Vec<u32>)> {
-        let prompt = planner::prompt::planning_query(description, goal, &[]).after;
-        let prefix = self.prefix(scene, &prompt)?;
+        let prefix = self.planning_prefix(scene, description, goal, &[])?;
         let mut cache = Cache::default();
         let log_probs = log_softmax(&self.next_logits(&prefix, 0, &mut cache)?);
         let between: Vec<u32> = std::iter::once(self.step_end)

@@ -284,3 +284,54 @@ fn train_resumes_and_plan_reports_hlp() {
         "{err}"
     );
 }
+
+/// `plan --goals`: the reworded episodes under both wordings, and a broken file named with its line.
+#[test]
+fn plan_reads_reworded_goals_beside_the_original_words() {
+    let dir = tempfile::tempdir().unwrap();
+    let goals = dir.path().join("goals.jsonl");
+    // Two rewordings of the first bundled trajectory's annotations (valid_seen's first line).
+    let first = "look_at_obj_in_light-AlarmClock-None-DeskLamp-323/trial_T20190909_044715_250790";
+    std::fs::write(
+        &goals,
+        format!(
+            "{{\"task\":\"{first}\",\"repeat_idx\":0,\"paraphrase\":\"under the lamp, check the clock\"}}\n\
+             {{\"task\":\"{first}\",\"repeat_idx\":1,\"paraphrase\":\"inspect the alarm clokc by lamplight\"}}\n"
+        ),
+    )
+    .unwrap();
+    let out = dir.path().join("hlp.json");
+    let run = scene_llm()
+        .args(["plan", "--planner", "symbolic", "--goals"])
+        .arg(&goals)
+        .arg("--json")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    assert_eq!(report["episodes"], 2);
+    assert_eq!(report["wording"]["original"]["episodes"], 2);
+    // The templates do not read words: both wordings plan alike.
+    assert_eq!(
+        report["hlp_accuracy"],
+        report["wording"]["original"]["hlp_accuracy"]
+    );
+    // Words as the decoder splits them: the comma counts.
+    assert_eq!(report["wording"]["words"], 7 + 6);
+
+    std::fs::write(&goals, "{\"task\": 3}\n").unwrap();
+    let run = scene_llm()
+        .args(["plan", "--planner", "symbolic", "--goals"])
+        .arg(&goals)
+        .output()
+        .unwrap();
+    assert!(!run.status.success());
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(err.contains("goals.jsonl line 1"), "{err}");
+}

@@ -119,6 +119,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut trainer = Trainer::new(cfg.clone(), FEATURES, tok.clone(), train, 1)?;
     let example = Example {
         features: vec![0.1; SCENE_TOKENS * FEATURES],
+        goal: Vec::new(),
         prompt: prompt.into(),
         answer: answer.into(),
         follow: Vec::new(),
@@ -208,6 +209,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let features = vec![0.1; 64 * FEATURES];
     let sequence = Example {
         features: features.clone(),
+        goal: Vec::new(),
         prompt: planner::prompt::planning_query(saw, goal, &[]).after,
         answer: format!("{}.", steps_text[0]),
         follow: steps_text[1..]
@@ -219,6 +221,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let per_step: Vec<Example> = (0..steps_text.len())
         .map(|k| Example {
             features: features.clone(),
+            goal: Vec::new(),
             prompt: planner::prompt::planning_query(saw, goal, &done[..k]).after,
             answer: steps_text[k].to_string(),
             follow: Vec::new(),

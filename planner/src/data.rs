@@ -87,6 +87,9 @@ pub struct PlanningPair {
     pub follow: Vec<(String, String)>,
     #[serde(default)]
     pub features: Option<usize>,
+    /// The goal-token block this sequence reads (its prompt then holds no `Task:` words).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub goal: Option<usize>,
 }
 
 /// A frame–language pair: frame tokens, then " I saw" → the frame's description.
@@ -99,6 +102,7 @@ pub fn frame_pair(task: &str, features: usize, description: &str) -> PlanningPai
         answer: description.to_string(),
         follow: Vec::new(),
         features: Some(features),
+        goal: None,
     }
 }
 
@@ -131,6 +135,7 @@ pub fn plan_sequence(
             .map(|a| (prompt::NEXT_STEP.to_string(), a))
             .collect(),
         features: None,
+        goal: None,
     }
 }
 

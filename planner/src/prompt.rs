@@ -53,6 +53,17 @@ pub fn planning_query(frame_description: &str, task: &str, completed: &[String])
     }
 }
 
+/// A planning prompt with its ` Task: … .` words taken out, for a model that reads the goal as
+/// goal tokens instead (`[goal] … [/goal]` before the 3D tokens). `task` is the text given to
+/// [`planning_query`]; a prompt without it is returned as it is.
+pub fn without_task(prompt: &str, task: &str) -> String {
+    prompt.replacen(
+        &format!(" Task: {}.", task.trim().trim_end_matches('.')),
+        "",
+        1,
+    )
+}
+
 /// LLM-Planner's lower-case class names ↔ the classes' words (`sinkbasin` ↔ `sink basin`).
 #[derive(Clone, Debug, Default)]
 pub struct StepWords {
@@ -104,6 +115,12 @@ mod tests {
             " I saw x. Task: y. Next-step:"
         );
         assert_eq!(frame_query().after, " I saw");
+        let goal = "Put a chilled mug in the cabinet.";
+        let with = planning_query("a mug", goal, &["Navigation fridge".into()]).after;
+        assert_eq!(
+            without_task(&with, goal),
+            " I saw a mug. Next-step: Navigation fridge. Next-step:"
+        );
     }
 
     #[test]

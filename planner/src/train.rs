@@ -54,6 +54,10 @@ impl TrainConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Example {
     pub features: Vec<f32>,
+    /// Goal tokens (rows of the goal encoder's states), read before the 3D tokens; empty when
+    /// the goal is in the prompt's words.
+    #[serde(default)]
+    pub goal: Vec<f32>,
     pub prompt: String,
     pub answer: String,
     #[serde(default)]
@@ -69,6 +73,9 @@ pub struct TrainState {
     /// How the 3D tokens it reads are made.
     #[serde(default = "TokenRecipe::unrecorded")]
     pub tokens: TokenRecipe,
+    /// Width of the goal tokens (the goal encoder's states); 0: the goal is read as words.
+    #[serde(default)]
+    pub goal_dim: usize,
     pub train: TrainConfig,
 }
 
@@ -77,8 +84,11 @@ pub struct TrainState {
 pub struct Trainer {
     pub llama: Llama,
     pub projector: Projector,
+    /// The goal tokens' projection, `[goal]` / `[/goal]` included, when the model reads them.
+    pub goal: Option<Projector>,
     llm: VarMap,
     proj: VarMap,
+    goal_map: VarMap,
     tokenizer: Tokenizer,
     eos: u32,
     state: TrainState,
@@ -115,8 +125,10 @@ impl Trainer {
         Ok(Trainer {
             llama,
             projector,
+            goal: None,
             llm,
             proj,
+            goal_map: VarMap::new(),
             tokenizer,
             eos,
             state: TrainState {
@@ -124,6 +136,7 @@ impl Trainer {
                 model,
                 feature_dim,
                 tokens: TokenRecipe::PAPER,
+                goal_dim: 0,
                 train,
             },
             moments: HashMap::new(),
@@ -133,6 +146,29 @@ impl Trainer {
 
     pub fn tokenizer(&self) -> &Tokenizer {
         &self.tokenizer
+    }
+
+    /// Read the goal as goal tokens of width `dim` through a fresh projection drawn from
+    /// `seed` (kept if the model already reads goal tokens of that width).
+    pub fn enable_goal_tokens(&mut self, dim: usize, seed: u64) -> Result<()> {
+        if self.goal.is_some() && self.state.goal_dim == dim {
+            return Ok(());
+        }
+        if dim == 0 {
+            return Err(PlannerError::Table {
+                path: "state.json".into(),
+                message: "goal tokens need a positive width (goal_dim)".into(),
+            });
+        }
+        self.goal_map = VarMap::new();
+        self.goal = Some(Projector::new(
+            VarBuilder::from_varmap(&self.goal_map, DType::F32, &self.device),
+            dim,
+            self.state.model.hidden_size,
+        )?);
+        seeded_init(&self.goal_map, seed ^ 0x6a09_e667_f3bc_c908, 0.02)?;
+        self.state.goal_dim = dim;
+        Ok(())
     }
 
     pub fn device(&self) -> &Device {
@@ -164,6 +200,7 @@ impl Trainer {
             );
         };
         add("projector.", &self.proj);
+        add("goal.", &self.goal_map);
         if self.state.train.stage == Stage::Two {
             add("llm.", &self.llm);
         }
@@ -176,9 +213,13 @@ impl Trainer {
         self.batch_loss(std::slice::from_ref(ex))
     }
 
-    /// `[3D] tokens [/3D]` (when there are features) followed by the text, as (T, H).
+    /// `[goal] tokens [/goal]` (when there is a goal block), `[3D] tokens [/3D]` (when there are
+    /// features), then the text, as (T, H).
     fn sequence(&self, ex: &Example, text: &[u32]) -> Result<Tensor> {
         let mut parts = Vec::new();
+        if !ex.goal.is_empty() {
+            parts.push(self.goal_block(&ex.goal)?);
+        }
         if !ex.features.is_empty() {
             let rows = ex.features.len() / self.state.feature_dim;
             let f = Tensor::from_slice(
@@ -193,6 +234,25 @@ impl Trainer {
         Ok(Tensor::cat(&parts, 0)?)
     }
 
+    /// `[goal] projected goal tokens [/goal]`, (N + 2, H).
+    pub fn goal_block(&self, goal: &[f32]) -> Result<Tensor> {
+        let (Some(projector), dim) = (&self.goal, self.state.goal_dim) else {
+            return Err(PlannerError::Table {
+                path: "state.json".into(),
+                message: "this model reads the goal as words; it has no goal projection".into(),
+            });
+        };
+        let rows = goal.len() / dim;
+        let g = Tensor::from_slice(&goal[..rows * dim], (rows, dim), &self.device)?;
+        projector.scene_block(&g)
+    }
+
+    /// Rows before the text: the goal block and the 3D block.
+    fn prefix_rows(&self, ex: &Example) -> usize {
+        let block = |len: usize, dim: usize| if len == 0 { 0 } else { len / dim.max(1) + 2 };
+        block(ex.goal.len(), self.state.goal_dim) + block(ex.features.len(), self.state.feature_dim)
+    }
+
     /// Mean cross-entropy over every answer token of the batch, in one forward pass: sequences
     /// are right-padded, and under the causal mask no real position attends to a pad.
     pub fn batch_loss(&self, batch: &[Example]) -> Result<Tensor> {
@@ -200,11 +260,7 @@ impl Trainer {
         let mut targets: Vec<u32> = Vec::new();
         let mut spans = Vec::with_capacity(batch.len());
         for (b, ex) in batch.iter().enumerate() {
-            let rows_3d = if ex.features.is_empty() {
-                0
-            } else {
-                ex.features.len() / self.state.feature_dim + 2
-            };
+            let rows_3d = self.prefix_rows(ex);
             let mut text: Vec<u32> = Vec::new();
             let segments = std::iter::once((&ex.prompt, &ex.answer))
                 .chain(ex.follow.iter().map(|(p, a)| (p, a)));
@@ -309,6 +365,9 @@ impl Trainer {
         std::fs::create_dir_all(dir).map_err(io(dir))?;
         self.llm.save(dir.join("llm.safetensors"))?;
         self.proj.save(dir.join("projector.safetensors"))?;
+        if self.goal.is_some() {
+            self.goal_map.save(dir.join("goal_projector.safetensors"))?;
+        }
         let mut moments: HashMap<String, Tensor> = HashMap::new();
         for (name, (m, s)) in &self.moments {
             moments.insert(format!("{name}.m"), m.clone());
@@ -379,10 +438,17 @@ impl Trainer {
             train.clone().unwrap_or(state.train.clone()),
             0,
         )?;
-        for (map, file) in [
+        if state.goal_dim > 0 {
+            trainer.enable_goal_tokens(state.goal_dim, 0)?;
+        }
+        let mut maps = vec![
             (&mut trainer.llm, "llm.safetensors"),
             (&mut trainer.proj, "projector.safetensors"),
-        ] {
+        ];
+        if state.goal_dim > 0 {
+            maps.push((&mut trainer.goal_map, "goal_projector.safetensors"));
+        }
+        for (map, file) in maps {
             let path = dir.join(file);
             map.load(&path).map_err(|e| PlannerError::Table {
                 message: format!("missing, truncated or mismatched weights: {e}"),
@@ -412,7 +478,11 @@ impl Trainer {
     /// All parameters by name, for comparisons and export.
     pub fn parameters(&self) -> Result<Vec<(String, Vec<f32>)>> {
         let mut out = Vec::new();
-        for (prefix, map) in [("llm.", &self.llm), ("projector.", &self.proj)] {
+        for (prefix, map) in [
+            ("llm.", &self.llm),
+            ("projector.", &self.proj),
+            ("goal.", &self.goal_map),
+        ] {
             let data = map
                 .data()
                 .lock()
@@ -492,6 +562,7 @@ mod tests {
     fn examples() -> Vec<Example> {
         let ex = |p: &str, a: &str| Example {
             features: vec![0.5; 2 * 6],
+            goal: Vec::new(),
             prompt: p.into(),
             answer: a.into(),
             follow: Vec::new(),
@@ -579,6 +650,7 @@ mod tests {
         let t = trainer(Stage::Two);
         let ex = |p: &str, a: &str, follow: &[(&str, &str)]| Example {
             features: vec![0.5; 2 * 6],
+            goal: Vec::new(),
             prompt: p.into(),
             answer: a.into(),
             follow: follow
@@ -668,5 +740,110 @@ mod tests {
             resumed.parameters().unwrap()
         );
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
+
+#[cfg(test)]
+mod goal_token_tests {
+    use super::*;
+
+    fn trainer() -> Trainer {
+        let words = [
+            "next",
+            "-",
+            "step",
+            ":",
+            "openobject",
+            "fridge",
+            "microwave",
+            ".",
+        ];
+        let tokenizer = vocab::word_level_tokenizer(words, 1).unwrap();
+        let model = LlamaConfig {
+            vocab_size: tokenizer.get_vocab_size(true),
+            hidden_size: 16,
+            intermediate_size: 32,
+            num_layers: 1,
+            num_heads: 2,
+            num_kv_heads: 1,
+            rope_theta: 10000.0,
+            rms_norm_eps: 1e-5,
+            max_position: 64,
+            tie_embeddings: true,
+            rope_interleaved: false,
+        };
+        let config = TrainConfig {
+            stage: Stage::Two,
+            learning_rate: 3e-2,
+            warmup_steps: 1,
+            total_steps: 100,
+            clip_norm: 1.0,
+            weight_decay: 0.0,
+        };
+        let mut t = Trainer::new(model, 6, tokenizer, config, 7).unwrap();
+        t.enable_goal_tokens(4, 7).unwrap();
+        t
+    }
+
+    /// Two sequences with the same words whose answers differ only by their goal tokens.
+    fn examples() -> Vec<Example> {
+        let ex = |goal: [f32; 8], a: &str| Example {
+            features: Vec::new(),
+            goal: goal.to_vec(),
+            prompt: "next - step :".into(),
+            answer: a.into(),
+            follow: Vec::new(),
+        };
+        vec![
+            ex([1., 0., 0., 0., 0., 1., 0., 0.], "openobject fridge"),
+            ex([0., 0., 1., 0., 0., 0., 0., 1.], "openobject microwave"),
+        ]
+    }
+
+    #[test]
+    fn the_answer_can_come_from_the_goal_tokens_alone() {
+        let mut t = trainer();
+        let first = t.step(&examples()).unwrap();
+        let mut last = first;
+        for _ in 0..99 {
+            last = t.step(&examples()).unwrap();
+        }
+        // Without the goal tokens the best loss is ln 2 / 3 = 0.231 per token (one of three
+        // tokens is a coin toss); reading them gets well below it.
+        assert!(last < 0.05, "loss {first} → {last}");
+    }
+
+    #[test]
+    fn goal_projections_are_saved_and_read_back() {
+        let mut t = trainer();
+        t.step(&examples()).unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        t.save(dir.path()).unwrap();
+        let back = Trainer::load_weights(dir.path()).unwrap();
+        assert_eq!(back.state().goal_dim, 4);
+        for ex in examples() {
+            let (a, b) = (t.loss(&ex).unwrap(), back.loss(&ex).unwrap());
+            assert_eq!(a.to_scalar::<f32>().unwrap(), b.to_scalar::<f32>().unwrap());
+        }
+        let names: Vec<String> = back
+            .parameters()
+            .unwrap()
+            .into_iter()
+            .map(|p| p.0)
+            .collect();
+        assert!(names.iter().any(|n| n.starts_with("goal.fc1")), "{names:?}");
+        // A model without goal tokens refuses a goal block instead of ignoring it.
+        let mut plain = examples()[0].clone();
+        let words = Trainer::new(
+            back.state().model.clone(),
+            6,
+            back.tokenizer().clone(),
+            back.state().train.clone(),
+            1,
+        )
+        .unwrap();
+        assert!(words.loss(&plain).is_err());
+        plain.goal.clear();
+        assert!(words.loss(&plain).is_ok());
     }
 }
