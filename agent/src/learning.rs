@@ -11,9 +11,10 @@ use candle_core::{Device, Tensor};
 use envs::alfred::{ground_truth_plan, plans_match, read_records, Constants, Trajectory};
 use envs::Simulator;
 use indicatif::{ProgressBar, ProgressStyle};
-use planner::data::{describe_frame, frame_pair, plan_sequence, PlanningPair};
+use planner::data::{frame_pair, plan_sequence, PlanningPair};
 use planner::model::LlamaConfig;
 use planner::prompt::StepWords;
+use planner::saw::{describe, SawFormat, SawReader, SawScores};
 use planner::train::{Example, Stage, TrainConfig, Trainer};
 use planner::vocab;
 use rayon::prelude::*;
@@ -68,10 +69,11 @@ fn episode_inputs(
     statics: &StaticData,
     limit: Option<usize>,
     recipe: TokenRecipe,
+    saw: SawFormat,
 ) -> Result<Vec<EpisodeInput>> {
     let records = read_records(records_path)
         .with_context(|| format!("reading {}", records_path.display()))?;
-    inputs_of(records, statics, limit, recipe)
+    inputs_of(records, statics, limit, recipe, saw)
 }
 
 fn inputs_of(
@@ -79,6 +81,7 @@ fn inputs_of(
     statics: &StaticData,
     limit: Option<usize>,
     recipe: TokenRecipe,
+    saw: SawFormat,
 ) -> Result<Vec<EpisodeInput>> {
     if let Some(n) = limit {
         records.truncate(n);
@@ -100,7 +103,8 @@ fn inputs_of(
                 for f in &frames {
                     memory.update(&tokens.frame_voxels(f)?)?;
                 }
-                let description = describe_frame(&frames[0]);
+                // A look-around changes nothing: every frame shows the start state.
+                let description = describe(&frames[0], &state, saw);
                 // The start frame and one other, varied by trajectory.
                 let other = 1 + i % (frames.len() - 1);
                 let frame_pairs = [0, other]
@@ -108,7 +112,7 @@ fn inputs_of(
                     .map(|&k| {
                         Ok((
                             tokens.frame_features(&frames[k])?,
-                            describe_frame(&frames[k]),
+                            describe(&frames[k], &state, saw),
                         ))
                     })
                     .collect::<Result<Vec<_>>>()?;
@@ -229,6 +233,8 @@ pub struct TrainArgs {
     pub tokens: TokenRecipe,
     /// Read the goal as goal tokens of the frozen encoder (`data/encoder`) instead of words.
     pub goal_tokens: bool,
+    /// The "I saw" texts to train on.
+    pub saw: SawFormat,
 }
 
 /// Move each planning sequence's goal out of its prompt words into a goal-token block:
@@ -309,7 +315,11 @@ fn goal_blocks(pairs: &mut [PlanningPair], data: &Path, out: &Path) -> Result<Ve
 pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
-    let pairs_path = args.out.join("pairs.jsonl");
+    // Pairs depend on the "I saw" format; the plain ones keep their old name.
+    let pairs_path = args.out.join(match args.saw {
+        SawFormat::Plain => "pairs.jsonl".to_string(),
+        other => format!("pairs-{}.jsonl", other.name()),
+    });
     let stage = match args.stage {
         1 => Stage::One,
         2 => Stage::Two,
@@ -331,7 +341,7 @@ pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
             load_features(&features_path, dim)?,
         )
     } else {
-        let inputs = episode_inputs(&args.data, statics, args.limit, args.tokens)?;
+        let inputs = episode_inputs(&args.data, statics, args.limit, args.tokens, args.saw)?;
         let (pairs, features) =
             pairs_of(&inputs, &statics.constants, &step_words(&statics.constants))?;
         save_features(&features_path, &features, dim)?;
@@ -412,6 +422,16 @@ pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
         );
     }
     trainer.set_token_recipe(args.tokens);
+    if resumed {
+        anyhow::ensure!(
+            trainer.state().saw == args.saw,
+            "{} was trained on {} \"I saw\" texts, not the {} asked for (--saw)",
+            args.out.join("state.json").display(),
+            trainer.state().saw.name(),
+            args.saw.name()
+        );
+    }
+    trainer.set_saw_format(args.saw);
     if args.goal_tokens {
         trainer.enable_goal_tokens(384, args.seed)?;
     }
@@ -703,6 +723,8 @@ pub struct PlanOptions<'a> {
     pub goals: Option<&'a Path>,
     /// Beams of the model's plan search (1: greedy).
     pub beam: usize,
+    /// Plan from the simulator's "I saw" of the start frame instead of the model's own.
+    pub true_description: bool,
 }
 
 /// One line of a reworded-goals file (`data/paraphrases/valid_seen.jsonl`).
@@ -755,6 +777,7 @@ pub fn plan(statics: &StaticData, data: &Path, options: &PlanOptions) -> Result<
         verbose,
         goals,
         beam,
+        true_description,
     } = *options;
     let model = match kind {
         PlannerKind::SceneLlm | PlannerKind::TextOnly => {
@@ -766,6 +789,9 @@ pub fn plan(statics: &StaticData, data: &Path, options: &PlanOptions) -> Result<
     let recipe = model
         .as_ref()
         .map_or(TokenRecipe::PAPER, |m| m.trainer.state().tokens);
+    let saw = model
+        .as_ref()
+        .map_or(SawFormat::Grounded, |m| m.trainer.state().saw);
     let rewordings = goals.map(read_rewordings).transpose()?;
     let mut records = read_records(data).with_context(|| format!("reading {}", data.display()))?;
     if let Some(r) = &rewordings {
@@ -778,7 +804,24 @@ pub fn plan(statics: &StaticData, data: &Path, options: &PlanOptions) -> Result<
         }
         records = kept;
     }
-    let inputs = inputs_of(records, statics, limit, recipe)?;
+    let inputs = inputs_of(records, statics, limit, recipe, saw)?;
+    // The start frame's "I saw": the model's own, as in the loop, or the ground truth's (an
+    // upper bound: grounded texts name where the task's objects are).
+    let descriptions: Vec<String> = match &model {
+        Some(m) if !true_description => {
+            let progress = bar(inputs.len(), "start frames described")?;
+            let out = inputs
+                .par_iter()
+                .map(|e| {
+                    progress.inc(1);
+                    m.describe(&e.frames[0].0)
+                })
+                .collect::<Result<Vec<_>>>()?;
+            progress.finish_and_clear();
+            out
+        }
+        _ => inputs.iter().map(|e| e.description.clone()).collect(),
+    };
     // (trajectory, annotation, the reworded goal when planning under it)
     let episodes: Vec<(usize, usize, Option<String>)> = match &rewordings {
         None => inputs
@@ -844,7 +887,7 @@ pub fn plan(statics: &StaticData, data: &Path, options: &PlanOptions) -> Result<
                         PlannerKind::SceneLlm => &input.scene,
                         _ => &[],
                     };
-                    m.static_plan_beam(scene, &input.description, goal, beam)?
+                    m.static_plan_beam(scene, &descriptions[i], goal, beam)?
                 }
                 None => {
                     let g = envs::alfred::Goal::from_trajectory(t)?;
@@ -940,9 +983,14 @@ pub fn plan(statics: &StaticData, data: &Path, options: &PlanOptions) -> Result<
             .collect(),
         planner: {
             let dir = checkpoint.map_or_else(agent::data::default_checkpoint, Path::to_path_buf);
+            let saw = if true_description { ", true I saw" } else { "" };
             match kind {
-                PlannerKind::SceneLlm => format!("scene-llm ({}){}", dir.display(), beams(beam)),
-                PlannerKind::TextOnly => format!("text-only ({}){}", dir.display(), beams(beam)),
+                PlannerKind::SceneLlm => {
+                    format!("scene-llm ({}){}{saw}", dir.display(), beams(beam))
+                }
+                PlannerKind::TextOnly => {
+                    format!("text-only ({}){}{saw}", dir.display(), beams(beam))
+                }
                 PlannerKind::Symbolic => "symbolic".to_string(),
             }
         },
@@ -1023,6 +1071,78 @@ pub fn plan(statics: &StaticData, data: &Path, options: &PlanOptions) -> Result<
     }
     if let Some(path) = json {
         std::fs::write(path, serde_json::to_string_pretty(&report)? + "\n")?;
+    }
+    Ok(())
+}
+
+/// What `scene-llm describe` writes: the model's own "I saw" against the simulator's, on the
+/// start frame and one other look-around frame of each trajectory.
+#[derive(Serialize, Deserialize)]
+pub struct SawReport {
+    pub checkpoint: String,
+    /// The format the checkpoint was trained on (the truth is written in it).
+    pub saw: String,
+    #[serde(flatten)]
+    pub scores: SawScores,
+}
+
+pub fn describe_scores(
+    statics: &StaticData,
+    data: &Path,
+    checkpoint: Option<&Path>,
+    limit: Option<usize>,
+    json: Option<&Path>,
+    verbose: bool,
+) -> Result<()> {
+    let dir = checkpoint.map_or_else(agent::data::default_checkpoint, Path::to_path_buf);
+    let model = ModelPlanner::load(&dir, &statics.constants)?;
+    let state = model.trainer.state();
+    let inputs = episode_inputs(data, statics, limit, state.tokens, state.saw)?;
+    anyhow::ensure!(!inputs.is_empty(), "{}: no trajectories", data.display());
+    let frames: Vec<(&Vec<f32>, &String)> = inputs
+        .iter()
+        .flat_map(|e| e.frames.iter().map(|(f, d)| (f, d)))
+        .collect();
+    let progress = bar(frames.len(), "frames described")?;
+    let pairs = frames
+        .par_iter()
+        .map(|(features, truth)| {
+            let own = model.describe(features)?;
+            progress.inc(1);
+            Ok((own, (*truth).clone()))
+        })
+        .collect::<Result<Vec<(String, String)>>>()?;
+    progress.finish_and_clear();
+    if verbose {
+        for (own, truth) in &pairs {
+            println!("model: {own}\ntruth: {truth}\n");
+        }
+    }
+    let mut classes: Vec<String> = envs::classes::names().map(str::to_string).collect();
+    classes.extend(["Floor", "Wall"].map(String::from));
+    let reader = SawReader::new(classes.iter().map(String::as_str));
+    let report = SawReport {
+        checkpoint: dir.display().to_string(),
+        saw: state.saw.name().to_string(),
+        scores: SawScores::of(&reader, &pairs),
+    };
+    let s = &report.scores;
+    println!(
+        "\"I saw\" on {} frames ({} texts): object precision {:.3}, recall {:.3}, support \
+         accuracy {}, exact {:.3}",
+        s.frames,
+        report.saw,
+        s.object_precision,
+        s.object_recall,
+        s.support_accuracy.map_or_else(
+            || "n/a (the texts name no supports)".to_string(),
+            |a| format!("{a:.3}")
+        ),
+        s.exact
+    );
+    if let Some(path) = json {
+        std::fs::write(path, serde_json::to_string_pretty(&report)? + "\n")
+            .with_context(|| format!("writing {}", path.display()))?;
     }
     Ok(())
 }

@@ -94,6 +94,10 @@ enum Command {
         /// token (data/encoder), projected like the 3D tokens, instead of the decoder's words.
         #[arg(long)]
         goal_tokens: bool,
+        /// The "I saw" texts to train on (recorded in the checkpoint): grounded names each
+        /// object's support and state.
+        #[arg(long, value_enum, default_value = "grounded")]
+        saw: SawArg,
     },
     /// Static high-level planning: each episode's whole plan from the initial state, scored by
     /// exact match (HLP) against the ground truth.
@@ -121,6 +125,29 @@ enum Command {
         /// Beams of the model's search for the most probable plan (1: greedy).
         #[arg(long, default_value_t = 1)]
         beam: usize,
+        /// Plan from the simulator's "I saw" of the start frame (an upper bound) instead of
+        /// the model's own, which the agent loop reads.
+        #[arg(long)]
+        true_description: bool,
+    },
+    /// Score the model's own "I saw" against the simulator's on the start frame and one other
+    /// look-around frame of each trajectory: object precision and recall, support accuracy.
+    Describe {
+        /// Trajectories (default: the bundled valid_seen).
+        #[arg(long)]
+        data: Option<PathBuf>,
+        /// A checkpoint folder (default: the bundled data/model).
+        #[arg(long)]
+        checkpoint: Option<PathBuf>,
+        /// Only the first N trajectories.
+        #[arg(long)]
+        limit: Option<usize>,
+        /// Write the scores as JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// Print every frame's two texts.
+        #[arg(long)]
+        verbose: bool,
     },
     /// Run ALFRED episodes with the agent loop (Scene-LLM or the oracle plan) and the
     /// low-level controller; every finished episode is appended to the results file at once.
@@ -239,6 +266,15 @@ enum TokensArg {
     Coarse,
 }
 
+/// The "I saw" formats `train` offers.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum SawArg {
+    /// Class, direction, distance (the earlier bundled checkpoints).
+    Plain,
+    /// Also what each object rests on or is inside, and its state.
+    Grounded,
+}
+
 fn main() -> Result<()> {
     let cli = Cli::parse();
     let data_dir = cli.data_dir.unwrap_or_else(data::default_dir);
@@ -257,6 +293,7 @@ fn main() -> Result<()> {
             until,
             tokens,
             goal_tokens,
+            saw,
         } => {
             let statics = StaticData::load(&data_dir)?;
             let args = learning::TrainArgs {
@@ -276,6 +313,10 @@ fn main() -> Result<()> {
                     TokensArg::Coarse => planner::tokens::TokenRecipe::COARSE,
                 },
                 goal_tokens,
+                saw: match saw {
+                    SawArg::Plain => planner::saw::SawFormat::Plain,
+                    SawArg::Grounded => planner::saw::SawFormat::Grounded,
+                },
             };
             learning::train(&statics, &args)?;
         }
@@ -288,6 +329,7 @@ fn main() -> Result<()> {
             verbose,
             goals,
             beam,
+            true_description,
         } => {
             let statics = StaticData::load(&data_dir)?;
             let data = data.unwrap_or_else(data::default_trajectories);
@@ -303,7 +345,26 @@ fn main() -> Result<()> {
                     verbose,
                     goals: goals.as_deref(),
                     beam,
+                    true_description,
                 },
+            )?;
+        }
+        Command::Describe {
+            data,
+            checkpoint,
+            limit,
+            json,
+            verbose,
+        } => {
+            let statics = StaticData::load(&data_dir)?;
+            let data = data.unwrap_or_else(data::default_trajectories);
+            learning::describe_scores(
+                &statics,
+                &data,
+                checkpoint.as_deref(),
+                limit,
+                json.as_deref(),
+                verbose,
             )?;
         }
         Command::Eval {

@@ -114,8 +114,13 @@ pub struct ModelPlanner {
     step_end: u32,
 }
 
-/// Longest "I saw" answer, in tokens.
-const MAX_DESCRIPTION_TOKENS: usize = 64;
+/// Longest "I saw" answer, in tokens: plain texts are about half as long as grounded ones.
+fn max_description_tokens(saw: planner::saw::SawFormat) -> usize {
+    match saw {
+        planner::saw::SawFormat::Plain => 64,
+        planner::saw::SawFormat::Grounded => 128,
+    }
+}
 /// Longest plan a static query builds.
 const MAX_PLAN_STEPS: usize = 40;
 
@@ -238,7 +243,8 @@ impl ModelPlanner {
         let mut cache = Cache::default();
         let mut logits = self.next_logits(&prefix, 0, &mut cache)?;
         let mut out = Vec::new();
-        for pos in prefix.dims()[0]..prefix.dims()[0] + MAX_DESCRIPTION_TOKENS {
+        let cap = max_description_tokens(self.trainer.state().saw);
+        for pos in prefix.dims()[0]..prefix.dims()[0] + cap {
             let best = logits
                 .iter()
                 .enumerate()

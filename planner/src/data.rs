@@ -1,73 +1,14 @@
 //! Training pairs from ALFRED's expert data: the simulator's ground truth stands in for the
 //! paper's MiniGPT-v2 captions.
 //!
-//! - `describe_frame`: the "I saw" text of a frame — the visible objects, largest first, with a
-//!   coarse direction and distance.
-//! - `frame_pair`: frame tokens → that description (the egocentric query).
+//! - `frame_pair`: frame tokens → the frame's "I saw" ([`crate::saw`]), the egocentric query.
 //! - `plan_sequence`: static planning, as HLP scores it — from the initial frame's description
 //!   and the goal instruction, each next ground-truth step after the completed ones, then `Stop`.
 
-use std::collections::BTreeMap;
-
 use envs::alfred::Plan;
-use envs::Observation;
 use serde::{Deserialize, Serialize};
 
 use crate::prompt::{self, StepWords};
-use crate::semantic::class_phrase;
-
-/// Objects with fewer pixels than this are not mentioned.
-const MIN_PIXELS: usize = 150;
-/// At most this many objects are mentioned.
-const MAX_OBJECTS: usize = 8;
-
-/// "a fridge on the left, near; a mug ahead, far; …" from the instance mask and depth.
-pub fn describe_frame(obs: &Observation) -> String {
-    let f = &obs.frame;
-    // Per object instance: pixel count, column sum, depth sum.
-    let mut stats: BTreeMap<u32, (usize, f64, f64)> = BTreeMap::new();
-    for (i, (&inst, &d)) in f.instance.iter().zip(&f.depth_m).enumerate() {
-        let is_object = obs
-            .instances
-            .get(inst as usize)
-            .is_some_and(|x| x.object.is_some());
-        if !is_object || !d.is_finite() {
-            continue;
-        }
-        let e = stats.entry(inst).or_default();
-        e.0 += 1;
-        e.1 += (i % f.width) as f64;
-        e.2 += f64::from(d);
-    }
-    let mut seen: Vec<(u32, usize, f64, f64)> = stats
-        .into_iter()
-        .filter(|(_, s)| s.0 >= MIN_PIXELS)
-        .map(|(k, (n, col, depth))| (k, n, col / n as f64, depth / n as f64))
-        .collect();
-    seen.sort_by(|a, b| b.1.cmp(&a.1).then(a.0.cmp(&b.0)));
-    let phrases: Vec<String> = seen
-        .iter()
-        .take(MAX_OBJECTS)
-        .map(|&(k, _, col, depth)| {
-            let class = &obs.instances[k as usize].class;
-            let third = f.width as f64 / 3.0;
-            let side = if col < third {
-                "on the left"
-            } else if col > 2.0 * third {
-                "on the right"
-            } else {
-                "ahead"
-            };
-            let range = if depth < 1.5 { "near" } else { "far" };
-            format!("a {} {side}, {range}", class_phrase(class))
-        })
-        .collect();
-    if phrases.is_empty() {
-        "nothing close".to_string()
-    } else {
-        phrases.join("; ")
-    }
-}
 
 /// The task type of frame–language pairs.
 pub const FRAME_PAIR: &str = "frame";

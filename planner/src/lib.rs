@@ -9,6 +9,7 @@ pub mod model;
 pub mod pca;
 pub mod points;
 pub mod prompt;
+pub mod saw;
 pub mod semantic;
 pub mod symbolic;
 pub mod text_encoder;

@@ -76,6 +76,9 @@ pub struct TrainState {
     /// Width of the goal tokens (the goal encoder's states); 0: the goal is read as words.
     #[serde(default)]
     pub goal_dim: usize,
+    /// The "I saw" texts it was trained on (unrecorded: the plain ones of older checkpoints).
+    #[serde(default)]
+    pub saw: crate::saw::SawFormat,
     pub train: TrainConfig,
 }
 
@@ -137,6 +140,7 @@ impl Trainer {
                 feature_dim,
                 tokens: TokenRecipe::PAPER,
                 goal_dim: 0,
+                saw: crate::saw::SawFormat::Plain,
                 train,
             },
             moments: HashMap::new(),
@@ -392,6 +396,11 @@ impl Trainer {
     /// absent (bundled checkpoints leave it out).
     pub fn load_weights(dir: &Path) -> Result<Trainer> {
         Trainer::open(dir, None, false)
+    }
+
+    /// Record which "I saw" texts this model reads (saved with the next checkpoint).
+    pub fn set_saw_format(&mut self, saw: crate::saw::SawFormat) {
+        self.state.saw = saw;
     }
 
     /// Record how the 3D tokens this model reads are made (saved with the next checkpoint).
