@@ -235,6 +235,8 @@ pub struct TrainArgs {
     pub goal_tokens: bool,
     /// The "I saw" texts to train on.
     pub saw: SawFormat,
+    /// The loop's own queries per train trajectory to add (0: none).
+    pub loop_steps: usize,
 }
 
 /// Move each planning sequence's goal out of its prompt words into a goal-token block:
@@ -335,7 +337,7 @@ pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
     };
     let features_path = args.out.join("features.safetensors");
     let dim = tokenizer_3d(args.tokens)?.feature_dim();
-    let (mut pairs, features) = if pairs_path.exists() && features_path.exists() {
+    let (mut pairs, mut features) = if pairs_path.exists() && features_path.exists() {
         (
             read_pairs(&pairs_path)?,
             load_features(&features_path, dim)?,
@@ -352,6 +354,14 @@ pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
         w.flush()?;
         (pairs, features)
     };
+    if args.loop_steps > 0 {
+        let (mut extra, blocks) = loop_pairs(statics, args)?;
+        for p in &mut extra {
+            p.features = p.features.map(|i| i + features.len());
+        }
+        features.extend(blocks);
+        pairs.extend(extra);
+    }
     if let Some(bad) = pairs
         .iter()
         .filter_map(|p| p.features)
@@ -379,6 +389,9 @@ pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
     let (frame_pairs, plan_pairs): (Vec<&PlanningPair>, Vec<&PlanningPair>) = pairs
         .iter()
         .partition(|p| p.task_type == planner::data::FRAME_PAIR);
+    let (loop_pairs, plan_pairs): (Vec<&PlanningPair>, Vec<&PlanningPair>) = plan_pairs
+        .into_iter()
+        .partition(|p| p.task_type == LOOP_PAIR);
     anyhow::ensure!(
         !plan_pairs.is_empty() && !frame_pairs.is_empty(),
         "no planning or frame pairs from {}",
@@ -487,6 +500,7 @@ pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
                     stage,
                     &plan_pairs,
                     &frame_pairs,
+                    &loop_pairs,
                     &features,
                     &goals,
                 )
@@ -521,6 +535,102 @@ const FRAME_SHARE_PERCENT: u64 = 15;
 /// Share of planning pairs whose 3D tokens are dropped, so one checkpoint also serves the
 /// text-only ablation.
 const TEXT_ONLY_PERCENT: u64 = 20;
+/// Share of planning slots given to the loop's own queries (with `--loop-steps`).
+const LOOP_SHARE_PERCENT: u64 = 30;
+/// The task type of the loop's queries.
+const LOOP_PAIR: &str = "loop";
+
+/// The loop's queries along every expert trajectory (`planner::loop_data`), at most
+/// `--loop-steps` per trajectory (spread over its plan), each under one of its annotations in
+/// turn; cached in OUT by format and count. Feature indices count from 0 in the returned blocks.
+fn loop_pairs(
+    statics: &StaticData,
+    args: &TrainArgs,
+) -> Result<(Vec<PlanningPair>, Vec<Vec<f32>>)> {
+    let name = format!("loop-{}-{}", args.saw.name(), args.loop_steps);
+    let (pairs_path, features_path) = (
+        args.out.join(format!("{name}.jsonl")),
+        args.out.join(format!("{name}.safetensors")),
+    );
+    let dim = tokenizer_3d(args.tokens)?.feature_dim();
+    if pairs_path.exists() && features_path.exists() {
+        return Ok((
+            read_pairs(&pairs_path)?,
+            load_features(&features_path, dim)?,
+        ));
+    }
+    let mut records =
+        read_records(&args.data).with_context(|| format!("reading {}", args.data.display()))?;
+    if let Some(n) = args.limit {
+        records.truncate(n);
+    }
+    let sim = Simulator::new(statics.layouts.clone(), statics.constants.clone());
+    let tokens = tokenizer_3d(args.tokens)?;
+    let words = step_words(&statics.constants);
+    let progress = bar(
+        records.len(),
+        "trajectories replayed for the loop's queries",
+    )?;
+    let per: Vec<Result<Vec<(PlanningPair, Vec<f32>)>>> = records
+        .par_iter()
+        .map_init(
+            || (sim.clone(), tokens.clone()),
+            |(sim, tokens), r| {
+                let t = r.parse()?;
+                let plan = ground_truth_plan(&t, &statics.constants)?;
+                let spoken: Vec<String> =
+                    plan.steps().map(|s| words.speak(&s.to_string())).collect();
+                let all = planner::loop_data::loop_steps(sim, tokens, &t, &plan, args.saw)?;
+                let keep = args.loop_steps.min(all.len());
+                let anns = &t.turk_annotations.anns;
+                let out = (0..keep)
+                    .filter_map(|j| {
+                        let step = &all[j * all.len() / keep.max(1)];
+                        let ann = anns.get(j % anns.len().max(1))?;
+                        let answer = spoken.get(step.done).map_or("Stop", String::as_str);
+                        Some((
+                            PlanningPair {
+                                task: t.task.clone(),
+                                repeat_idx: j % anns.len(),
+                                task_type: LOOP_PAIR.to_string(),
+                                prompt: planner::prompt::planning_query(
+                                    &step.description,
+                                    &ann.task_desc,
+                                    &spoken[..step.done.min(spoken.len())],
+                                )
+                                .after,
+                                answer: format!("{answer}{}", planner::prompt::STEP_END),
+                                follow: Vec::new(),
+                                features: None,
+                                goal: None,
+                            },
+                            step.scene.clone(),
+                        ))
+                    })
+                    .collect();
+                progress.inc(1);
+                Ok(out)
+            },
+        )
+        .collect();
+    progress.finish_and_clear();
+    let mut pairs = Vec::new();
+    let mut blocks = Vec::new();
+    for r in per {
+        for (mut p, f) in r? {
+            p.features = Some(blocks.len());
+            blocks.push(f);
+            pairs.push(p);
+        }
+    }
+    save_features(&features_path, &blocks, dim)?;
+    let mut w = std::io::BufWriter::new(std::fs::File::create(&pairs_path)?);
+    for p in &pairs {
+        writeln!(w, "{}", serde_json::to_string(p)?)?;
+    }
+    w.flush()?;
+    Ok((pairs, blocks))
+}
 
 /// A deterministic pseudo-random example per (step, slot): a resumed run draws the same ones.
 fn sample(
@@ -530,14 +640,18 @@ fn sample(
     stage: Stage,
     plan_pairs: &[&PlanningPair],
     frame_pairs: &[&PlanningPair],
+    loop_pairs: &[&PlanningPair],
     features: &[Vec<f32>],
     goals: &[Vec<f32>],
 ) -> Example {
     let h = (step as u64 * 1_000_003 + slot as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ seed;
     let h2 = h.rotate_left(29).wrapping_mul(0xbf58_476d_1ce4_e5b9);
     let frame = stage == Stage::One || h2 % 100 < FRAME_SHARE_PERCENT;
+    let from_loop = !frame && !loop_pairs.is_empty() && (h2 / 10_000) % 100 < LOOP_SHARE_PERCENT;
     let p = if frame {
         frame_pairs[(h % frame_pairs.len() as u64) as usize]
+    } else if from_loop {
+        loop_pairs[(h % loop_pairs.len() as u64) as usize]
     } else {
         plan_pairs[(h % plan_pairs.len() as u64) as usize]
     };
@@ -1135,7 +1249,7 @@ pub fn describe_scores(
         s.object_precision,
         s.object_recall,
         s.support_accuracy.map_or_else(
-            || "n/a (the texts name no supports)".to_string(),
+            || "n/a (no object both texts name has a support)".to_string(),
             |a| format!("{a:.3}")
         ),
         s.exact

@@ -98,6 +98,11 @@ enum Command {
         /// object's support and state.
         #[arg(long, value_enum, default_value = "grounded")]
         saw: SawArg,
+        /// Add up to N of the loop's own queries per train trajectory (the expert replayed,
+        /// the memory and frame at each step's start, a Navigation asked again mid-walk) and
+        /// give them 30% of the planning slots of a batch.
+        #[arg(long, default_value_t = 0)]
+        loop_steps: usize,
     },
     /// Static high-level planning: each episode's whole plan from the initial state, scored by
     /// exact match (HLP) against the ground truth.
@@ -294,6 +299,7 @@ fn main() -> Result<()> {
             tokens,
             goal_tokens,
             saw,
+            loop_steps,
         } => {
             let statics = StaticData::load(&data_dir)?;
             let args = learning::TrainArgs {
@@ -317,6 +323,7 @@ fn main() -> Result<()> {
                     SawArg::Plain => planner::saw::SawFormat::Plain,
                     SawArg::Grounded => planner::saw::SawFormat::Grounded,
                 },
+                loop_steps,
             };
             learning::train(&statics, &args)?;
         }

@@ -1,6 +1,7 @@
 //! The high-level planners the agent loop asks for "Next-step:": the Scene-LLM checkpoint
 //! (with its egocentric "I saw" query) and the oracle that feeds the ground-truth plan.
 
+use std::collections::HashMap;
 use std::path::Path;
 
 use anyhow::{Context, Result};
@@ -108,6 +109,8 @@ pub struct ModelPlanner {
     pub trainer: Trainer,
     /// The frozen goal encoder, for a checkpoint that reads the goal as goal tokens.
     goal_encoder: Option<TextEncoder>,
+    /// Goal tokens of the goals seen lately: an episode asks with one goal at every step.
+    goal_cache: std::sync::Mutex<HashMap<String, Vec<f32>>>,
     grammar: StepGrammar,
     words: StepWords,
     /// The token that closes a step ([`STEP_END`]).
@@ -121,6 +124,8 @@ fn max_description_tokens(saw: planner::saw::SawFormat) -> usize {
         planner::saw::SawFormat::Grounded => 128,
     }
 }
+/// Goals whose tokens are kept at once.
+const GOAL_CACHE: usize = 64;
 /// Longest plan a static query builds.
 const MAX_PLAN_STEPS: usize = 40;
 
@@ -163,6 +168,7 @@ impl ModelPlanner {
         Ok(ModelPlanner {
             trainer,
             goal_encoder,
+            goal_cache: std::sync::Mutex::new(HashMap::new()),
             grammar,
             words,
             step_end,
@@ -214,7 +220,28 @@ impl ModelPlanner {
         let Some(encoder) = &self.goal_encoder else {
             return Ok(self.prefix(scene, &prompt)?);
         };
-        let states = encoder.token_states(goal)?;
+        let cached = self
+            .goal_cache
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+            .get(goal)
+            .cloned();
+        let states = match cached {
+            Some(s) => s,
+            None => {
+                let s = encoder.token_states(goal)?;
+                let mut cache = self
+                    .goal_cache
+                    .lock()
+                    .unwrap_or_else(std::sync::PoisonError::into_inner);
+                // A few workers' episodes at a time; a long run does not grow it.
+                if cache.len() >= GOAL_CACHE {
+                    cache.clear();
+                }
+                cache.insert(goal.to_string(), s.clone());
+                s
+            }
+        };
         let rest = self.prefix(scene, &planner::prompt::without_task(&prompt, goal))?;
         Ok(Tensor::cat(
             &[&self.trainer.goal_block(&states)?, &rest],

@@ -34,6 +34,8 @@ pub enum PlannerError {
     Candle(#[from] candle_core::Error),
     #[error("tokenizer {path}: {message}")]
     Tokenizer { path: PathBuf, message: String },
+    #[error("simulator: {0}")]
+    Env(#[from] envs::EnvError),
 }
 
 pub type Result<T, E = PlannerError> = std::result::Result<T, E>;

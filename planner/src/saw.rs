@@ -137,7 +137,7 @@ pub fn describe(obs: &Observation, state: &WorldState, format: SawFormat) -> Str
     }
 }
 
-/// The state words of an object: open or closed, switched on or off, dirty or clean, hot, cold.
+/// The state words of an object: open or closed, turned on or off, dirty or clean, hot, cold.
 fn states(o: &envs::ObjectState, world: &WorldState) -> Vec<&'static str> {
     let mut out = Vec::new();
     if o.openable {
@@ -145,9 +145,9 @@ fn states(o: &envs::ObjectState, world: &WorldState) -> Vec<&'static str> {
     }
     if o.toggleable {
         out.push(if o.is_toggled {
-            "switched on"
+            "turned on"
         } else {
-            "switched off"
+            "turned off"
         });
     }
     if o.is_dirty {
