@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The figures of README.md and BENCHMARKS.md for the bundled checkpoint on the bundled
-# valid_seen (820 episodes): static HLP for the three planners, then the agent loop with the
+# valid_seen (820 episodes): static HLP and parameters accuracy for the three planners (and with
+# the true "I saw", and on the reworded goals), the model's own "I saw", then the agent loop with the
 # oracle plan and with Scene-LLM (all 820), and the paper's two ablations on every fourth episode,
 # each timed on every core.
 # Usage: scripts/eval_bundled.sh [OUT]   (default runs/eval-bundled)
@@ -24,6 +25,11 @@ timed() {
 for p in scene-llm text-only symbolic; do
     timed "hlp-$p" $bin plan --planner "$p" --json "$out/hlp-$p.json"
 done
+# The simulator's "I saw" instead of the model's own (an upper bound), the reworded goals
+# beside their original words, and the model's own "I saw" against the truth.
+timed hlp-true-saw $bin plan --true-description --json "$out/hlp-true-saw.json"
+timed hlp-reworded $bin plan --goals data/paraphrases/valid_seen.jsonl --json "$out/hlp-reworded.json"
+timed describe $bin describe --json "$out/describe.json"
 timed eval-oracle $bin eval --planner oracle --workers "$(nproc)" \
     --results "$out/eval-oracle.jsonl" --json "$out/eval-oracle.json"
 timed eval-scene-llm $bin eval --workers "$(nproc)" \

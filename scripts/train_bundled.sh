@@ -3,7 +3,10 @@
 #   1. stage 1, 100 steps: projection only, frame pairs, coarse 3D tokens (0.5 m, most points);
 #   2. stage 2, 1,800 steps from it: everything, plan sequences + frame pairs, coarse tokens;
 #   3. stage 2 continued on a schedule of 3,600 steps at a peak of 5e-4, paused at step 2,100;
-#   4. stage 2 from those weights on the paper's tokens (0.18 m, classes first), 1,300 steps.
+#   4. stage 2 from those weights on the paper's tokens (0.18 m, classes first), 1,300 steps;
+#   5. stage 2 from those weights reading the goal as goal tokens (the frozen 8-bit MiniLM of
+#      data/encoder) and the grounded "I saw" texts: a fresh goal projection, 1,200 steps (its
+#      schedule was shortened twice while it ran, at steps 100 and 200; replayed as it ran).
 # Usage: scripts/train_bundled.sh TRAIN_JSONL_GZ OUT
 set -euo pipefail
 train=${1:?train split, e.g. ../shared/alfred/train.jsonl.gz}
@@ -29,3 +32,11 @@ $bin train --data "$train" --out "$out/stage2-cont" --stage 2 --tokens coarse \
 # The paper's tokens: new features, the same texts, fresh moments and warm-up.
 $bin train --data "$train" --out "$out/stage2-paper" --stage 2 --init "$out/stage2-cont" --tokens paper \
   --steps 1300 --batch 16 --lr 5e-4 --checkpoint-every 200
+# Goal tokens and the grounded "I saw": new texts for the same trajectories, the goal tokens
+# cached in OUT. The schedule as it ran: 1,500 steps planned, cut to 1,000 at step 100 and set
+# to 1,200 at step 200 (each resume keeps the optimiser's moments).
+for plan in "1500 --until 100" "1000 --until 200" "1200"; do
+  # shellcheck disable=SC2086
+  $bin train --data "$train" --out "$out/goal-grounded" --stage 2 --init "$out/stage2-paper" \
+    --goal-tokens --saw grounded --steps $plan --batch 16 --lr 5e-4 --checkpoint-every 100
+done

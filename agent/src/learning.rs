@@ -445,7 +445,9 @@ pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
         );
     }
     trainer.set_saw_format(args.saw);
-    if args.goal_tokens {
+    // A new run may start reading goal tokens (a fresh projection); a resumed one keeps what
+    // it was trained on.
+    if args.goal_tokens && !resumed {
         trainer.enable_goal_tokens(384, args.seed)?;
     }
     anyhow::ensure!(
@@ -458,7 +460,7 @@ pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
             "words"
         },
         if args.goal_tokens {
-            "only with a model that reads them"
+            "only to a run that started with it"
         } else {
             "to go on"
         }

@@ -167,7 +167,7 @@ fn train_resumes_and_plan_reports_hlp() {
         "optimizer.safetensors",
         "state.json",
         "tokenizer.json",
-        "pairs.jsonl",
+        "pairs-grounded.jsonl",
         "loss.png",
     ] {
         assert!(ckpt.join(f).exists(), "{f} missing");
@@ -189,6 +189,13 @@ fn train_resumes_and_plan_reports_hlp() {
     let state: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(ckpt.join("state.json")).unwrap()).unwrap();
     assert_eq!(state["tokens"]["choice"], "classes_first");
+    assert_eq!(state["saw"], "grounded");
+    let run = train_with("6", &["--saw", "plain"]);
+    assert!(!run.status.success());
+    assert!(String::from_utf8_lossy(&run.stderr).contains("--saw"));
+    let run = train_with("6", &["--goal-tokens"]);
+    assert!(!run.status.success());
+    assert!(String::from_utf8_lossy(&run.stderr).contains("--goal-tokens"));
     let run = train_with("6", &["--tokens", "coarse"]);
     assert!(!run.status.success());
     let stderr = String::from_utf8_lossy(&run.stderr);
@@ -334,4 +341,78 @@ fn plan_reads_reworded_goals_beside_the_original_words() {
     assert!(!run.status.success());
     let err = String::from_utf8_lossy(&run.stderr);
     assert!(err.contains("goals.jsonl line 1"), "{err}");
+}
+
+/// A model that reads the goal as goal tokens, from `train --goal-tokens` to `plan` and
+/// `describe`, with the loop's own queries in its data.
+#[test]
+fn a_goal_token_model_trains_plans_and_describes() {
+    let dir = tempfile::tempdir().unwrap();
+    let ckpt = dir.path().join("ckpt");
+    let run = scene_llm()
+        .args([
+            "train",
+            "--limit",
+            "2",
+            "--batch",
+            "2",
+            "--steps",
+            "2",
+            "--goal-tokens",
+        ])
+        .args(["--loop-steps", "3", "--data"])
+        .arg(agent::data::default_trajectories())
+        .arg("--out")
+        .arg(&ckpt)
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let state: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(ckpt.join("state.json")).unwrap()).unwrap();
+    assert_eq!(state["goal_dim"], 384);
+    for f in [
+        "goal_projector.safetensors",
+        "goals.json",
+        "loop-grounded-3.jsonl",
+    ] {
+        assert!(ckpt.join(f).exists(), "{f} missing");
+    }
+    // Three loop queries per trajectory, their prompts holding the goal words (taken out when
+    // training reads them as goal tokens).
+    let loop_pairs = std::fs::read_to_string(ckpt.join("loop-grounded-3.jsonl")).unwrap();
+    assert_eq!(loop_pairs.lines().count(), 2 * 3);
+    assert!(loop_pairs.lines().all(|l| l.contains("Task: ")));
+    let out = dir.path().join("hlp.json");
+    let run = scene_llm()
+        .args(["plan", "--limit", "1", "--checkpoint"])
+        .arg(&ckpt)
+        .args(["--goals", "../data/paraphrases/valid_seen.jsonl", "--json"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    // WordPiece spells every reworded goal of the first trajectory.
+    assert_eq!(report["wording"]["unknown_words"], 0);
+    assert!(report["episodes"].as_u64().unwrap() >= 1);
+    let run = scene_llm()
+        .args(["describe", "--limit", "1", "--checkpoint"])
+        .arg(&ckpt)
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    assert!(String::from_utf8_lossy(&run.stdout).contains("on 2 frames (grounded texts)"));
 }
