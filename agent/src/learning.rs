@@ -49,21 +49,6 @@ struct EpisodeInput {
     frames: Vec<(Vec<f32>, String)>,
 }
 
-/// The look-around at the start pose: four quarter turns at the start horizon, then four
-/// more 30° higher (a refused look is just the same frame again).
-fn look_around(sim: &mut Simulator) -> Result<Vec<envs::Observation>> {
-    let mut frames = Vec::with_capacity(8);
-    for _ in 0..2 {
-        for _ in 0..4 {
-            frames.push(sim.observe()?);
-            envs::Env::step(sim, &envs::Action::RotateRight)?;
-        }
-        envs::Env::step(sim, &envs::Action::LookUp)?;
-        envs::Env::step(sim, &envs::Action::LookUp)?;
-    }
-    Ok(frames)
-}
-
 fn episode_inputs(
     records_path: &Path,
     statics: &StaticData,
@@ -98,7 +83,7 @@ fn inputs_of(
                 let t = r.parse()?;
                 sim.reset_trajectory(&t)?;
                 let state = envs::Env::world_state(sim)?;
-                let frames = look_around(sim)?;
+                let frames = planner::loop_data::look_around(sim)?;
                 let mut memory = tokens.memory()?;
                 for f in &frames {
                     memory.update(&tokens.frame_voxels(f)?)?;
