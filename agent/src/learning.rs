@@ -188,6 +188,18 @@ fn load_features(path: &Path, dim: usize) -> Result<Vec<Vec<f32>>> {
     Ok(out)
 }
 
+/// One JSON line per pair (what [`read_pairs`] reads back).
+fn write_pairs(path: &Path, pairs: &[PlanningPair]) -> Result<()> {
+    let file =
+        std::fs::File::create(path).with_context(|| format!("writing {}", path.display()))?;
+    let mut w = std::io::BufWriter::new(file);
+    for p in pairs {
+        writeln!(w, "{}", serde_json::to_string(p)?)?;
+    }
+    w.flush()
+        .with_context(|| format!("writing {}", path.display()))
+}
+
 fn read_pairs(path: &Path) -> Result<Vec<PlanningPair>> {
     let file = std::fs::File::open(path).with_context(|| format!("opening {}", path.display()))?;
     std::io::BufReader::new(file)
@@ -269,7 +281,7 @@ fn goal_blocks(pairs: &mut [PlanningPair], data: &Path, out: &Path) -> Result<Ve
         p.goal = Some(i);
     }
     let (texts_path, states_path) = (out.join("goals.json"), out.join("goals.safetensors"));
-    let dim = 384;
+    let dim = planner::text_encoder::GOAL_DIM;
     if texts_path.exists() && states_path.exists() {
         let cached: Vec<String> = serde_json::from_str(&std::fs::read_to_string(&texts_path)?)
             .with_context(|| format!("reading {}", texts_path.display()))?;
@@ -332,11 +344,7 @@ pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
         let (pairs, features) =
             pairs_of(&inputs, &statics.constants, &step_words(&statics.constants))?;
         save_features(&features_path, &features, dim)?;
-        let mut w = std::io::BufWriter::new(std::fs::File::create(&pairs_path)?);
-        for p in &pairs {
-            writeln!(w, "{}", serde_json::to_string(p)?)?;
-        }
-        w.flush()?;
+        write_pairs(&pairs_path, &pairs)?;
         (pairs, features)
     };
     if args.loop_steps > 0 {
@@ -433,7 +441,7 @@ pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
     // A new run may start reading goal tokens (a fresh projection); a resumed one keeps what
     // it was trained on.
     if args.goal_tokens && !resumed {
-        trainer.enable_goal_tokens(384, args.seed)?;
+        trainer.enable_goal_tokens(planner::text_encoder::GOAL_DIM, args.seed)?;
     }
     anyhow::ensure!(
         (trainer.state().goal_dim > 0) == args.goal_tokens,
@@ -611,11 +619,7 @@ fn loop_pairs(
         }
     }
     save_features(&features_path, &blocks, dim)?;
-    let mut w = std::io::BufWriter::new(std::fs::File::create(&pairs_path)?);
-    for p in &pairs {
-        writeln!(w, "{}", serde_json::to_string(p)?)?;
-    }
-    w.flush()?;
+    write_pairs(&pairs_path, &pairs)?;
     Ok((pairs, blocks))
 }
 

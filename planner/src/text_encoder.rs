@@ -126,6 +126,9 @@ pub fn bundled_dir() -> std::path::PathBuf {
         .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/encoder"))
 }
 
+/// Width of the bundled encoder's states: the goal tokens' `goal_dim`.
+pub const GOAL_DIM: usize = 384;
+
 /// The bundled encoder's weights file.
 pub const QUANTIZED: &str = "encoder.safetensors";
 /// Goal tokens past this are dropped (BERT has 512 positions; goals have ~15).
