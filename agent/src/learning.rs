@@ -12,6 +12,7 @@ use envs::alfred::{ground_truth_plan, plans_match, read_records, Constants, Traj
 use envs::Simulator;
 use indicatif::{ProgressBar, ProgressStyle};
 use planner::data::{frame_pair, plan_sequence, PlanningPair};
+use planner::goal_parse::{GoalParse, GoalParser};
 use planner::model::LlamaConfig;
 use planner::prompt::StepWords;
 use planner::saw::{describe, SawFormat, SawReader, SawScores};
@@ -234,27 +235,37 @@ pub struct TrainArgs {
     pub saw: SawFormat,
     /// The loop's own queries per train trajectory to add (0: none).
     pub loop_steps: usize,
+    /// Write the goal parser's sentence into the planning prompts (needs `goal_tokens`).
+    pub goal_parse: bool,
 }
 
 /// Move each planning sequence's goal out of its prompt words into a goal-token block:
 /// `pairs[i].goal` indexes the returned blocks (one per distinct goal text). The blocks are
 /// cached in `out` (`goals.json` lists the texts, `goals.safetensors` holds their states).
-fn goal_blocks(pairs: &mut [PlanningPair], data: &Path, out: &Path) -> Result<Vec<Vec<f32>>> {
-    let mut goal_of: std::collections::HashMap<(String, usize), String> =
+/// Each block comes with the parameters of the first trajectory that has its text.
+fn goal_blocks(
+    pairs: &mut [PlanningPair],
+    data: &Path,
+    out: &Path,
+) -> Result<(Vec<Vec<f32>>, Vec<GoalParse>)> {
+    let mut goal_of: std::collections::HashMap<(String, usize), (String, GoalParse)> =
         std::collections::HashMap::new();
     for record in read_records(data).with_context(|| format!("reading {}", data.display()))? {
         let t = record.parse()?;
+        let params = t.pddl_params.clone().unwrap_or_default();
+        let target = GoalParse::from_params(t.task_type.as_deref().unwrap_or(""), &params);
         for (k, a) in t.turk_annotations.anns.iter().enumerate() {
-            goal_of.insert((t.task.clone(), k), a.task_desc.clone());
+            goal_of.insert((t.task.clone(), k), (a.task_desc.clone(), target.clone()));
         }
     }
+    let mut targets: Vec<GoalParse> = Vec::new();
     let mut texts: Vec<String> = Vec::new();
     let mut index: BTreeMap<String, usize> = BTreeMap::new();
     for p in pairs.iter_mut() {
         if p.task_type == planner::data::FRAME_PAIR {
             continue;
         }
-        let goal = goal_of
+        let (goal, target) = goal_of
             .get(&(p.task.clone(), p.repeat_idx))
             .with_context(|| {
                 format!(
@@ -277,6 +288,7 @@ fn goal_blocks(pairs: &mut [PlanningPair], data: &Path, out: &Path) -> Result<Ve
         let i = *index.entry(goal.clone()).or_insert(next);
         if i == next {
             texts.push(goal.clone());
+            targets.push(target.clone());
         }
         p.goal = Some(i);
     }
@@ -286,7 +298,7 @@ fn goal_blocks(pairs: &mut [PlanningPair], data: &Path, out: &Path) -> Result<Ve
         let cached: Vec<String> = serde_json::from_str(&std::fs::read_to_string(&texts_path)?)
             .with_context(|| format!("reading {}", texts_path.display()))?;
         if cached == texts {
-            return load_features(&states_path, dim);
+            return Ok((load_features(&states_path, dim)?, targets));
         }
     }
     let encoder = planner::text_encoder::TextEncoder::load(&planner::text_encoder::bundled_dir())
@@ -308,7 +320,52 @@ fn goal_blocks(pairs: &mut [PlanningPair], data: &Path, out: &Path) -> Result<Ve
     save_features(&states_path, &blocks, dim)?;
     std::fs::write(&texts_path, serde_json::to_string(&texts)?)
         .with_context(|| format!("writing {}", texts_path.display()))?;
-    Ok(blocks)
+    Ok((blocks, targets))
+}
+
+/// Writes the goal parser's sentence into every planning prompt that reads a goal block: the
+/// parser of `out` when a resumed run has one, else one fitted on the blocks and saved there.
+fn add_goal_lines(
+    pairs: &mut [PlanningPair],
+    blocks: &[Vec<f32>],
+    targets: &[GoalParse],
+    out: &Path,
+    resumed: bool,
+) -> Result<()> {
+    let parser = if resumed && GoalParser::exists(out) {
+        GoalParser::load(out)?
+    } else {
+        let (parser, report) = GoalParser::fit(blocks, planner::text_encoder::GOAL_DIM, targets)
+            .context("fitting the goal parser")?;
+        let heads: Vec<String> = report
+            .per_head
+            .iter()
+            .map(|(h, a)| format!("{h} {:.2}%", 100.0 * a))
+            .collect();
+        if report.held_out > 0 {
+            eprintln!(
+                "goal parser: {:.2}% of {} held-out goals parsed whole ({})",
+                100.0 * report.all_right,
+                report.held_out,
+                heads.join(", ")
+            );
+        }
+        parser.save(out)?;
+        parser
+    };
+    let sentences = blocks
+        .iter()
+        .map(|b| Ok(parser.parse(b)?.sentence()))
+        .collect::<Result<Vec<String>>>()?;
+    for p in pairs.iter_mut() {
+        if let Some(g) = p.goal {
+            let s = sentences.get(g).with_context(|| {
+                format!("goal block {g} of {}#{} is missing", p.task, p.repeat_idx)
+            })?;
+            p.prompt = planner::prompt::with_goal_line(&p.prompt, s);
+        }
+    }
+    Ok(())
 }
 
 pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
@@ -367,8 +424,17 @@ pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
             features.len()
         );
     }
+    anyhow::ensure!(
+        !args.goal_parse || args.goal_tokens,
+        "--goal-parse reads the goal tokens' states: pass --goal-tokens too"
+    );
+    let resumed = args.out.join("state.json").exists();
     let goals = if args.goal_tokens {
-        goal_blocks(&mut pairs, &args.data, &args.out)?
+        let (blocks, targets) = goal_blocks(&mut pairs, &args.data, &args.out)?;
+        if args.goal_parse {
+            add_goal_lines(&mut pairs, &blocks, &targets, &args.out, resumed)?;
+        }
+        blocks
     } else {
         Vec::new()
     };
@@ -390,7 +456,6 @@ pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
         "no planning or frame pairs from {}",
         args.data.display()
     );
-    let resumed = args.out.join("state.json").exists();
     let mut trainer = if resumed {
         let t = Trainer::resume(&args.out, Some(config.clone()))?;
         eprintln!("resuming {} at step {}", args.out.display(), t.step_count());
@@ -458,6 +523,24 @@ pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
             "to go on"
         }
     );
+    if resumed {
+        anyhow::ensure!(
+            trainer.state().goal_parse == args.goal_parse,
+            "{} was trained {} the goal parser's sentence; {}",
+            args.out.join("state.json").display(),
+            if trainer.state().goal_parse {
+                "with"
+            } else {
+                "without"
+            },
+            if trainer.state().goal_parse {
+                "pass --goal-parse to go on"
+            } else {
+                "--goal-parse only starts with a new run"
+            }
+        );
+    }
+    trainer.set_goal_parse(args.goal_parse);
     let log_path = args.out.join("loss.csv");
     // Rows past the checkpoint (written before a kill) are redone: drop them.
     if log_path.exists() {
@@ -733,6 +816,10 @@ pub struct HlpReport {
     /// The symbolic planner over every instance choice (symbolic only).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub choices: Option<ChoiceCeiling>,
+    /// Share of goals whose every parameter the model's goal parser reads right (a model
+    /// trained with `--goal-parse` only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub goal_parse_accuracy: Option<f64>,
 }
 
 /// How far the generator's instance choices bound exact match: over every combination of
@@ -973,6 +1060,8 @@ pub fn plan(statics: &StaticData, data: &Path, options: &PlanOptions) -> Result<
     // (task type, reworded, (exact match, parameters named))
     let results: Mutex<Vec<(String, bool, (bool, bool))>> = Mutex::new(Vec::new());
     let ceilings: Mutex<Vec<ChoiceCeiling>> = Mutex::new(Vec::new());
+    // (reworded, the goal parser read every parameter)
+    let parses: Mutex<Vec<(bool, bool)>> = Mutex::new(Vec::new());
     episodes
         .par_iter()
         .try_for_each(|(i, k, reworded)| -> Result<()> {
@@ -1054,6 +1143,15 @@ pub fn plan(statics: &StaticData, data: &Path, options: &PlanOptions) -> Result<
                 });
             }
             let task_type = t.task_type.clone().unwrap_or_default();
+            if let (Some(m), Some(p)) = (&model, &t.pddl_params) {
+                if let Some(parse) = m.parse_goal(goal)? {
+                    let right = parse == GoalParse::from_params(&task_type, p);
+                    parses
+                        .lock()
+                        .unwrap_or_else(std::sync::PoisonError::into_inner)
+                        .push((reworded.is_some(), right));
+                }
+            }
             results
                 .lock()
                 .unwrap_or_else(std::sync::PoisonError::into_inner)
@@ -1078,6 +1176,15 @@ pub fn plan(statics: &StaticData, data: &Path, options: &PlanOptions) -> Result<
         .collect();
     let hits = all.iter().filter(|h| h.0).count();
     let overall = PlanScores::of(&all);
+    let parses: Vec<bool> = parses
+        .into_inner()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+        .into_iter()
+        .filter(|p| p.0 == headline)
+        .map(|p| p.1)
+        .collect();
+    let goal_parse_accuracy = (!parses.is_empty())
+        .then(|| parses.iter().filter(|&&r| r).count() as f64 / parses.len() as f64);
     let report = HlpReport {
         episodes: overall.episodes,
         hlp_accuracy: overall.hlp_accuracy,
@@ -1135,6 +1242,7 @@ pub fn plan(statics: &StaticData, data: &Path, options: &PlanOptions) -> Result<
                     .unwrap_or_else(std::sync::PoisonError::into_inner),
             )
         }),
+        goal_parse_accuracy,
     };
     println!(
         "static HLP: {hits}/{} = {:.2}%; parameters named: {:.2}%",
@@ -1142,6 +1250,12 @@ pub fn plan(statics: &StaticData, data: &Path, options: &PlanOptions) -> Result<
         100.0 * report.hlp_accuracy,
         100.0 * report.parameters_accuracy
     );
+    if let Some(a) = report.goal_parse_accuracy {
+        println!(
+            "  the goal parser reads every parameter of {:.2}% of the goals",
+            100.0 * a
+        );
+    }
     for (tt, s) in &report.by_task_type {
         println!(
             "  {tt}: HLP {:.2}%, parameters {:.2}% of {}",

@@ -103,6 +103,11 @@ enum Command {
         /// give them 30% of the planning slots of a batch.
         #[arg(long, default_value_t = 0)]
         loop_steps: usize,
+        /// Fit the goal parser (small heads over the goal tokens' states naming the task type,
+        /// object, destination and movable receptacle) and write its sentence into every
+        /// planning prompt (` Goal: put a hot apple in the fridge.`); needs --goal-tokens.
+        #[arg(long, requires = "goal_tokens")]
+        goal_parse: bool,
     },
     /// Static high-level planning: each episode's whole plan from the initial state, scored by
     /// exact match (HLP) against the ground truth.
@@ -300,6 +305,7 @@ fn main() -> Result<()> {
             goal_tokens,
             saw,
             loop_steps,
+            goal_parse,
         } => {
             let statics = StaticData::load(&data_dir)?;
             let args = learning::TrainArgs {
@@ -324,6 +330,7 @@ fn main() -> Result<()> {
                     SawArg::Grounded => planner::saw::SawFormat::Grounded,
                 },
                 loop_steps,
+                goal_parse,
             };
             learning::train(&statics, &args)?;
         }

@@ -9,6 +9,7 @@ use candle_core::{IndexOp, Tensor};
 use envs::alfred::{Constants, PlanStep};
 use envs::Observation;
 use planner::decode::{valid_steps, StepGrammar};
+use planner::goal_parse::{GoalParse, GoalParser};
 use planner::model::{Cache, Ops};
 use planner::prompt::{StepWords, NEXT_STEP, STEP_END};
 use planner::text_encoder::TextEncoder;
@@ -109,8 +110,11 @@ pub struct ModelPlanner {
     pub trainer: Trainer,
     /// The frozen goal encoder, for a checkpoint that reads the goal as goal tokens.
     goal_encoder: Option<TextEncoder>,
-    /// Goal tokens of the goals seen lately: an episode asks with one goal at every step.
-    goal_cache: std::sync::Mutex<HashMap<String, Vec<f32>>>,
+    /// The goal parser whose sentence its planning prompts hold, when it was trained so.
+    goal_parser: Option<GoalParser>,
+    /// Goal tokens (and the parser's sentence) of the goals seen lately: an episode asks with
+    /// one goal at every step.
+    goal_cache: std::sync::Mutex<HashMap<String, (Vec<f32>, Option<GoalParse>)>>,
     grammar: StepGrammar,
     words: StepWords,
     /// The token that closes a step ([`STEP_END`]).
@@ -165,9 +169,23 @@ impl ModelPlanner {
         } else {
             None
         };
+        let goal_parser = if trainer.state().goal_parse {
+            anyhow::ensure!(
+                goal_encoder.is_some(),
+                "{}: goal_parse is set but the model reads no goal tokens",
+                dir.join("state.json").display()
+            );
+            Some(
+                GoalParser::load(dir)
+                    .with_context(|| format!("loading the goal parser of {}", dir.display()))?,
+            )
+        } else {
+            None
+        };
         Ok(ModelPlanner {
             trainer,
             goal_encoder,
+            goal_parser,
             goal_cache: std::sync::Mutex::new(HashMap::new()),
             grammar,
             words,
@@ -220,33 +238,56 @@ impl ModelPlanner {
         let Some(encoder) = &self.goal_encoder else {
             return Ok(self.prefix(scene, &prompt)?);
         };
+        let (states, parse) = self.goal_states(encoder, goal)?;
+        let mut rest = planner::prompt::without_task(&prompt, goal);
+        if let Some(p) = &parse {
+            rest = planner::prompt::with_goal_line(&rest, &p.sentence());
+        }
+        let rest = self.prefix(scene, &rest)?;
+        Ok(Tensor::cat(
+            &[&self.trainer.goal_block(&states)?, &rest],
+            0,
+        )?)
+    }
+
+    /// The goal's token states and its parse (when the model reads one), cached.
+    fn goal_states(
+        &self,
+        encoder: &TextEncoder,
+        goal: &str,
+    ) -> Result<(Vec<f32>, Option<GoalParse>)> {
         let cached = self
             .goal_cache
             .lock()
             .unwrap_or_else(std::sync::PoisonError::into_inner)
             .get(goal)
             .cloned();
-        let states = match cached {
-            Some(s) => s,
-            None => {
-                let s = encoder.token_states(goal)?;
-                let mut cache = self
-                    .goal_cache
-                    .lock()
-                    .unwrap_or_else(std::sync::PoisonError::into_inner);
-                // A few workers' episodes at a time; a long run does not grow it.
-                if cache.len() >= GOAL_CACHE {
-                    cache.clear();
-                }
-                cache.insert(goal.to_string(), s.clone());
-                s
-            }
+        if let Some(c) = cached {
+            return Ok(c);
+        }
+        let states = encoder.token_states(goal)?;
+        let parse = match &self.goal_parser {
+            Some(p) => Some(p.parse(&states)?),
+            None => None,
         };
-        let rest = self.prefix(scene, &planner::prompt::without_task(&prompt, goal))?;
-        Ok(Tensor::cat(
-            &[&self.trainer.goal_block(&states)?, &rest],
-            0,
-        )?)
+        let mut cache = self
+            .goal_cache
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        // A few workers' episodes at a time; a long run does not grow it.
+        if cache.len() >= GOAL_CACHE {
+            cache.clear();
+        }
+        cache.insert(goal.to_string(), (states.clone(), parse.clone()));
+        Ok((states, parse))
+    }
+
+    /// What the goal parser reads in `goal` (None: the model has no parser).
+    pub fn parse_goal(&self, goal: &str) -> Result<Option<GoalParse>> {
+        match &self.goal_encoder {
+            Some(e) => Ok(self.goal_states(e, goal)?.1),
+            None => Ok(None),
+        }
     }
 
     fn embed(&self, ids: &[u32]) -> planner::Result<Tensor> {

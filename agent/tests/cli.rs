@@ -359,6 +359,7 @@ fn a_goal_token_model_trains_plans_and_describes() {
             "--steps",
             "2",
             "--goal-tokens",
+            "--goal-parse",
         ])
         .args(["--loop-steps", "3", "--data"])
         .arg(agent::data::default_trajectories())
@@ -374,10 +375,13 @@ fn a_goal_token_model_trains_plans_and_describes() {
     let state: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(ckpt.join("state.json")).unwrap()).unwrap();
     assert_eq!(state["goal_dim"], 384);
+    assert_eq!(state["goal_parse"], true);
     for f in [
         "goal_projector.safetensors",
         "goals.json",
         "loop-grounded-3.jsonl",
+        "goal_parser.json",
+        "goal_parser.safetensors",
     ] {
         assert!(ckpt.join(f).exists(), "{f} missing");
     }
@@ -404,6 +408,16 @@ fn a_goal_token_model_trains_plans_and_describes() {
     // WordPiece spells every reworded goal of the first trajectory.
     assert_eq!(report["wording"]["unknown_words"], 0);
     assert!(report["episodes"].as_u64().unwrap() >= 1);
+    let parsed = report["goal_parse_accuracy"].as_f64().unwrap();
+    assert!((0.0..=1.0).contains(&parsed), "{parsed}");
+    // The parser reads goal tokens: without them it is refused before any work.
+    let run = scene_llm()
+        .args(["train", "--goal-parse", "--steps", "1", "--out"])
+        .arg(dir.path().join("refused"))
+        .output()
+        .unwrap();
+    assert!(!run.status.success());
+    assert!(String::from_utf8_lossy(&run.stderr).contains("--goal-tokens"));
     let run = scene_llm()
         .args(["describe", "--limit", "1", "--checkpoint"])
         .arg(&ckpt)

@@ -64,6 +64,16 @@ pub fn without_task(prompt: &str, task: &str) -> String {
     )
 }
 
+/// A planning prompt with the goal parser's sentence before its first step:
+/// ` I saw … . Goal: put a hot apple in the fridge. Next-step: …`.
+pub fn with_goal_line(prompt: &str, sentence: &str) -> String {
+    let line = format!(" Goal: {}.", sentence.trim().trim_end_matches('.'));
+    match prompt.find(NEXT_STEP) {
+        Some(at) => format!("{}{line}{}", &prompt[..at], &prompt[at..]),
+        None => format!("{prompt}{line}"),
+    }
+}
+
 /// LLM-Planner's lower-case class names ↔ the classes' words (`sinkbasin` ↔ `sink basin`).
 #[derive(Clone, Debug, Default)]
 pub struct StepWords {
@@ -120,6 +130,11 @@ mod tests {
         assert_eq!(
             without_task(&with, goal),
             " I saw a mug. Next-step: Navigation fridge. Next-step:"
+        );
+        assert_eq!(
+            with_goal_line(&without_task(&with, goal), "put a cold mug in the cabinet"),
+            " I saw a mug. Goal: put a cold mug in the cabinet. Next-step: Navigation fridge. \
+             Next-step:"
         );
     }
 

@@ -79,6 +79,10 @@ pub struct TrainState {
     /// The "I saw" texts it was trained on (unrecorded: the plain ones of older checkpoints).
     #[serde(default)]
     pub saw: crate::saw::SawFormat,
+    /// Whether its planning prompts hold the goal parser's ` Goal: …` sentence
+    /// (`goal_parser.*` beside it, [`crate::goal_parse`]).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub goal_parse: bool,
     pub train: TrainConfig,
 }
 
@@ -141,6 +145,7 @@ impl Trainer {
                 tokens: TokenRecipe::PAPER,
                 goal_dim: 0,
                 saw: crate::saw::SawFormat::Plain,
+                goal_parse: false,
                 train,
             },
             moments: HashMap::new(),
@@ -401,6 +406,11 @@ impl Trainer {
     /// Record which "I saw" texts this model reads (saved with the next checkpoint).
     pub fn set_saw_format(&mut self, saw: crate::saw::SawFormat) {
         self.state.saw = saw;
+    }
+
+    /// Record whether its planning prompts hold the goal parser's sentence.
+    pub fn set_goal_parse(&mut self, on: bool) {
+        self.state.goal_parse = on;
     }
 
     /// Record how the 3D tokens this model reads are made (saved with the next checkpoint).

@@ -152,13 +152,7 @@ mod tests {
     const SIMPLE: &str = "pick_and_place_simple";
 
     fn params(object: &str, parent: &str, toggle: &str, mrecep: &str, sliced: bool) -> PddlParams {
-        PddlParams {
-            object_target: object.into(),
-            parent_target: parent.into(),
-            toggle_target: toggle.into(),
-            mrecep_target: mrecep.into(),
-            object_sliced: sliced,
-        }
+        PddlParams::new(object, parent, toggle, mrecep, sliced)
     }
 
     #[test]

@@ -83,7 +83,7 @@ pub struct ObjectToggle {
     pub is_on: bool,
 }
 
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct PddlParams {
     pub object_target: String,
     #[serde(default)]
@@ -94,6 +94,19 @@ pub struct PddlParams {
     pub mrecep_target: String,
     #[serde(default)]
     pub object_sliced: bool,
+}
+
+impl PddlParams {
+    /// Parameters by their class names (`""`: none).
+    pub fn new(object: &str, parent: &str, toggle: &str, mrecep: &str, sliced: bool) -> Self {
+        PddlParams {
+            object_target: object.into(),
+            parent_target: parent.into(),
+            toggle_target: toggle.into(),
+            mrecep_target: mrecep.into(),
+            object_sliced: sliced,
+        }
+    }
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

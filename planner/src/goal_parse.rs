@@ -1,0 +1,486 @@
+//! The goal's parameters read from the goal encoder's states: task type, object (and whether it
+//! is sliced), destination (the lamp for look_at) and movable receptacle — FILM's language
+//! module, as small heads over the frozen MiniLM.
+//!
+//! Why: the decoder reads the goal tokens poorly (a linear probe on the same states names the
+//! object of 92% of held-out train goals; the decoder's plans name it far less often). The
+//! parse is written into the planning prompt as a canonical sentence (` Goal: put a hot apple in
+//! the fridge.`) that the decoder learns to copy from, beside the goal tokens themselves.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use candle_core::{DType, Device, Module, Tensor, D};
+use candle_nn::{linear, Linear, Optimizer, VarBuilder, VarMap};
+use envs::alfred::trajectory::PddlParams;
+use serde::{Deserialize, Serialize};
+
+use crate::semantic::class_phrase;
+use crate::{PlannerError, Result};
+
+/// The weights of a parser in a checkpoint folder, beside [`LABELS_FILE`].
+pub const WEIGHTS_FILE: &str = "goal_parser.safetensors";
+/// The parser's label names per head and its sizes.
+pub const LABELS_FILE: &str = "goal_parser.json";
+
+/// Width of the parser's hidden layer.
+const HIDDEN: usize = 256;
+const HEADS: [&str; 5] = ["task_type", "object", "sliced", "destination", "movable"];
+
+/// A goal's parameters in ALFRED's class names (`""`: none).
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct GoalParse {
+    pub task_type: String,
+    pub object: String,
+    pub sliced: bool,
+    /// The receptacle it ends in, or the lamp of look_at.
+    pub destination: String,
+    pub movable: String,
+}
+
+impl GoalParse {
+    /// The parameters a trajectory's `pddl_params` give.
+    pub fn from_params(task_type: &str, p: &PddlParams) -> GoalParse {
+        let destination = if p.parent_target.is_empty() {
+            &p.toggle_target
+        } else {
+            &p.parent_target
+        };
+        GoalParse {
+            task_type: task_type.to_string(),
+            object: p.object_target.clone(),
+            sliced: p.object_sliced,
+            destination: destination.clone(),
+            movable: p.mrecep_target.clone(),
+        }
+    }
+
+    fn labels(&self) -> [String; 5] {
+        [
+            self.task_type.clone(),
+            self.object.clone(),
+            if self.sliced { "yes" } else { "no" }.into(),
+            self.destination.clone(),
+            self.movable.clone(),
+        ]
+    }
+
+    /// The parse as one canonical sentence in the class words, the words the steps use.
+    pub fn sentence(&self) -> String {
+        let words = |c: &str| class_phrase(c).to_lowercase();
+        let object = if self.sliced {
+            format!("sliced {}", words(&self.object))
+        } else {
+            words(&self.object)
+        };
+        let dest = words(&self.destination);
+        match self.task_type.as_str() {
+            "look_at_obj_in_light" => format!("look at the {object} under the {dest}"),
+            "pick_two_obj_and_place" => format!("put two {object} in the {dest}"),
+            "pick_and_place_with_movable_recep" if !self.movable.is_empty() => format!(
+                "put the {object} in the {} in the {dest}",
+                words(&self.movable)
+            ),
+            "pick_heat_then_place_in_recep" => format!("put a hot {object} in the {dest}"),
+            "pick_cool_then_place_in_recep" => format!("put a cold {object} in the {dest}"),
+            "pick_clean_then_place_in_recep" => format!("put a clean {object} in the {dest}"),
+            _ => format!("put the {object} in the {dest}"),
+        }
+    }
+}
+
+/// How a parser did on the goals it was not fitted on.
+#[derive(Clone, Debug)]
+pub struct FitReport {
+    pub held_out: usize,
+    /// Share of held-out goals with every head right (NaN: fewer than ten goals, none held out).
+    pub all_right: f64,
+    /// Per head (task_type, object, sliced, destination, movable).
+    pub per_head: Vec<(String, f64)>,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+struct Labels {
+    dim: usize,
+    hidden: usize,
+    heads: Vec<(String, Vec<String>)>,
+}
+
+/// Mean and max of a goal's token states (T × dim, row-major), so the parse sees every word.
+fn pool(states: &[f32], dim: usize) -> Vec<f32> {
+    let rows = (states.len() / dim.max(1)).max(1);
+    let mut mean = vec![0.0f32; dim];
+    let mut max = vec![f32::NEG_INFINITY; dim];
+    for row in states.chunks(dim) {
+        for (j, &v) in row.iter().enumerate() {
+            mean[j] += v / rows as f32;
+            max[j] = max[j].max(v);
+        }
+    }
+    for m in &mut max {
+        if !m.is_finite() {
+            *m = 0.0;
+        }
+    }
+    mean.extend(max);
+    mean
+}
+
+/// Two-layer heads over the pooled states.
+pub struct GoalParser {
+    labels: Labels,
+    hidden: Linear,
+    heads: Vec<Linear>,
+    device: Device,
+}
+
+impl GoalParser {
+    fn build(labels: Labels, varmap: &VarMap, device: &Device) -> Result<GoalParser> {
+        let vb = VarBuilder::from_varmap(varmap, DType::F32, device);
+        let hidden = linear(2 * labels.dim, labels.hidden, vb.pp("hidden"))?;
+        let heads = labels
+            .heads
+            .iter()
+            .map(|(name, names)| linear(labels.hidden, names.len(), vb.pp(name)))
+            .collect::<candle_core::Result<Vec<_>>>()?;
+        Ok(GoalParser {
+            labels,
+            hidden,
+            heads,
+            device: device.clone(),
+        })
+    }
+
+    fn logits(&self, pooled: &Tensor) -> Result<Vec<Tensor>> {
+        let h = self.hidden.forward(pooled)?.relu()?;
+        Ok(self
+            .heads
+            .iter()
+            .map(|head| head.forward(&h))
+            .collect::<candle_core::Result<Vec<_>>>()?)
+    }
+
+    /// Fits the heads on goals' token states (`blocks[i]`: T × `dim`) and their parameters.
+    /// Every tenth goal is held out to report on, then used too.
+    pub fn fit(
+        blocks: &[Vec<f32>],
+        dim: usize,
+        targets: &[GoalParse],
+    ) -> Result<(Self, FitReport)> {
+        if blocks.len() != targets.len() || blocks.is_empty() || dim == 0 {
+            return Err(PlannerError::Table {
+                path: PathBuf::from(WEIGHTS_FILE),
+                message: format!(
+                    "cannot fit a goal parser on {} goals with {} targets of width {dim}",
+                    blocks.len(),
+                    targets.len()
+                ),
+            });
+        }
+        let mut heads: Vec<(String, Vec<String>)> =
+            HEADS.iter().map(|h| (h.to_string(), Vec::new())).collect();
+        let mut index: Vec<HashMap<String, u32>> = vec![HashMap::new(); HEADS.len()];
+        let mut y: Vec<Vec<u32>> = vec![Vec::new(); HEADS.len()];
+        for t in targets {
+            for (k, label) in t.labels().into_iter().enumerate() {
+                let next = heads[k].1.len() as u32;
+                let id = *index[k].entry(label.clone()).or_insert(next);
+                if id == next {
+                    heads[k].1.push(label);
+                }
+                y[k].push(id);
+            }
+        }
+        let device = Device::Cpu;
+        let pooled: Vec<f32> = blocks.iter().flat_map(|b| pool(b, dim)).collect();
+        let x = Tensor::from_vec(pooled, (blocks.len(), 2 * dim), &device)?;
+        let labels = Labels {
+            dim,
+            hidden: HIDDEN,
+            heads,
+        };
+        let held: Vec<u32> = (0..blocks.len() as u32).filter(|i| i % 10 == 9).collect();
+        let kept: Vec<u32> = (0..blocks.len() as u32).filter(|i| i % 10 != 9).collect();
+        let fit_on = |parser: &GoalParser, varmap: &VarMap, rows: &[u32]| -> Result<()> {
+            let mut opt = candle_nn::AdamW::new(
+                varmap.all_vars(),
+                candle_nn::ParamsAdamW {
+                    lr: 2e-3,
+                    weight_decay: 0.01,
+                    ..Default::default()
+                },
+            )?;
+            const BATCH: usize = 512;
+            const EPOCHS: usize = 30;
+            for epoch in 0..EPOCHS {
+                // A fixed shuffle per epoch (a stride walk), so a fit is reproducible.
+                let n = rows.len();
+                let stride = [7919usize, 104729, 1299709][epoch % 3];
+                let order: Vec<u32> = (0..n).map(|i| rows[(i * stride + epoch) % n]).collect();
+                for chunk in order.chunks(BATCH) {
+                    let ids = Tensor::new(chunk, &device)?;
+                    let xb = x.index_select(&ids, 0)?;
+                    let mut loss: Option<Tensor> = None;
+                    for (k, logits) in parser.logits(&xb)?.into_iter().enumerate() {
+                        let yk: Vec<u32> = chunk.iter().map(|&i| y[k][i as usize]).collect();
+                        let l = candle_nn::loss::cross_entropy(
+                            &logits,
+                            &Tensor::new(yk.as_slice(), &device)?,
+                        )?;
+                        loss = Some(match loss {
+                            Some(s) => (s + l)?,
+                            None => l,
+                        });
+                    }
+                    if let Some(l) = loss {
+                        opt.backward_step(&l)?;
+                    }
+                }
+            }
+            Ok(())
+        };
+        let score = |parser: &GoalParser, rows: &[u32]| -> Result<(f64, Vec<f64>)> {
+            if rows.is_empty() {
+                return Ok((f64::NAN, vec![f64::NAN; HEADS.len()]));
+            }
+            let ids = Tensor::new(rows, &device)?;
+            let preds: Vec<Vec<u32>> = parser
+                .logits(&x.index_select(&ids, 0)?)?
+                .iter()
+                .map(|l| l.argmax(D::Minus1)?.to_vec1::<u32>())
+                .collect::<candle_core::Result<_>>()?;
+            let n = rows.len().max(1) as f64;
+            let per: Vec<f64> = (0..HEADS.len())
+                .map(|k| {
+                    rows.iter()
+                        .zip(&preds[k])
+                        .filter(|(&i, &p)| y[k][i as usize] == p)
+                        .count() as f64
+                        / n
+                })
+                .collect();
+            let all = (0..rows.len())
+                .filter(|&r| (0..HEADS.len()).all(|k| y[k][rows[r] as usize] == preds[k][r]))
+                .count() as f64
+                / n;
+            Ok((all, per))
+        };
+        let varmap = VarMap::new();
+        let parser = GoalParser::build(labels, &varmap, &device)?;
+        fit_on(&parser, &varmap, &kept)?;
+        let (all_right, per) = score(&parser, &held)?;
+        let report = FitReport {
+            held_out: held.len(),
+            all_right,
+            per_head: HEADS.iter().map(|h| h.to_string()).zip(per).collect(),
+        };
+        // The report stands; the parser that ships has seen every goal.
+        let all: Vec<u32> = (0..blocks.len() as u32).collect();
+        let varmap = VarMap::new();
+        let parser = GoalParser::build(parser.labels, &varmap, &device)?;
+        fit_on(&parser, &varmap, &all)?;
+        Ok((parser, report))
+    }
+
+    /// The most probable parameters of one goal (its token states, T × dim).
+    pub fn parse(&self, states: &[f32]) -> Result<GoalParse> {
+        let dim = self.labels.dim;
+        if states.is_empty() || states.len() % dim != 0 {
+            return Err(PlannerError::Table {
+                path: PathBuf::from(LABELS_FILE),
+                message: format!(
+                    "goal states of {} values do not make rows of {dim}",
+                    states.len()
+                ),
+            });
+        }
+        let x = Tensor::from_vec(pool(states, dim), (1, 2 * dim), &self.device)?;
+        let mut out: Vec<String> = Vec::new();
+        for (k, logits) in self.logits(&x)?.iter().enumerate() {
+            let best = logits.argmax(D::Minus1)?.to_vec1::<u32>()?[0] as usize;
+            out.push(
+                self.labels.heads[k]
+                    .1
+                    .get(best)
+                    .cloned()
+                    .unwrap_or_default(),
+            );
+        }
+        Ok(GoalParse {
+            task_type: out[0].clone(),
+            object: out[1].clone(),
+            sliced: out[2] == "yes",
+            destination: out[3].clone(),
+            movable: out[4].clone(),
+        })
+    }
+
+    /// Writes [`WEIGHTS_FILE`] and [`LABELS_FILE`] into `dir`.
+    pub fn save(&self, dir: &Path) -> Result<()> {
+        let mut tensors: HashMap<String, Tensor> = HashMap::new();
+        tensors.insert("hidden.weight".into(), self.hidden.weight().clone());
+        if let Some(b) = self.hidden.bias() {
+            tensors.insert("hidden.bias".into(), b.clone());
+        }
+        for ((name, _), head) in self.labels.heads.iter().zip(&self.heads) {
+            tensors.insert(format!("{name}.weight"), head.weight().clone());
+            if let Some(b) = head.bias() {
+                tensors.insert(format!("{name}.bias"), b.clone());
+            }
+        }
+        let weights = dir.join(WEIGHTS_FILE);
+        candle_core::safetensors::save(&tensors, &weights)?;
+        let labels = dir.join(LABELS_FILE);
+        let text = serde_json::to_string(&self.labels).map_err(|e| PlannerError::Table {
+            path: labels.clone(),
+            message: e.to_string(),
+        })?;
+        std::fs::write(&labels, text).map_err(|source| PlannerError::Io {
+            path: labels,
+            source,
+        })
+    }
+
+    /// Whether `dir` holds a parser.
+    pub fn exists(dir: &Path) -> bool {
+        dir.join(WEIGHTS_FILE).exists() && dir.join(LABELS_FILE).exists()
+    }
+
+    /// Reads a parser written by [`GoalParser::save`].
+    pub fn load(dir: &Path) -> Result<GoalParser> {
+        let labels_path = dir.join(LABELS_FILE);
+        let text = std::fs::read_to_string(&labels_path).map_err(|source| PlannerError::Io {
+            path: labels_path.clone(),
+            source,
+        })?;
+        let bad = |message: String| PlannerError::Table {
+            path: labels_path.clone(),
+            message,
+        };
+        let labels: Labels = serde_json::from_str(&text).map_err(|e| bad(e.to_string()))?;
+        let names: Vec<&str> = labels.heads.iter().map(|(n, _)| n.as_str()).collect();
+        if names != HEADS || labels.dim == 0 || labels.hidden == 0 {
+            return Err(bad(format!(
+                "heads {names:?} of width {} and hidden size {}: expected {HEADS:?}, both positive",
+                labels.dim, labels.hidden
+            )));
+        }
+        if let Some((name, _)) = labels.heads.iter().find(|(_, l)| l.is_empty()) {
+            return Err(bad(format!("head {name} has no labels")));
+        }
+        let weights = dir.join(WEIGHTS_FILE);
+        let tensors = candle_core::safetensors::load(&weights, &Device::Cpu)?;
+        let get = |name: &str, shape: &[usize]| -> Result<Tensor> {
+            let t = tensors.get(name).ok_or_else(|| PlannerError::Table {
+                path: weights.clone(),
+                message: format!("no tensor {name}"),
+            })?;
+            if t.dims() != shape {
+                return Err(PlannerError::Table {
+                    path: weights.clone(),
+                    message: format!("{name} is {:?}, expected {shape:?}", t.dims()),
+                });
+            }
+            Ok(t.to_dtype(DType::F32)?)
+        };
+        let hidden = Linear::new(
+            get("hidden.weight", &[labels.hidden, 2 * labels.dim])?,
+            Some(get("hidden.bias", &[labels.hidden])?),
+        );
+        let heads = labels
+            .heads
+            .iter()
+            .map(|(name, l)| {
+                Ok(Linear::new(
+                    get(&format!("{name}.weight"), &[l.len(), labels.hidden])?,
+                    Some(get(&format!("{name}.bias"), &[l.len()])?),
+                ))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        Ok(GoalParser {
+            labels,
+            hidden,
+            heads,
+            device: Device::Cpu,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn params(object: &str, parent: &str, toggle: &str, mrecep: &str, sliced: bool) -> PddlParams {
+        PddlParams::new(object, parent, toggle, mrecep, sliced)
+    }
+
+    #[test]
+    fn sentences_name_every_parameter_in_the_class_words() {
+        let p = GoalParse::from_params(
+            "pick_heat_then_place_in_recep",
+            &params("Apple", "CounterTop", "", "", true),
+        );
+        assert_eq!(p.sentence(), "put a hot sliced apple in the counter top");
+        let p = GoalParse::from_params(
+            "look_at_obj_in_light",
+            &params("AlarmClock", "", "DeskLamp", "", false),
+        );
+        assert_eq!(p.destination, "DeskLamp");
+        assert_eq!(p.sentence(), "look at the alarm clock under the desk lamp");
+        let p = GoalParse::from_params(
+            "pick_and_place_with_movable_recep",
+            &params("Pen", "Desk", "", "Mug", false),
+        );
+        assert_eq!(p.sentence(), "put the pen in the mug in the desk");
+        let p = GoalParse::from_params(
+            "pick_two_obj_and_place",
+            &params("CD", "Safe", "", "", false),
+        );
+        assert_eq!(p.sentence(), "put two cd in the safe");
+    }
+
+    /// Goals whose token states carry their parameters in fixed directions: the parser must
+    /// find them, name the held-out ones and read back the same after a save and load.
+    #[test]
+    fn a_parser_learns_parameters_carried_by_the_states_and_survives_a_save() {
+        let dim = 8;
+        let objects = ["Apple", "Mug", "Book"];
+        let dests = ["Fridge", "Sink", "Desk", "Shelf"];
+        let mut blocks = Vec::new();
+        let mut targets = Vec::new();
+        for i in 0..240usize {
+            let (o, d) = (i % 3, (i / 3) % 4);
+            let sliced = i % 5 == 0;
+            let mut states = Vec::new();
+            // Three tokens: one names the object, one the destination, one is noise.
+            for t in 0..3 {
+                let mut row = vec![0.05 * ((i * 7 + t * 3) % 11) as f32; dim];
+                match t {
+                    0 => row[o] = 3.0,
+                    1 => row[3 + d] = 3.0,
+                    _ => row[7] = if sliced { 3.0 } else { -3.0 },
+                }
+                states.extend(row);
+            }
+            blocks.push(states);
+            targets.push(GoalParse::from_params(
+                "pick_and_place_simple",
+                &params(objects[o], dests[d], "", "", sliced),
+            ));
+        }
+        let (parser, report) = GoalParser::fit(&blocks, dim, &targets).unwrap();
+        assert_eq!(report.held_out, 24);
+        assert!(report.all_right > 0.95, "{report:?}");
+        let dir = tempfile::tempdir().unwrap();
+        parser.save(dir.path()).unwrap();
+        let back = GoalParser::load(dir.path()).unwrap();
+        for (b, t) in blocks.iter().zip(&targets).take(30) {
+            assert_eq!(&back.parse(b).unwrap(), t);
+            assert_eq!(parser.parse(b).unwrap(), back.parse(b).unwrap());
+        }
+        assert!(back.parse(&[0.0; 5]).is_err(), "5 values are not rows of 8");
+        std::fs::write(dir.path().join(LABELS_FILE), "{\"dim\":0}").unwrap();
+        let err = GoalParser::load(dir.path()).err().unwrap().to_string();
+        assert!(err.contains(LABELS_FILE), "{err}");
+    }
+}
