@@ -2,7 +2,7 @@
 //! the "I saw" text the planner read) as JSON lines, and their re-execution: `scene-llm replay
 //! --log` runs the logged actions in a fresh simulator and checks the same outcome.
 
-use std::io::{BufRead, Write};
+use std::io::BufRead;
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
@@ -41,7 +41,22 @@ pub enum LogLine {
 
 /// Where `eval --logs DIR` puts an episode's log.
 pub fn log_path(dir: &Path, task: &str, repeat_idx: usize) -> PathBuf {
-    dir.join(format!("{}#{repeat_idx}.jsonl", task.replace('/', "__")))
+    dir.join(log_name(task, repeat_idx))
+}
+
+/// `look_at…-323/trial_T2019…` annotation 0 → `look_at…-323%2Ftrial_T2019….0.jsonl`: letters,
+/// digits, `_`, `-` and `.` stay, every other byte is `%XX`, so no two episodes share a name
+/// and no shell needs it quoted.
+pub fn log_name(task: &str, repeat_idx: usize) -> String {
+    let mut name = String::new();
+    for b in task.bytes() {
+        if b.is_ascii_alphanumeric() || matches!(b, b'_' | b'-' | b'.') {
+            name.push(b as char);
+        } else {
+            name.push_str(&format!("%{b:02X}"));
+        }
+    }
+    format!("{name}.{repeat_idx}.jsonl")
 }
 
 pub fn write_log(
@@ -80,18 +95,12 @@ pub fn write_log(
         result: result.clone(),
     });
     // Write whole, then rename: a log is either complete or absent.
-    let tmp = path.with_extension("jsonl.tmp");
-    {
-        let mut w = std::io::BufWriter::new(
-            std::fs::File::create(&tmp).with_context(|| format!("writing {}", tmp.display()))?,
-        );
-        for l in &lines {
-            writeln!(w, "{}", serde_json::to_string(l)?)?;
-        }
-        w.flush()?;
+    let mut text = String::new();
+    for l in &lines {
+        text.push_str(&serde_json::to_string(l)?);
+        text.push('\n');
     }
-    std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))?;
-    Ok(())
+    crate::files::write_atomic(path, text.as_bytes())
 }
 
 pub fn read_log(path: &Path) -> Result<Vec<LogLine>> {
@@ -215,4 +224,24 @@ pub fn replay_log(
             total: result.goal_conditions_total,
         },
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn log_names_are_distinct_and_need_no_quoting() {
+        assert_eq!(
+            log_name("pick-Mug-323/trial_T1", 2),
+            "pick-Mug-323%2Ftrial_T1.2.jsonl"
+        );
+        // `a/b` and `a__b` once shared a name.
+        assert_ne!(log_name("a/b", 0), log_name("a__b", 0));
+        assert_ne!(log_name("a%2Fb", 0), log_name("a/b", 0));
+        assert_ne!(log_name("a.1", 0), log_name("a", 10));
+        assert!(log_name("x y#z", 0)
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b"_-.%".contains(&b)));
+    }
 }

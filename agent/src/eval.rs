@@ -3,7 +3,7 @@
 //! summary of SR, GC, PLW-SR, PLW-GC and dynamic HLP, overall and per task type.
 
 use std::collections::{BTreeMap, HashSet};
-use std::io::{BufRead, Write};
+use std::io::{BufRead, Read, Write};
 use std::path::Path;
 use std::sync::Mutex;
 
@@ -37,25 +37,47 @@ pub const FORMAT: &str = "scene-llm-eval-1";
 /// A results file: its header and the episodes finished so far.
 pub struct Results {
     pub header: Header,
+    /// Each episode once: the first line of an episode written twice is kept.
     pub episodes: Vec<EpisodeResult>,
+    /// Bytes of the complete lines: a resumed run cuts the file to this length.
+    pub complete_len: u64,
+    /// Lines that repeated an episode already read (dropped).
+    pub duplicates: usize,
 }
 
+/// Longest line a results file may hold (an episode result is a few kB).
+pub const MAX_LINE_BYTES: usize = 1 << 20;
+
 /// Read a results file. A last line cut short by a kill (no newline) is dropped; any other
-/// unreadable line, or a file that is not a results file, is an error.
+/// unreadable line, a line longer than [`MAX_LINE_BYTES`], or a file that is not a results
+/// file, is an error.
 pub fn read_results(path: &Path) -> Result<Results> {
     let file = std::fs::File::open(path).with_context(|| format!("opening {}", path.display()))?;
     let mut reader = std::io::BufReader::new(file);
     let mut lines = Vec::new();
+    let mut complete_len = 0u64;
     loop {
-        let mut line = String::new();
-        let n = reader
-            .read_line(&mut line)
+        let mut line = Vec::new();
+        let n = (&mut reader)
+            .take(MAX_LINE_BYTES as u64 + 1)
+            .read_until(b'\n', &mut line)
             .with_context(|| format!("reading {}", path.display()))?;
         if n == 0 {
             break;
         }
-        if line.ends_with('\n') {
-            lines.push(line);
+        if line.len() > MAX_LINE_BYTES {
+            bail!(
+                "{}: line {} is longer than {MAX_LINE_BYTES} bytes; not a results file",
+                path.display(),
+                lines.len() + 1
+            );
+        }
+        if line.ends_with(b"\n") {
+            complete_len += n as u64;
+            let text = String::from_utf8(line).with_context(|| {
+                format!("{}: line {} is not UTF-8", path.display(), lines.len() + 1)
+            })?;
+            lines.push(text);
         }
     }
     let Some(first) = lines.first() else {
@@ -83,7 +105,18 @@ pub fn read_results(path: &Path) -> Result<Results> {
             })
         })
         .collect::<Result<Vec<EpisodeResult>>>()?;
-    Ok(Results { header, episodes })
+    let mut seen = HashSet::new();
+    let all = episodes.len();
+    let episodes: Vec<EpisodeResult> = episodes
+        .into_iter()
+        .filter(|e| seen.insert((e.task.clone(), e.repeat_idx)))
+        .collect();
+    Ok(Results {
+        header,
+        duplicates: all - episodes.len(),
+        episodes,
+        complete_len,
+    })
 }
 
 /// The summary `scene-llm eval --json` writes.
@@ -221,6 +254,8 @@ pub fn evaluate(run: &EvalRun<'_>) -> Result<(Vec<EpisodeResult>, usize)> {
         env: run.backend.name().into(),
     };
     let mut finished: Vec<EpisodeResult> = Vec::new();
+    // One writer per results file for the whole run.
+    let _lock = crate::files::lock_for_writing(run.results)?;
     if run.results.exists() && run.resume {
         let prior = read_results(run.results)?;
         if prior.header != header {
@@ -234,13 +269,17 @@ pub fn evaluate(run: &EvalRun<'_>) -> Result<(Vec<EpisodeResult>, usize)> {
             );
         }
         finished = prior.episodes;
-        // Rewrite without a cut-short last line, so appends start on a fresh line.
-        let mut w = std::io::BufWriter::new(std::fs::File::create(run.results)?);
-        writeln!(w, "{}", serde_json::to_string(&header)?)?;
-        for r in &finished {
-            writeln!(w, "{}", serde_json::to_string(r)?)?;
+        // Cut a line left short by a kill, so appends start on a fresh line; the complete
+        // lines are never rewritten, so a kill here loses nothing.
+        let f = std::fs::OpenOptions::new()
+            .write(true)
+            .open(run.results)
+            .with_context(|| format!("opening {}", run.results.display()))?;
+        if f.metadata()?.len() != prior.complete_len {
+            f.set_len(prior.complete_len)
+                .and_then(|()| f.sync_all())
+                .with_context(|| format!("cutting {}", run.results.display()))?;
         }
-        w.flush()?;
     } else if run.results.exists() {
         bail!(
             "{} exists; pass --resume to continue it or choose another --results",
@@ -250,8 +289,10 @@ pub fn evaluate(run: &EvalRun<'_>) -> Result<(Vec<EpisodeResult>, usize)> {
         if let Some(dir) = run.results.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(dir)?;
         }
-        std::fs::write(run.results, serde_json::to_string(&header)? + "\n")
-            .with_context(|| format!("writing {}", run.results.display()))?;
+        crate::files::write_atomic(
+            run.results,
+            (serde_json::to_string(&header)? + "\n").as_bytes(),
+        )?;
     }
     let done: HashSet<(String, usize)> = finished
         .iter()
@@ -298,16 +339,29 @@ pub fn evaluate(run: &EvalRun<'_>) -> Result<(Vec<EpisodeResult>, usize)> {
                         Vec::new(),
                     ),
                 };
-                if let Some(dir) = run.logs {
-                    let path = crate::episode_log::log_path(dir, &result.task, result.repeat_idx);
-                    crate::episode_log::write_log(
-                        &path,
-                        run.data,
-                        &run.planner_name,
-                        &records,
-                        &result,
-                    )?;
-                }
+                // A log that cannot be written (a name too long for the file system) fails
+                // its episode, not the run.
+                let result = match run.logs {
+                    Some(dir) => {
+                        let path =
+                            crate::episode_log::log_path(dir, &result.task, result.repeat_idx);
+                        match crate::episode_log::write_log(
+                            &path,
+                            run.data,
+                            &run.planner_name,
+                            &records,
+                            &result,
+                        ) {
+                            Ok(()) => result,
+                            Err(e) => EpisodeResult::errored(
+                                episode,
+                                &run.constants,
+                                format!("writing its log: {e:#}"),
+                            ),
+                        }
+                    }
+                    None => result,
+                };
                 let line = serde_json::to_string(&result)? + "\n";
                 {
                     let mut f = file
@@ -359,13 +413,13 @@ pub fn merge(inputs: &[&Path], out: &Path) -> Result<Vec<EpisodeResult>> {
     }
     let header = header.context("nothing to merge")?;
     all.sort_by(|a, b| (&a.task, a.repeat_idx).cmp(&(&b.task, b.repeat_idx)));
-    let mut w = std::io::BufWriter::new(
-        std::fs::File::create(out).with_context(|| format!("writing {}", out.display()))?,
-    );
-    writeln!(w, "{}", serde_json::to_string(&header)?)?;
+    // Whole or not at all: `out` may be one of the inputs.
+    let _lock = crate::files::lock_for_writing(out)?;
+    let mut text = serde_json::to_string(&header)? + "\n";
     for r in &all {
-        writeln!(w, "{}", serde_json::to_string(r)?)?;
+        text.push_str(&serde_json::to_string(r)?);
+        text.push('\n');
     }
-    w.flush()?;
+    crate::files::write_atomic(out, text.as_bytes())?;
     Ok(all)
 }

@@ -2,7 +2,7 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use indicatif::{ProgressBar, ProgressStyle};
 
 use agent::data::{self, StaticData};
@@ -99,8 +99,10 @@ fn report(results: &[agent::episode::EpisodeResult], json: Option<&Path>) -> Res
     let summary = Summary::of(results);
     summary.print();
     if let Some(path) = json {
-        std::fs::write(path, serde_json::to_string_pretty(&summary)? + "\n")
-            .with_context(|| format!("writing {}", path.display()))?;
+        agent::files::write_atomic(
+            path,
+            (serde_json::to_string_pretty(&summary)? + "\n").as_bytes(),
+        )?;
     }
     Ok(())
 }

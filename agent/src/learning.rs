@@ -164,8 +164,7 @@ fn save_features(path: &Path, features: &[Vec<f32>], dim: usize) -> Result<()> {
             ))
         })
         .collect::<Result<std::collections::HashMap<_, _>>>()?;
-    candle_core::safetensors::save(&map, path)
-        .with_context(|| format!("writing {}", path.display()))
+    agent::files::replace_with(path, |tmp| Ok(candle_core::safetensors::save(&map, tmp)?))
 }
 
 fn load_features(path: &Path, dim: usize) -> Result<Vec<Vec<f32>>> {
@@ -191,14 +190,13 @@ fn load_features(path: &Path, dim: usize) -> Result<Vec<Vec<f32>>> {
 
 /// One JSON line per pair (what [`read_pairs`] reads back).
 fn write_pairs(path: &Path, pairs: &[PlanningPair]) -> Result<()> {
-    let file =
-        std::fs::File::create(path).with_context(|| format!("writing {}", path.display()))?;
-    let mut w = std::io::BufWriter::new(file);
-    for p in pairs {
-        writeln!(w, "{}", serde_json::to_string(p)?)?;
-    }
-    w.flush()
-        .with_context(|| format!("writing {}", path.display()))
+    agent::files::replace_with(path, |tmp| {
+        let mut w = std::io::BufWriter::new(std::fs::File::create(tmp)?);
+        for p in pairs {
+            writeln!(w, "{}", serde_json::to_string(p)?)?;
+        }
+        Ok(w.flush()?)
+    })
 }
 
 fn read_pairs(path: &Path) -> Result<Vec<PlanningPair>> {
@@ -318,8 +316,7 @@ fn goal_blocks(
         .collect::<Result<Vec<_>>>()?;
     progress.finish_and_clear();
     save_features(&states_path, &blocks, dim)?;
-    std::fs::write(&texts_path, serde_json::to_string(&texts)?)
-        .with_context(|| format!("writing {}", texts_path.display()))?;
+    agent::files::write_atomic(&texts_path, serde_json::to_string(&texts)?.as_bytes())?;
     Ok((blocks, targets))
 }
 
@@ -554,7 +551,7 @@ pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
                     .is_none_or(|s| s <= trainer.step_count())
             })
             .collect();
-        std::fs::write(&log_path, kept.join("\n") + "\n")?;
+        agent::files::write_atomic(&log_path, (kept.join("\n") + "\n").as_bytes())?;
     }
     let mut log = std::fs::OpenOptions::new()
         .create(true)

@@ -7,6 +7,7 @@ pub mod data;
 pub mod episode;
 pub mod episode_log;
 pub mod eval;
+pub mod files;
 pub mod pictures;
 pub mod planning;
 pub mod replay;

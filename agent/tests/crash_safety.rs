@@ -1,0 +1,203 @@
+//! What survives a kill, and what a second writer sees: the real binary, SIGKILLed at many
+//! points of an evaluation, resumed each time, must end with the metrics of an uninterrupted
+//! run, every episode once.
+
+use std::collections::HashSet;
+use std::path::Path;
+use std::process::{Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+fn scene_llm() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_scene-llm"))
+}
+
+const EPISODES: usize = 24;
+
+fn eval_args(results: &Path, episodes: usize) -> Command {
+    let mut c = scene_llm();
+    c.args([
+        "eval",
+        "--planner",
+        "oracle",
+        "--workers",
+        "1",
+        "--episodes",
+    ])
+    .arg(episodes.to_string())
+    .arg("--results")
+    .arg(results);
+    c
+}
+
+fn ok(run: &Output) {
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+}
+
+fn summary(path: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
+/// Complete lines of a file.
+fn lines(path: &Path) -> usize {
+    std::fs::read_to_string(path).map_or(0, |s| s.matches('\n').count())
+}
+
+/// The episodes a results file holds, each as (task, repeat_idx), in file order.
+fn episodes_in(path: &Path) -> Vec<(String, u64)> {
+    let text = std::fs::read_to_string(path).unwrap();
+    // Complete lines only: a kill may leave the last one short.
+    text.split_inclusive('\n')
+        .filter(|l| l.ends_with('\n'))
+        .skip(1)
+        .map(|l| {
+            let v: serde_json::Value = serde_json::from_str(l).unwrap();
+            (
+                v["task"].as_str().unwrap().to_string(),
+                v["repeat_idx"].as_u64().unwrap(),
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn kills_at_many_points_lose_nothing_and_count_nothing_twice() {
+    let dir = tempfile::tempdir().unwrap();
+    let whole_json = dir.path().join("whole.json");
+    ok(&eval_args(&dir.path().join("whole.jsonl"), EPISODES)
+        .arg("--json")
+        .arg(&whole_json)
+        .output()
+        .unwrap());
+
+    // Kill at start-up (three delays), then once a run has added an episode, at a delay
+    // after it that varies, so the kills fall inside start-up, the resume, episodes and
+    // appends; resume each time.
+    let cut = dir.path().join("cut.jsonl");
+    let mut kills = 0;
+    for k in 0..(EPISODES as u64 + 3) {
+        let before = if cut.exists() {
+            episodes_in(&cut).len()
+        } else {
+            0
+        };
+        let mut child = eval_args(&cut, EPISODES)
+            .arg("--resume")
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        if k < 3 {
+            std::thread::sleep(Duration::from_millis(10 * k));
+        } else {
+            let start = Instant::now();
+            while child.try_wait().unwrap().is_none()
+                && start.elapsed() < Duration::from_secs(60)
+                && (!cut.exists() || lines(&cut) < 1 + before + 1)
+            {
+                std::thread::sleep(Duration::from_millis(2));
+            }
+            std::thread::sleep(Duration::from_millis(7 * (k % 5)));
+        }
+        if child.try_wait().unwrap().is_none() {
+            child.kill().unwrap(); // SIGKILL on Unix
+            kills += 1;
+        }
+        child.wait().unwrap();
+        // Whatever the kill interrupted, the complete lines are each episode once.
+        if cut.exists() {
+            let seen = episodes_in(&cut);
+            let unique: HashSet<_> = seen.iter().collect();
+            assert_eq!(unique.len(), seen.len(), "after kill {k}: {seen:?}");
+        }
+    }
+    assert!(
+        kills >= 20,
+        "only {kills} runs were still going when killed"
+    );
+    let cut_json = dir.path().join("cut.json");
+    ok(&eval_args(&cut, EPISODES)
+        .arg("--resume")
+        .arg("--json")
+        .arg(&cut_json)
+        .output()
+        .unwrap());
+    assert_eq!(episodes_in(&cut).len(), EPISODES);
+    assert_eq!(summary(&cut_json), summary(&whole_json));
+}
+
+#[test]
+fn a_second_writer_is_refused_and_the_first_run_ends_whole() {
+    let dir = tempfile::tempdir().unwrap();
+    let results = dir.path().join("r.jsonl");
+    let mut first = eval_args(&results, 14)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let start = Instant::now();
+    while !results.exists() && start.elapsed() < Duration::from_secs(60) {
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    for extra in [&["--resume"][..], &[]] {
+        let second = eval_args(&results, 14).args(extra).output().unwrap();
+        assert!(!second.status.success());
+        let err = String::from_utf8_lossy(&second.stderr);
+        assert!(
+            err.contains("r.jsonl") && err.contains(&format!("process {}", first.id())),
+            "{extra:?}: {err}"
+        );
+    }
+    assert!(first.wait().unwrap().success());
+    assert_eq!(episodes_in(&results).len(), 14);
+}
+
+#[test]
+fn a_repeated_episode_counts_once_and_merge_may_write_over_an_input() {
+    let dir = tempfile::tempdir().unwrap();
+    let results = dir.path().join("r.jsonl");
+    let json = dir.path().join("r.json");
+    ok(&eval_args(&results, 3)
+        .arg("--json")
+        .arg(&json)
+        .output()
+        .unwrap());
+    let before = summary(&json);
+    // A line written twice (an older build's resume beside a running eval did this), and a
+    // last line cut short.
+    let text = std::fs::read_to_string(&results).unwrap();
+    let second = text.lines().nth(1).unwrap().to_string();
+    std::fs::write(
+        &results,
+        format!("{text}{second}\n{}", &second[..second.len() / 2]),
+    )
+    .unwrap();
+    ok(&eval_args(&results, 3)
+        .arg("--resume")
+        .arg("--json")
+        .arg(&json)
+        .output()
+        .unwrap());
+    assert_eq!(summary(&json), before);
+    assert_eq!(summary(&json)["episodes"], 3);
+    // The cut-short line is gone; the complete ones were not rewritten.
+    let after = std::fs::read_to_string(&results).unwrap();
+    assert_eq!(after, format!("{text}{second}\n"));
+
+    // merge --out one of its inputs: written whole, each episode once.
+    let run = scene_llm()
+        .arg("merge")
+        .arg(&results)
+        .arg("--out")
+        .arg(&results)
+        .arg("--json")
+        .arg(&json)
+        .output()
+        .unwrap();
+    ok(&run);
+    assert_eq!(episodes_in(&results).len(), 3);
+    assert_eq!(summary(&json), before);
+}
