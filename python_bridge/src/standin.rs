@@ -121,7 +121,7 @@ impl StandIn {
             Ok(action) => self.handle(&action),
             Err(e) => {
                 // Without a readable sequence id, answer the one the client expects next.
-                self.sequence_id += 1;
+                self.sequence_id = self.sequence_id.wrapping_add(1);
                 self.last = LastAction {
                     name: String::new(),
                     success: false,
@@ -138,7 +138,7 @@ impl StandIn {
         self.sequence_id = action
             .get("sequenceId")
             .and_then(Value::as_i64)
-            .unwrap_or(self.sequence_id + 1);
+            .unwrap_or(self.sequence_id.wrapping_add(1));
         let name = action
             .get("action")
             .and_then(Value::as_str)
@@ -266,9 +266,10 @@ impl StandIn {
                 // 5.x defaults to 30°; ALFRED's 15° steps are TeleportFull in 2.1.0.
                 let degrees = number(a, "degrees").unwrap_or(30.0);
                 let steps = degrees / 15.0;
-                if steps.fract().abs() > 1e-6 || steps < 0.0 {
+                // Beyond ±90° of horizon no look is valid; a huge count must not overflow.
+                if steps.fract().abs() > 1e-6 || !(0.0..=12.0).contains(&steps) {
                     return Ok(Err(invalid(format!(
-                        "{name}: degrees {degrees} (multiples of 15° only)"
+                        "{name}: degrees {degrees} (multiples of 15° from 0 to 180 only)"
                     ))));
                 }
                 let Some(mut pose) = self.sim.agent_pose() else {
@@ -766,6 +767,15 @@ mod tests {
         let (seq, c, msg) = code(&s.handle_json(b"{\"action\": \"MoveAhead\", NaN").unwrap());
         assert_eq!((seq, c), (1, json!("InvalidArgument")));
         assert!(msg.contains("not valid JSON"), "{msg}");
+        // Extremes that once overflowed (a debug build panicked): the last sequence id, and
+        // a look of a trillion degrees.
+        let (seq, _, _) = code(
+            &s.handle(&json!({"action": "Crouch", "sequenceId": i64::MAX}))
+                .unwrap(),
+        );
+        assert_eq!(seq, i64::MAX);
+        let (seq, c, _) = code(&s.handle_json(b"not json").unwrap());
+        assert_eq!((seq, c), (i64::MIN, json!("InvalidArgument")));
         let (seq, c, msg) = code(
             &s.handle(&json!({"action": "MoveAhead", "sequenceId": 7}))
                 .unwrap(),
@@ -792,6 +802,12 @@ mod tests {
         );
         assert_eq!(c, json!("InvalidAction"));
         assert!(msg.contains("Crouch"), "{msg}");
+        let (_, c, msg) = code(
+            &s.handle(&json!({"action": "LookDown", "degrees": 1.5e13, "sequenceId": 2}))
+                .unwrap(),
+        );
+        assert_eq!(c, json!("InvalidArgument"));
+        assert!(msg.contains("degrees"), "{msg}");
         let (_, c, _) = code(
             &s.handle(&json!({"action": "OpenObject", "sequenceId": 2}))
                 .unwrap(),

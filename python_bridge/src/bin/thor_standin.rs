@@ -96,7 +96,7 @@ fn serve_http(standin: &mut StandIn) -> Result<()> {
     let token = std::env::var("AI2THOR_CLIENT_TOKEN").unwrap_or_default();
     let boundary = format!(
         "scene-llm-{:016x}",
-        std::process::id() as u64 * 0x9e37_79b9_7f4a_7c15
+        u64::from(std::process::id()).wrapping_mul(0x9e37_79b9_7f4a_7c15)
     );
     let mut client = http::Client::connect(&host, port)?;
     let mut reply = standin.hello()?;
