@@ -26,7 +26,7 @@ done
 $bin train --data "$train" --out "$out/stage2" --stage 2 --init "$out/stage1" --tokens coarse \
   --steps 1800 --batch 16 --lr 1e-3 --checkpoint-every 250
 # Continue with the optimiser's moments on a longer, lower schedule, paused at 2,100.
-[ -e "$out/stage2-cont/state.json" ] || cp -r "$out/stage2" "$out/stage2-cont"
+[ -e "$out/stage2-cont/state.json" ] || [ -e "$out/stage2-cont/latest" ] || cp -r "$out/stage2" "$out/stage2-cont"
 $bin train --data "$train" --out "$out/stage2-cont" --stage 2 --tokens coarse \
   --steps 3600 --until 2100 --batch 16 --lr 5e-4 --checkpoint-every 300
 # The paper's tokens: new features, the same texts, fresh moments and warm-up.

@@ -11,48 +11,14 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 
-/// The temporary file beside `path` that [`write_atomic`] renames into place.
-fn temporary(path: &Path) -> PathBuf {
-    let mut name = path.file_name().unwrap_or_default().to_os_string();
-    name.push(format!(".tmp{}", std::process::id()));
-    path.with_file_name(name)
-}
-
-/// Sync a folder, so that a rename inside it is on disk.
-pub fn sync_dir(dir: &Path) -> Result<()> {
-    let dir = if dir.as_os_str().is_empty() {
-        Path::new(".")
-    } else {
-        dir
-    };
-    File::open(dir)
-        .and_then(|d| d.sync_all())
-        .with_context(|| format!("syncing the folder {}", dir.display()))
-}
-
-/// Write `bytes` to `path` whole or not at all: temporary file, fsync, rename, fsync folder.
-/// On an error (a full disk) the old file is untouched and the temporary one removed.
+/// [`envs::files::write_atomic`], with the file named in its error.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    replace_with(path, |tmp| {
-        let mut f = File::create(tmp)?;
-        f.write_all(bytes)?;
-        Ok(())
-    })
+    envs::files::write_atomic(path, bytes).with_context(|| format!("writing {}", path.display()))
 }
 
-/// [`write_atomic`] for a writer that takes a path (safetensors): `write` fills the temporary
-/// file, which is then synced and renamed over `path`.
+/// [`envs::files::replace_with`], with the file named in its error.
 pub fn replace_with(path: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
-    let tmp = temporary(path);
-    let written = write(&tmp).and_then(|()| {
-        File::open(&tmp)?.sync_all()?;
-        Ok(std::fs::rename(&tmp, path)?)
-    });
-    if let Err(e) = written {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(e).with_context(|| format!("writing {}", path.display()));
-    }
-    sync_dir(path.parent().unwrap_or(Path::new(".")))
+    envs::files::replace_with(path, write).with_context(|| format!("writing {}", path.display()))
 }
 
 /// The lock file of a results file: `results.jsonl` → `results.jsonl.lock`.
@@ -117,20 +83,10 @@ mod tests {
     use super::*;
 
     #[test]
-    fn an_atomic_write_replaces_whole_and_leaves_no_temporary() {
+    fn a_failed_write_names_the_file() {
         let dir = tempfile::tempdir().unwrap();
-        let p = dir.path().join("s.json");
-        write_atomic(&p, b"one").unwrap();
-        write_atomic(&p, b"two, longer").unwrap();
-        assert_eq!(std::fs::read_to_string(&p).unwrap(), "two, longer");
-        let names: Vec<_> = std::fs::read_dir(dir.path()).unwrap().collect();
-        assert_eq!(names.len(), 1, "{names:?}");
-        // A folder in the way: an error naming the file, and nothing left behind.
-        let sub = dir.path().join("sub");
-        std::fs::create_dir(&sub).unwrap();
-        let err = format!("{:#}", write_atomic(&sub, b"x").unwrap_err());
-        assert!(err.contains("sub"), "{err}");
-        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 2);
+        let err = format!("{:#}", write_atomic(dir.path(), b"x").unwrap_err());
+        assert!(err.contains(&dir.path().display().to_string()), "{err}");
     }
 
     #[test]

@@ -425,7 +425,8 @@ pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
         !args.goal_parse || args.goal_tokens,
         "--goal-parse reads the goal tokens' states: pass --goal-tokens too"
     );
-    let resumed = args.out.join("state.json").exists();
+    let resumed = Trainer::has_checkpoint(&args.out);
+    let state_file = planner::train::Trainer::checkpoint_files(&args.out)?.join("state.json");
     let goals = if args.goal_tokens {
         let (blocks, targets) = goal_blocks(&mut pairs, &args.data, &args.out)?;
         if args.goal_parse {
@@ -484,7 +485,7 @@ pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
         anyhow::ensure!(
             trainer.state().tokens == args.tokens,
             "{} was trained on 3D tokens {:?}, not the {:?} asked for (--tokens)",
-            args.out.join("state.json").display(),
+            state_file.display(),
             trainer.state().tokens,
             args.tokens
         );
@@ -494,7 +495,7 @@ pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
         anyhow::ensure!(
             trainer.state().saw == args.saw,
             "{} was trained on {} \"I saw\" texts, not the {} asked for (--saw)",
-            args.out.join("state.json").display(),
+            state_file.display(),
             trainer.state().saw.name(),
             args.saw.name()
         );
@@ -524,7 +525,7 @@ pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
         anyhow::ensure!(
             trainer.state().goal_parse == args.goal_parse,
             "{} was trained {} the goal parser's sentence; {}",
-            args.out.join("state.json").display(),
+            state_file.display(),
             if trainer.state().goal_parse {
                 "with"
             } else {
@@ -539,27 +540,29 @@ pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
     }
     trainer.set_goal_parse(args.goal_parse);
     let log_path = args.out.join("loss.csv");
-    // Rows past the checkpoint (written before a kill) are redone: drop them.
+    // One header, then the complete rows up to the checkpoint: rows written after it (before
+    // a kill) are redone, and a row cut short is dropped.
+    let mut text = String::from("step,loss,learning_rate\n");
     if log_path.exists() {
-        let text = std::fs::read_to_string(&log_path)?;
-        let kept: Vec<&str> = text
-            .lines()
-            .filter(|l| {
-                l.split(',')
-                    .next()
-                    .and_then(|s| s.parse::<usize>().ok())
-                    .is_none_or(|s| s <= trainer.step_count())
-            })
-            .collect();
-        agent::files::write_atomic(&log_path, (kept.join("\n") + "\n").as_bytes())?;
+        let old = std::fs::read_to_string(&log_path)
+            .with_context(|| format!("reading {}", log_path.display()))?;
+        for row in old.lines() {
+            let fields: Vec<&str> = row.split(',').collect();
+            let step = fields.first().and_then(|s| s.parse::<usize>().ok());
+            if fields.len() == 3
+                && fields[2].parse::<f64>().is_ok()
+                && step.is_some_and(|s| s <= trainer.step_count())
+            {
+                text.push_str(row);
+                text.push('\n');
+            }
+        }
     }
+    agent::files::write_atomic(&log_path, text.as_bytes())?;
     let mut log = std::fs::OpenOptions::new()
-        .create(true)
         .append(true)
-        .open(&log_path)?;
-    if trainer.step_count() == 0 {
-        writeln!(log, "step,loss,learning_rate")?;
-    }
+        .open(&log_path)
+        .with_context(|| format!("appending to {}", log_path.display()))?;
     let progress = bar(args.steps, "steps")?;
     progress.set_position(trainer.step_count() as u64);
     let last = args.until.unwrap_or(args.steps).min(args.steps);

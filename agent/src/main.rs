@@ -79,8 +79,9 @@ enum Command {
         /// Use only the first N trajectories.
         #[arg(long)]
         limit: Option<usize>,
-        #[arg(long, default_value_t = 200)]
-        checkpoint_every: usize,
+        /// Save a checkpoint every N steps (at least 1).
+        #[arg(long, default_value_t = 200, value_parser = clap::value_parser!(u64).range(1..))]
+        checkpoint_every: u64,
         /// Start from this checkpoint's weights (stage 2 after stage 1).
         #[arg(long)]
         init: Option<PathBuf>,
@@ -317,7 +318,7 @@ fn main() -> Result<()> {
                 learning_rate: lr,
                 seed,
                 limit,
-                checkpoint_every,
+                checkpoint_every: usize::try_from(checkpoint_every)?,
                 init,
                 until,
                 tokens: match tokens {

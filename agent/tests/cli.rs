@@ -3,6 +3,12 @@
 use std::io::Write;
 use std::process::Command;
 
+/// The `state.json` of a checkpoint folder's current set.
+fn state_file(ckpt: &std::path::Path) -> std::path::PathBuf {
+    let step = std::fs::read_to_string(ckpt.join("latest")).unwrap();
+    ckpt.join(step.trim()).join("state.json")
+}
+
 fn scene_llm() -> Command {
     Command::new(env!("CARGO_BIN_EXE_scene-llm"))
 }
@@ -161,15 +167,21 @@ fn train_resumes_and_plan_reports_hlp() {
         "{}",
         String::from_utf8_lossy(&run.stderr)
     );
+    // A checkpoint is a set in a step folder that `latest` names.
+    assert_eq!(
+        std::fs::read_to_string(ckpt.join("latest")).unwrap(),
+        "step-0000002"
+    );
     for f in [
         "llm.safetensors",
         "projector.safetensors",
         "optimizer.safetensors",
         "state.json",
         "tokenizer.json",
-        "pairs-grounded.jsonl",
-        "loss.png",
     ] {
+        assert!(ckpt.join("step-0000002").join(f).exists(), "{f} missing");
+    }
+    for f in ["pairs-grounded.jsonl", "loss.png"] {
         assert!(ckpt.join(f).exists(), "{f} missing");
     }
     let run = train("4");
@@ -179,6 +191,14 @@ fn train_resumes_and_plan_reports_hlp() {
         String::from_utf8_lossy(&run.stderr)
     );
     assert!(String::from_utf8_lossy(&run.stderr).contains("at step 2"));
+    // Saved at steps 2 and 4 (the ends of the two runs): both sets are kept.
+    let mut sets: Vec<String> = std::fs::read_dir(&ckpt)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with("step-"))
+        .collect();
+    sets.sort();
+    assert_eq!(sets, ["step-0000002", "step-0000004"]);
     let csv = std::fs::read_to_string(ckpt.join("loss.csv")).unwrap();
     assert_eq!(
         csv.lines().count(),
@@ -187,7 +207,7 @@ fn train_resumes_and_plan_reports_hlp() {
     );
     // The checkpoint records its 3D tokens; resuming it on others is refused.
     let state: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(ckpt.join("state.json")).unwrap()).unwrap();
+        serde_json::from_str(&std::fs::read_to_string(state_file(&ckpt)).unwrap()).unwrap();
     assert_eq!(state["tokens"]["choice"], "classes_first");
     assert_eq!(state["saw"], "grounded");
     let run = train_with("6", &["--saw", "plain"]);
@@ -211,7 +231,7 @@ fn train_resumes_and_plan_reports_hlp() {
         String::from_utf8_lossy(&run.stderr)
     );
     let state: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(ckpt.join("state.json")).unwrap()).unwrap();
+        serde_json::from_str(&std::fs::read_to_string(state_file(&ckpt)).unwrap()).unwrap();
     assert_eq!(state["step"], 5);
     assert_eq!(state["train"]["total_steps"], 8);
 
@@ -373,11 +393,13 @@ fn a_goal_token_model_trains_plans_and_describes() {
         String::from_utf8_lossy(&run.stderr)
     );
     let state: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(ckpt.join("state.json")).unwrap()).unwrap();
+        serde_json::from_str(&std::fs::read_to_string(state_file(&ckpt)).unwrap()).unwrap();
     assert_eq!(state["goal_dim"], 384);
     assert_eq!(state["goal_parse"], true);
+    assert!(state_file(&ckpt)
+        .with_file_name("goal_projector.safetensors")
+        .exists());
     for f in [
-        "goal_projector.safetensors",
         "goals.json",
         "loop-grounded-3.jsonl",
         "goal_parser.json",

@@ -200,4 +200,115 @@ fn a_repeated_episode_counts_once_and_merge_may_write_over_an_input() {
     ok(&run);
     assert_eq!(episodes_in(&results).len(), 3);
     assert_eq!(summary(&json), before);
+
+    // merge over its input, SIGKILLed at 24 moments: the file is always the whole of it.
+    let whole = std::fs::read_to_string(&results).unwrap();
+    for k in 0..24u64 {
+        let mut child = scene_llm()
+            .arg("merge")
+            .arg(&results)
+            .arg("--out")
+            .arg(&results)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        std::thread::sleep(Duration::from_micros(500 * k));
+        let _ = child.kill();
+        child.wait().unwrap();
+        assert_eq!(
+            std::fs::read_to_string(&results).unwrap(),
+            whole,
+            "kill {k}"
+        );
+    }
+}
+
+/// Train with a checkpoint at every step, SIGKILLed at 20 points (during start-up, steps and
+/// saves), resumed each time: the weights end as an uninterrupted run's, bit for bit.
+#[test]
+fn a_killed_training_resumes_to_the_same_weights() {
+    let dir = tempfile::tempdir().unwrap();
+    const STEPS: usize = 10;
+    let train = |out: &Path| {
+        let mut c = scene_llm();
+        c.args([
+            "train",
+            "--limit",
+            "2",
+            "--batch",
+            "2",
+            "--checkpoint-every",
+            "1",
+        ])
+        .arg("--steps")
+        .arg(STEPS.to_string())
+        .arg("--data")
+        .arg(agent::data::default_trajectories())
+        .arg("--out")
+        .arg(out);
+        c
+    };
+    let whole = dir.path().join("whole");
+    ok(&train(&whole).output().unwrap());
+    let cut = dir.path().join("cut");
+    // The generated pairs are cached by the first run; kill the later ones.
+    let rows = |p: &Path| {
+        std::fs::read_to_string(p.join("loss.csv")).map_or(0, |t| {
+            t.lines()
+                .filter(|l| {
+                    l.split(',')
+                        .next()
+                        .is_some_and(|s| s.parse::<u32>().is_ok())
+                })
+                .count()
+        })
+    };
+    let mut kills = 0;
+    for k in 0..60u64 {
+        if kills >= 22 {
+            break;
+        }
+        let before = rows(&cut);
+        let mut child = train(&cut)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        if k % 3 == 0 {
+            // Start-up: reading the data, the cached pairs, the last set.
+            std::thread::sleep(Duration::from_millis(40 * (k % 9)));
+        } else {
+            let start = Instant::now();
+            while child.try_wait().unwrap().is_none()
+                && start.elapsed() < Duration::from_secs(120)
+                && rows(&cut) <= before
+            {
+                std::thread::sleep(Duration::from_millis(2));
+            }
+            // Just after a step's row: inside its checkpoint save, or a little later.
+            std::thread::sleep(Duration::from_millis(4 * (k % 7)));
+        }
+        if child.try_wait().unwrap().is_none() {
+            child.kill().unwrap();
+            kills += 1;
+        }
+        child.wait().unwrap();
+    }
+    assert!(kills >= 20, "only {kills} kills landed mid-run");
+    ok(&train(&cut).output().unwrap());
+    let params = |p: &Path| {
+        planner::train::Trainer::load_weights(p)
+            .unwrap()
+            .parameters()
+            .unwrap()
+    };
+    // One header and one row per step, however many kills came between.
+    let csv = std::fs::read_to_string(cut.join("loss.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 1 + STEPS, "{csv}");
+    assert_eq!(
+        csv,
+        std::fs::read_to_string(whole.join("loss.csv")).unwrap()
+    );
+    assert!(params(&whole) == params(&cut), "resumed weights differ");
 }

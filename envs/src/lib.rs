@@ -7,6 +7,7 @@ pub mod alfred;
 pub mod classes;
 pub mod env;
 pub mod error;
+pub mod files;
 pub mod geometry;
 pub mod object;
 pub mod observation;

@@ -4,7 +4,7 @@
 //! weights *and* the optimiser moments, so a resumed run continues exactly where it stopped.
 
 use std::collections::HashMap;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::{VarBuilder, VarMap};
@@ -84,6 +84,27 @@ pub struct TrainState {
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub goal_parse: bool,
     pub train: TrainConfig,
+}
+
+/// The file of a checkpoint folder that names its current step folder.
+pub const LATEST: &str = "latest";
+/// Step folders are `step-` and the step, seven digits.
+const STEP_PREFIX: &str = "step-";
+
+impl TrainState {
+    /// Sizes a model can be built from (checked before any allocation).
+    pub fn validate(&self) -> std::result::Result<(), String> {
+        self.model.validate().map_err(|m| format!("model: {m}"))?;
+        for (field, v) in [
+            ("feature_dim", self.feature_dim),
+            ("goal_dim", self.goal_dim),
+        ] {
+            if v > 1 << 16 || (field == "feature_dim" && v == 0) {
+                return Err(format!("{field} is {v}; it must be from 1 to 65536"));
+            }
+        }
+        Ok(())
+    }
 }
 
 /// The model, its parameters (LLM and projector kept apart, so stage 1 can freeze the LLM) and
@@ -364,37 +385,106 @@ impl Trainer {
         Ok(loss.to_scalar::<f32>()?)
     }
 
-    /// Write `llm.safetensors`, `projector.safetensors`, `optimizer.safetensors`, `state.json`
-    /// and `tokenizer.json` into `dir` (each file replaced whole).
+    /// Save a checkpoint as one set: `llm.safetensors`, `projector.safetensors` (and
+    /// `goal_projector.safetensors`), `optimizer.safetensors`, `state.json` and
+    /// `tokenizer.json` go into a new folder `dir/step-NNNNNNN`, then the file `dir/latest` is
+    /// switched to it atomically, and all but the last two step folders are removed. A kill at
+    /// any point leaves `latest` naming a complete set.
     pub fn save(&self, dir: &Path) -> Result<()> {
         let io = |path: &Path| {
             let path = path.to_path_buf();
             move |source| PlannerError::Io { path, source }
         };
-        std::fs::create_dir_all(dir).map_err(io(dir))?;
-        self.llm.save(dir.join("llm.safetensors"))?;
-        self.proj.save(dir.join("projector.safetensors"))?;
+        let name = format!("{STEP_PREFIX}{:07}", self.state.step);
+        let at = dir.join(&name);
+        if at.exists() {
+            // Left by a kill during a save of this same step: not named by `latest`.
+            std::fs::remove_dir_all(&at).map_err(io(&at))?;
+        }
+        std::fs::create_dir_all(&at).map_err(io(&at))?;
+        self.llm.save(at.join("llm.safetensors"))?;
+        self.proj.save(at.join("projector.safetensors"))?;
         if self.goal.is_some() {
-            self.goal_map.save(dir.join("goal_projector.safetensors"))?;
+            self.goal_map.save(at.join("goal_projector.safetensors"))?;
         }
         let mut moments: HashMap<String, Tensor> = HashMap::new();
         for (name, (m, s)) in &self.moments {
             moments.insert(format!("{name}.m"), m.clone());
             moments.insert(format!("{name}.v"), s.clone());
         }
-        candle_core::safetensors::save(&moments, dir.join("optimizer.safetensors"))?;
+        candle_core::safetensors::save(&moments, at.join("optimizer.safetensors"))?;
         let state = serde_json::to_string_pretty(&self.state).map_err(|e| PlannerError::Table {
-            path: dir.join("state.json"),
+            path: at.join("state.json"),
             message: e.to_string(),
         })?;
-        std::fs::write(dir.join("state.json"), state).map_err(io(&dir.join("state.json")))?;
+        std::fs::write(at.join("state.json"), state).map_err(io(&at.join("state.json")))?;
         self.tokenizer
-            .save(dir.join("tokenizer.json"), false)
+            .save(at.join("tokenizer.json"), false)
             .map_err(|e| PlannerError::Tokenizer {
-                path: dir.join("tokenizer.json"),
+                path: at.join("tokenizer.json"),
                 message: e.to_string(),
             })?;
+        for entry in std::fs::read_dir(&at).map_err(io(&at))? {
+            let path = entry.map_err(io(&at))?.path();
+            std::fs::File::open(&path)
+                .and_then(|f| f.sync_all())
+                .map_err(io(&path))?;
+        }
+        envs::files::sync_dir(&at).map_err(io(&at))?;
+        let latest = dir.join(LATEST);
+        envs::files::write_atomic(&latest, name.as_bytes()).map_err(io(&latest))?;
+        // Keep this set and the one before it.
+        let mut steps: Vec<(usize, PathBuf)> = std::fs::read_dir(dir)
+            .map_err(io(dir))?
+            .filter_map(|e| e.ok())
+            .filter_map(|e| {
+                let n = e
+                    .file_name()
+                    .to_str()?
+                    .strip_prefix(STEP_PREFIX)?
+                    .parse()
+                    .ok()?;
+                Some((n, e.path()))
+            })
+            .collect();
+        steps.sort();
+        let keep_from = steps
+            .iter()
+            .rposition(|(n, _)| *n < self.state.step)
+            .unwrap_or(0);
+        for (n, path) in &steps[..keep_from] {
+            if *n != self.state.step {
+                std::fs::remove_dir_all(path).map_err(io(path))?;
+            }
+        }
         Ok(())
+    }
+
+    /// Whether `dir` holds a checkpoint ([`Trainer::save`]'s sets, or a flat one).
+    pub fn has_checkpoint(dir: &Path) -> bool {
+        dir.join(LATEST).exists() || dir.join("state.json").exists()
+    }
+
+    /// The folder whose files make `dir`'s checkpoint: the step folder that `dir/latest`
+    /// names, or `dir` itself for a flat checkpoint (the bundled one, older runs).
+    pub fn checkpoint_files(dir: &Path) -> Result<PathBuf> {
+        let latest = dir.join(LATEST);
+        if !latest.exists() {
+            return Ok(dir.to_path_buf());
+        }
+        let name = std::fs::read_to_string(&latest).map_err(|source| PlannerError::Io {
+            path: latest.clone(),
+            source,
+        })?;
+        let name = name.trim();
+        let at = dir.join(name);
+        if !name.starts_with(STEP_PREFIX) || name.contains(['/', '\\']) || !at.is_dir() {
+            return Err(PlannerError::Table {
+                path: latest,
+                message: format!("names {name:?}, which is not a step folder beside it"),
+            });
+        }
+        Ok(at)
     }
 
     /// The weights and tokenizer of a checkpoint, for inference: the optimiser file may be
@@ -433,6 +523,7 @@ impl Trainer {
     }
 
     fn open(dir: &Path, train: Option<TrainConfig>, with_optimizer: bool) -> Result<Trainer> {
+        let dir = &Trainer::checkpoint_files(dir)?;
         let state_path = dir.join("state.json");
         let text = std::fs::read_to_string(&state_path).map_err(|source| PlannerError::Io {
             path: state_path.clone(),
@@ -440,9 +531,13 @@ impl Trainer {
         })?;
         let mut state: TrainState =
             serde_json::from_str(&text).map_err(|e| PlannerError::Table {
-                path: state_path,
+                path: state_path.clone(),
                 message: e.to_string(),
             })?;
+        state.validate().map_err(|message| PlannerError::Table {
+            path: state_path,
+            message,
+        })?;
         let tokenizer_path = dir.join("tokenizer.json");
         let tokenizer =
             Tokenizer::from_file(&tokenizer_path).map_err(|e| PlannerError::Tokenizer {
@@ -759,6 +854,81 @@ mod tests {
             resumed.parameters().unwrap()
         );
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// The set `latest` names is what loads: a save cut short (a step folder without the
+    /// switch) leaves the previous set in force, and two sets are kept.
+    #[test]
+    fn a_checkpoint_is_a_set_switched_whole() {
+        let dir = tempfile::tempdir().unwrap();
+        let data = examples();
+        let mut t = trainer(Stage::Two);
+        for _ in 0..3 {
+            t.step(&data).unwrap();
+            t.save(dir.path()).unwrap();
+        }
+        let names = |d: &Path| {
+            let mut n: Vec<String> = std::fs::read_dir(d)
+                .unwrap()
+                .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+                .collect();
+            n.sort();
+            n
+        };
+        assert_eq!(
+            names(dir.path()),
+            ["latest", "step-0000002", "step-0000003"]
+        );
+        let at3 = t.parameters().unwrap();
+        // A kill during the save of step 4: its folder is half written, `latest` unchanged.
+        t.step(&data).unwrap();
+        let torn = dir.path().join("step-0000004");
+        std::fs::create_dir(&torn).unwrap();
+        std::fs::write(torn.join("state.json"), "{\"step\": 4").unwrap();
+        let back = Trainer::resume(dir.path(), None).unwrap();
+        assert_eq!(back.step_count(), 3);
+        assert_eq!(back.parameters().unwrap(), at3);
+        // Saving step 4 again replaces the torn folder.
+        t.save(dir.path()).unwrap();
+        assert_eq!(Trainer::resume(dir.path(), None).unwrap().step_count(), 4);
+        std::fs::write(dir.path().join(LATEST), "../elsewhere").unwrap();
+        let err = Trainer::resume(dir.path(), None).err().unwrap().to_string();
+        assert!(err.contains("latest") && err.contains("elsewhere"), "{err}");
+    }
+
+    /// Sizes that once divided by zero or aborted on allocation are refused by field, before
+    /// any weight is read.
+    #[test]
+    fn a_state_with_impossible_sizes_is_refused_by_field() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut t = trainer(Stage::Two);
+        t.step(&examples()).unwrap();
+        t.save(dir.path()).unwrap();
+        let at = Trainer::checkpoint_files(dir.path())
+            .unwrap()
+            .join("state.json");
+        let good: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&at).unwrap()).unwrap();
+        for (field, value, says) in [
+            ("num_heads", 0u64, "num_heads is 0"),
+            ("num_kv_heads", 3, "num_kv_heads 3"),
+            ("hidden_size", 1 << 40, "hidden_size is"),
+            ("vocab_size", 0, "vocab_size is 0"),
+            ("feature_dim", 0, "feature_dim is 0"),
+        ] {
+            let mut bad = good.clone();
+            if field == "feature_dim" {
+                bad[field] = value.into();
+            } else {
+                bad["model"][field] = value.into();
+            }
+            std::fs::write(&at, bad.to_string()).unwrap();
+            let err = Trainer::load_weights(dir.path()).err().unwrap().to_string();
+            assert!(
+                err.contains("state.json") && err.contains(says),
+                "{field}: {err}"
+            );
+        }
     }
 }
 

@@ -78,8 +78,8 @@ impl GgufFile {
             .meta("llama.attention.layer_norm_rms_epsilon")?
             .to_f32()
             .map_err(|e| bad(&self.path, &e.to_string()))?;
-        Ok(LlamaConfig {
-            vocab_size: embed.shape.dims()[0],
+        let config = LlamaConfig {
+            vocab_size: embed.shape.dims().first().copied().unwrap_or(0),
             hidden_size: self.meta_u32("llama.embedding_length")?,
             intermediate_size: self.meta_u32("llama.feed_forward_length")?,
             num_layers: self.meta_u32("llama.block_count")?,
@@ -90,7 +90,19 @@ impl GgufFile {
             max_position: self.meta_u32("llama.context_length")?,
             tie_embeddings: !self.content.tensor_infos.contains_key("output.weight"),
             rope_interleaved: true,
-        })
+        };
+        config.validate().map_err(|m| bad(&self.path, &m))?;
+        if embed.shape.dims() != [config.vocab_size, config.hidden_size] {
+            return Err(bad(
+                &self.path,
+                &format!(
+                    "token_embd.weight is {:?}, not vocabulary × embedding_length {}",
+                    embed.shape.dims(),
+                    config.hidden_size
+                ),
+            ));
+        }
+        Ok(config)
     }
 
     /// Dequantise every tensor and build the decoder.

@@ -98,22 +98,21 @@ pub fn config(dir: &Path) -> Result<(LlamaConfig, Option<u32>)> {
         Some(serde_json::Value::Array(a)) => a.first().and_then(|n| n.as_u64()).map(|n| n as u32),
         _ => None,
     };
-    Ok((
-        LlamaConfig {
-            vocab_size: c.vocab_size,
-            hidden_size: c.hidden_size,
-            intermediate_size: c.intermediate_size,
-            num_layers: c.num_hidden_layers,
-            num_heads: c.num_attention_heads,
-            num_kv_heads: kv,
-            rope_theta: c.rope_theta,
-            rms_norm_eps: c.rms_norm_eps,
-            max_position: c.max_position_embeddings,
-            tie_embeddings: c.tie_word_embeddings,
-            rope_interleaved: false,
-        },
-        eos,
-    ))
+    let config = LlamaConfig {
+        vocab_size: c.vocab_size,
+        hidden_size: c.hidden_size,
+        intermediate_size: c.intermediate_size,
+        num_layers: c.num_hidden_layers,
+        num_heads: c.num_attention_heads,
+        num_kv_heads: kv,
+        rope_theta: c.rope_theta,
+        rms_norm_eps: c.rms_norm_eps,
+        max_position: c.max_position_embeddings,
+        tie_embeddings: c.tie_word_embeddings,
+        rope_interleaved: false,
+    };
+    config.validate().map_err(|m| bad(&path, m))?;
+    Ok((config, eos))
 }
 
 /// The safetensors files of a checkpoint: the shards the index names, else `model.safetensors`.
@@ -131,6 +130,17 @@ fn weight_files(dir: &Path) -> Result<Vec<PathBuf>> {
             .and_then(|m| m.as_object())
             .ok_or_else(|| bad(&index, "no weight_map object"))?;
         let files: BTreeSet<&str> = map.values().filter_map(|f| f.as_str()).collect();
+        // A shard is a plain file name beside the index: `../x` or `/etc/x` is refused.
+        if let Some(f) = files.iter().find(|f| {
+            let p = Path::new(f);
+            p.components().count() != 1
+                || !matches!(p.components().next(), Some(std::path::Component::Normal(_)))
+        }) {
+            return Err(bad(
+                &index,
+                format!("shard {f:?} is not a file name in {}", dir.display()),
+            ));
+        }
         return Ok(files.into_iter().map(|f| dir.join(f)).collect());
     }
     let single = dir.join("model.safetensors");

@@ -47,7 +47,60 @@ impl LlamaConfig {
     }
 
     pub fn head_dim(&self) -> usize {
-        self.hidden_size / self.num_heads
+        self.hidden_size / self.num_heads.max(1)
+    }
+
+    /// Refuse a config that would divide by zero or ask for more memory than any machine
+    /// has, before anything is allocated: the error names the field. Bounds are far beyond
+    /// Llama-2-70B (hidden 8192, 80 layers, 32k vocabulary).
+    pub fn validate(&self) -> std::result::Result<(), String> {
+        let sizes = [
+            ("vocab_size", self.vocab_size, 1 << 21),
+            ("hidden_size", self.hidden_size, 1 << 16),
+            ("intermediate_size", self.intermediate_size, 1 << 18),
+            ("num_layers", self.num_layers, 1 << 10),
+            ("num_heads", self.num_heads, 1 << 10),
+            ("num_kv_heads", self.num_kv_heads, 1 << 10),
+            ("max_position", self.max_position, 1 << 20),
+        ];
+        for (field, v, max) in sizes {
+            if v == 0 || v > max {
+                return Err(format!("{field} is {v}; it must be from 1 to {max}"));
+            }
+        }
+        if !self.hidden_size.is_multiple_of(self.num_heads) || self.head_dim() % 2 != 0 {
+            return Err(format!(
+                "hidden_size {} does not split into {} heads of an even width (RoPE)",
+                self.hidden_size, self.num_heads
+            ));
+        }
+        if !self.num_heads.is_multiple_of(self.num_kv_heads) {
+            return Err(format!(
+                "num_heads {} is not a multiple of num_kv_heads {}",
+                self.num_heads, self.num_kv_heads
+            ));
+        }
+        if !(self.rope_theta.is_finite() && self.rope_theta > 0.0)
+            || !(self.rms_norm_eps.is_finite() && self.rms_norm_eps > 0.0)
+        {
+            return Err(format!(
+                "rope_theta {} and rms_norm_eps {} must be positive numbers",
+                self.rope_theta, self.rms_norm_eps
+            ));
+        }
+        // The RoPE table is max_position × head_dim; the weights about 12·layers·hidden².
+        let weights = (self.num_layers as u128)
+            * (4 * self.hidden_size as u128 * self.hidden_size as u128
+                + 3 * self.hidden_size as u128 * self.intermediate_size as u128)
+            + 2 * self.vocab_size as u128 * self.hidden_size as u128;
+        let rope = self.max_position as u128 * self.head_dim() as u128;
+        if weights > 1 << 37 || rope > 1 << 30 {
+            return Err(format!(
+                "{weights} weights and a RoPE table of {rope} values: more than this program \
+                 loads"
+            ));
+        }
+        Ok(())
     }
 }
 
