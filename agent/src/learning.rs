@@ -1123,6 +1123,9 @@ pub fn plan(statics: &StaticData, data: &Path, options: &PlanOptions) -> Result<
                         goal,
                         done.join(", ")
                     );
+                    if let Some(Ok(Some(p))) = model.as_ref().map(|m| m.parse_goal(goal)) {
+                        eprintln!("  goal parse: {}", p.sentence());
+                    }
                     if let Some(c) = ceiling.as_ref().filter(|_| !first_steps.is_empty()) {
                         let counts: Vec<String> = first_steps
                             .iter()

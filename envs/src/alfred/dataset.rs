@@ -98,19 +98,34 @@ pub fn read_records(path: &Path) -> Result<Vec<Record>> {
     Ok(records)
 }
 
+/// Every `traj_data.json` below `dir`. Symlinked folders are followed once each: a link back
+/// up the tree (a loop) is not walked again.
 fn find_traj_files(dir: &Path, out: &mut Vec<PathBuf>) -> Result<()> {
-    let entries = std::fs::read_dir(dir).map_err(|source| EnvError::Io {
+    find_traj_files_once(dir, out, &mut std::collections::HashSet::new())
+}
+
+fn find_traj_files_once(
+    dir: &Path,
+    out: &mut Vec<PathBuf>,
+    seen: &mut std::collections::HashSet<PathBuf>,
+) -> Result<()> {
+    let io = |source| EnvError::Io {
         path: dir.to_path_buf(),
         source,
-    })?;
-    for entry in entries {
-        let entry = entry.map_err(|source| EnvError::Io {
-            path: dir.to_path_buf(),
-            source,
-        })?;
-        let path = entry.path();
+    };
+    if !seen.insert(std::fs::canonicalize(dir).map_err(io)?) {
+        return Ok(());
+    }
+    let mut entries = std::fs::read_dir(dir)
+        .map_err(io)?
+        .map(|e| e.map(|e| e.path()))
+        .collect::<std::io::Result<Vec<_>>>()
+        .map_err(io)?;
+    // A stable order whatever the file system returns.
+    entries.sort();
+    for path in entries {
         if path.is_dir() {
-            find_traj_files(&path, out)?;
+            find_traj_files_once(&path, out, seen)?;
         } else if path.file_name().is_some_and(|n| n == "traj_data.json") {
             out.push(path);
         }
@@ -302,6 +317,21 @@ mod tests {
         let (task, split) = records[0].task_from_path.clone().unwrap();
         assert_eq!(task, "trial_T20190907_000000_000000");
         assert_eq!(split, "tests_seen");
+    }
+
+    #[test]
+    fn a_symlink_loop_in_a_data_tree_is_walked_once() {
+        let dir = tempfile::tempdir().unwrap();
+        let trial = dir
+            .path()
+            .join("json_2.1.0/tests_seen/trial_T20190907_000000_000000");
+        std::fs::create_dir_all(&trial).unwrap();
+        std::fs::write(trial.join("traj_data.json"), "{}").unwrap();
+        // A link from deep inside back to the top, and a second name for the same trial.
+        std::os::unix::fs::symlink(dir.path().join("json_2.1.0"), trial.join("up")).unwrap();
+        std::os::unix::fs::symlink(&trial, dir.path().join("json_2.1.0/again")).unwrap();
+        let records = read_records(&dir.path().join("json_2.1.0")).unwrap();
+        assert_eq!(records.len(), 1);
     }
 
     #[test]

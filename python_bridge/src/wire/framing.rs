@@ -22,6 +22,9 @@ pub enum Field {
 const MAX_FIELD: u32 = 64 << 20;
 
 /// One message's fields: (type byte, body), in order.
+/// Most fields one message may hold (AI2-THOR's carry a handful: metadata and frames).
+pub const MAX_FIELDS: usize = 64;
+
 pub type Fields = Vec<(u8, Vec<u8>)>;
 
 /// Read one message. `None` when the client closed the pipe between messages (ai2thor's
@@ -29,6 +32,11 @@ pub type Fields = Vec<(u8, Vec<u8>)>;
 pub fn read_message(r: &mut impl Read) -> Result<Option<Fields>> {
     let mut fields = Vec::new();
     loop {
+        if fields.len() >= MAX_FIELDS {
+            return Err(BridgeError::Wire(format!(
+                "a message of more than {MAX_FIELDS} fields"
+            )));
+        }
         let mut header = [0u8; 5];
         match read_full(r, &mut header)? {
             0 if fields.is_empty() => return Ok(None),
@@ -124,5 +132,11 @@ mod tests {
         assert!(e.contains("claims"), "{e}");
         let mut r: &[u8] = &[2, 0];
         assert!(read_message(&mut r).is_err());
+        // Endless empty fields: refused at the bound, not collected forever.
+        let flood: Vec<u8> = std::iter::repeat_n([2u8, 0, 0, 0, 0], MAX_FIELDS + 1)
+            .flatten()
+            .collect();
+        let e = read_message(&mut &flood[..]).unwrap_err().to_string();
+        assert!(e.contains("more than 64 fields"), "{e}");
     }
 }

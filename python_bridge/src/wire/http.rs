@@ -124,26 +124,22 @@ impl Client {
         self.writer.flush().map_err(io("sending a result"))?;
 
         let mut status = String::new();
-        if self
-            .reader
-            .read_line(&mut status)
-            .map_err(io("reading the next action"))?
-            == 0
-        {
+        if read_line_bounded(&mut self.reader, &mut status)? == 0 {
             return Err(BridgeError::Wire(
                 "the Python side closed the connection".into(),
             ));
         }
         let code = status.split_whitespace().nth(1).unwrap_or("");
         let mut length: Option<usize> = None;
-        loop {
+        for n in 0.. {
+            if n == MAX_HEADERS {
+                return Err(BridgeError::Wire(format!(
+                    "response {:?} with more than {MAX_HEADERS} header lines",
+                    status.trim()
+                )));
+            }
             let mut line = String::new();
-            if self
-                .reader
-                .read_line(&mut line)
-                .map_err(io("reading the next action"))?
-                == 0
-            {
+            if read_line_bounded(&mut self.reader, &mut line)? == 0 {
                 return Err(BridgeError::Wire(
                     "the connection closed inside headers".into(),
                 ));
@@ -167,6 +163,12 @@ impl Client {
                 status.trim()
             ))
         })?;
+        if length > MAX_BODY {
+            return Err(BridgeError::Wire(format!(
+                "response {:?} claims a body of {length} bytes (more than {MAX_BODY})",
+                status.trim()
+            )));
+        }
         let mut body = vec![0u8; length];
         self.reader
             .read_exact(&mut body)
@@ -183,6 +185,32 @@ impl Client {
         }
         Ok(body)
     }
+}
+
+/// Longest status or header line read (a real one is under 200 bytes).
+pub const MAX_LINE: usize = 8 * 1024;
+/// Most header lines one response may have.
+pub const MAX_HEADERS: usize = 100;
+/// Largest body read: an action is a JSON document of a few kB.
+pub const MAX_BODY: usize = 64 << 20;
+
+/// One line, at most [`MAX_LINE`] bytes; a longer one is a wire error, not an allocation.
+fn read_line_bounded(reader: &mut impl BufRead, line: &mut String) -> Result<usize> {
+    let mut bytes = Vec::new();
+    let n = reader
+        .take(MAX_LINE as u64 + 1)
+        .read_until(b'\n', &mut bytes)
+        .map_err(|source| BridgeError::Io {
+            what: "reading the next action".into(),
+            source,
+        })?;
+    if n > MAX_LINE {
+        return Err(BridgeError::Wire(format!(
+            "an HTTP line longer than {MAX_LINE} bytes"
+        )));
+    }
+    line.push_str(&String::from_utf8_lossy(&bytes));
+    Ok(n)
 }
 
 #[cfg(test)]
@@ -203,5 +231,47 @@ mod tests {
         for line in text.split("\r\n").filter(|l| l.starts_with("Content-")) {
             assert_eq!(line.matches(':').count(), 1, "{line}");
         }
+    }
+
+    /// A server that answers one POST with `reply`: the client's error, as text.
+    fn answer_with(reply: Vec<u8>) -> String {
+        let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        let port = listener.local_addr().unwrap().port();
+        let server = std::thread::spawn(move || {
+            let (mut s, _) = listener.accept().unwrap();
+            let mut buf = [0u8; 4096];
+            let _ = s.read(&mut buf);
+            let _ = s.write_all(&reply);
+        });
+        let mut c = Client::connect("127.0.0.1", port).unwrap();
+        let out = c.post("B", b"{}");
+        server.join().unwrap();
+        match out {
+            Ok(body) => format!("ok {}", body.len()),
+            Err(e) => e.to_string(),
+        }
+    }
+
+    #[test]
+    fn responses_from_outside_are_read_within_bounds() {
+        let ok = answer_with(b"HTTP/1.1 200 OK\r\nContent-Length: 2\r\n\r\n{}".to_vec());
+        assert_eq!(ok, "ok 2");
+        // A body claimed larger than any action: refused before allocating it.
+        let err =
+            answer_with(b"HTTP/1.1 200 OK\r\nContent-Length: 99999999999999\r\n\r\n".to_vec());
+        assert!(
+            err.contains("99999999999999") && err.contains("body"),
+            "{err}"
+        );
+        let mut long = b"HTTP/1.1 200 OK\r\nX: ".to_vec();
+        long.extend(std::iter::repeat_n(b'a', 3 * MAX_LINE));
+        let err = answer_with(long);
+        assert!(err.contains("longer than"), "{err}");
+        let mut many = b"HTTP/1.1 200 OK\r\n".to_vec();
+        for _ in 0..=MAX_HEADERS {
+            many.extend(b"X: y\r\n");
+        }
+        let err = answer_with(many);
+        assert!(err.contains("header lines"), "{err}");
     }
 }
