@@ -365,6 +365,94 @@ fn add_goal_lines(
     Ok(())
 }
 
+/// What the cached pairs and features of a run were made from: the data (its canonical path
+/// and a digest of its bytes, or of a folder's file names, sizes and times), `--limit`, the 3D
+/// token recipe and the "I saw" format. A cache made from anything else is rebuilt.
+fn cache_key(args: &TrainArgs) -> Result<serde_json::Value> {
+    let data = std::fs::canonicalize(&args.data)
+        .with_context(|| format!("reading {}", args.data.display()))?;
+    // FNV-1a: a change detector, not a security boundary.
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    let mut eat = |bytes: &[u8]| {
+        for &b in bytes {
+            h = (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
+        }
+    };
+    if data.is_dir() {
+        let mut files = Vec::new();
+        let mut stack = vec![data.clone()];
+        let mut seen = std::collections::HashSet::new();
+        while let Some(dir) = stack.pop() {
+            if !seen.insert(std::fs::canonicalize(&dir)?) {
+                continue;
+            }
+            for e in
+                std::fs::read_dir(&dir).with_context(|| format!("reading {}", dir.display()))?
+            {
+                let p = e?.path();
+                if p.is_dir() {
+                    stack.push(p);
+                } else {
+                    let m = std::fs::metadata(&p)?;
+                    let time = m
+                        .modified()
+                        .ok()
+                        .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
+                        .map_or(0, |d| d.as_nanos());
+                    files.push(format!("{}\t{}\t{time}", p.display(), m.len()));
+                }
+            }
+        }
+        files.sort();
+        for f in &files {
+            eat(f.as_bytes());
+        }
+    } else {
+        let mut f =
+            std::fs::File::open(&data).with_context(|| format!("reading {}", data.display()))?;
+        let mut buf = vec![0u8; 1 << 20];
+        loop {
+            let n = std::io::Read::read(&mut f, &mut buf)
+                .with_context(|| format!("reading {}", data.display()))?;
+            if n == 0 {
+                break;
+            }
+            eat(&buf[..n]);
+        }
+    }
+    Ok(serde_json::json!({
+        "data": data.display().to_string(),
+        "data_digest": format!("{h:016x}"),
+        "limit": args.limit,
+        "tokens": format!("{:?}", args.tokens),
+        "saw": args.saw.name(),
+    }))
+}
+
+/// Whether the cache beside `key_path` was made from `key`. A cache from before caches were
+/// keyed (no key file) is trusted, with a warning, so long runs keep their caches.
+fn cache_is_for(key_path: &Path, key: &serde_json::Value, pairs: &Path) -> Result<bool> {
+    if !key_path.exists() {
+        eprintln!(
+            "warning: {} has no key ({}); reusing it as it is — delete it to rebuild",
+            pairs.display(),
+            key_path.display()
+        );
+        return Ok(true);
+    }
+    let text = std::fs::read_to_string(key_path)
+        .with_context(|| format!("reading {}", key_path.display()))?;
+    let old: serde_json::Value = serde_json::from_str(&text).unwrap_or(serde_json::Value::Null);
+    if &old != key {
+        eprintln!(
+            "{} was made from other inputs ({}); building it again",
+            pairs.display(),
+            key_path.display()
+        );
+    }
+    Ok(&old == key)
+}
+
 pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
@@ -388,7 +476,12 @@ pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
     };
     let features_path = args.out.join("features.safetensors");
     let dim = tokenizer_3d(args.tokens)?.feature_dim();
-    let (mut pairs, mut features) = if pairs_path.exists() && features_path.exists() {
+    let key_path = pairs_path.with_extension("key.json");
+    let key = cache_key(args)?;
+    let (mut pairs, mut features) = if pairs_path.exists()
+        && features_path.exists()
+        && cache_is_for(&key_path, &key, &pairs_path)?
+    {
         (
             read_pairs(&pairs_path)?,
             load_features(&features_path, dim)?,
@@ -399,6 +492,7 @@ pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
             pairs_of(&inputs, &statics.constants, &step_words(&statics.constants))?;
         save_features(&features_path, &features, dim)?;
         write_pairs(&pairs_path, &pairs)?;
+        agent::files::write_atomic(&key_path, serde_json::to_string_pretty(&key)?.as_bytes())?;
         (pairs, features)
     };
     if args.loop_steps > 0 {
@@ -631,7 +725,10 @@ fn loop_pairs(
         args.out.join(format!("{name}.safetensors")),
     );
     let dim = tokenizer_3d(args.tokens)?.feature_dim();
-    if pairs_path.exists() && features_path.exists() {
+    let key_path = pairs_path.with_extension("key.json");
+    let key = cache_key(args)?;
+    if pairs_path.exists() && features_path.exists() && cache_is_for(&key_path, &key, &pairs_path)?
+    {
         return Ok((
             read_pairs(&pairs_path)?,
             load_features(&features_path, dim)?,
@@ -703,6 +800,7 @@ fn loop_pairs(
     }
     save_features(&features_path, &blocks, dim)?;
     write_pairs(&pairs_path, &pairs)?;
+    agent::files::write_atomic(&key_path, serde_json::to_string_pretty(&key)?.as_bytes())?;
     Ok((pairs, blocks))
 }
 

@@ -452,3 +452,54 @@ fn a_goal_token_model_trains_plans_and_describes() {
     );
     assert!(String::from_utf8_lossy(&run.stdout).contains("on 2 frames (grounded texts)"));
 }
+
+/// The cached pairs are keyed by what made them: another `--limit` builds them again.
+#[test]
+fn a_cache_made_from_other_inputs_is_rebuilt() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("ckpt");
+    let train = |limit: &str, steps: &str| {
+        scene_llm()
+            .args(["train", "--batch", "2", "--limit", limit, "--steps", steps])
+            .arg("--data")
+            .arg(agent::data::default_trajectories())
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap()
+    };
+    let pairs = || {
+        std::fs::read_to_string(out.join("pairs-grounded.jsonl"))
+            .unwrap()
+            .lines()
+            .count()
+    };
+    let run = train("2", "1");
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let two = pairs();
+    assert!(out.join("pairs-grounded.key.json").exists());
+    let run = train("1", "2");
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    assert!(String::from_utf8_lossy(&run.stderr).contains("other inputs"));
+    assert!(
+        pairs() < two,
+        "{} pairs from one trajectory, {two} from two",
+        pairs()
+    );
+    // The same inputs again: the cache stands.
+    let run = train("1", "3");
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    assert!(!String::from_utf8_lossy(&run.stderr).contains("other inputs"));
+}
