@@ -123,68 +123,81 @@ impl Client {
             .map_err(io("sending a result"))?;
         self.writer.flush().map_err(io("sending a result"))?;
 
-        let mut status = String::new();
-        if read_line_bounded(&mut self.reader, &mut status)? == 0 {
-            return Err(BridgeError::Wire(
-                "the Python side closed the connection".into(),
-            ));
-        }
-        let code = status.split_whitespace().nth(1).unwrap_or("");
-        let mut length: Option<usize> = None;
-        for n in 0.. {
-            if n == MAX_HEADERS {
-                return Err(BridgeError::Wire(format!(
-                    "response {:?} with more than {MAX_HEADERS} header lines",
-                    status.trim()
-                )));
-            }
-            let mut line = String::new();
-            if read_line_bounded(&mut self.reader, &mut line)? == 0 {
-                return Err(BridgeError::Wire(
-                    "the connection closed inside headers".into(),
-                ));
-            }
-            let line = line.trim_end();
-            if line.is_empty() {
-                break;
-            }
-            if let Some((k, v)) = line.split_once(':') {
-                if k.eq_ignore_ascii_case("content-length") {
-                    length = v.trim().parse().ok();
-                }
-                if k.eq_ignore_ascii_case("connection") && v.trim().eq_ignore_ascii_case("close") {
-                    self.closed = true;
-                }
-            }
-        }
-        let length = length.ok_or_else(|| {
-            BridgeError::Wire(format!(
-                "response {:?} without Content-Length",
-                status.trim()
-            ))
-        })?;
-        if length > MAX_BODY {
-            return Err(BridgeError::Wire(format!(
-                "response {:?} claims a body of {length} bytes (more than {MAX_BODY})",
-                status.trim()
-            )));
-        }
-        let mut body = vec![0u8; length];
-        self.reader
-            .read_exact(&mut body)
-            .map_err(io("reading the next action"))?;
-        if code != "200" {
-            return Err(BridgeError::Wire(format!(
-                "/train answered {} ({})",
-                status.trim(),
-                String::from_utf8_lossy(&body)
-                    .chars()
-                    .take(200)
-                    .collect::<String>()
-            )));
-        }
+        let (body, close) = read_response(&mut self.reader)?;
+        self.closed = close;
         Ok(body)
     }
+}
+
+/// Read one HTTP response: the body of a 200, and whether the server closes the connection.
+/// Every length comes from outside and is bounded ([`MAX_LINE`], [`MAX_HEADERS`], [`MAX_BODY`]).
+pub fn read_response(reader: &mut impl BufRead) -> Result<(Vec<u8>, bool)> {
+    let io = |what: &str| {
+        let what = what.to_string();
+        move |source| BridgeError::Io { what, source }
+    };
+    let mut status = String::new();
+    if read_line_bounded(reader, &mut status)? == 0 {
+        return Err(BridgeError::Wire(
+            "the Python side closed the connection".into(),
+        ));
+    }
+    let code = status.split_whitespace().nth(1).unwrap_or("");
+    let mut length: Option<usize> = None;
+    let mut close = false;
+    for n in 0.. {
+        if n == MAX_HEADERS {
+            return Err(BridgeError::Wire(format!(
+                "response {:?} with more than {MAX_HEADERS} header lines",
+                status.trim()
+            )));
+        }
+        let mut line = String::new();
+        if read_line_bounded(reader, &mut line)? == 0 {
+            return Err(BridgeError::Wire(
+                "the connection closed inside headers".into(),
+            ));
+        }
+        let line = line.trim_end();
+        if line.is_empty() {
+            break;
+        }
+        if let Some((k, v)) = line.split_once(':') {
+            if k.eq_ignore_ascii_case("content-length") {
+                length = v.trim().parse().ok();
+            }
+            if k.eq_ignore_ascii_case("connection") && v.trim().eq_ignore_ascii_case("close") {
+                close = true;
+            }
+        }
+    }
+    let length = length.ok_or_else(|| {
+        BridgeError::Wire(format!(
+            "response {:?} without Content-Length",
+            status.trim()
+        ))
+    })?;
+    if length > MAX_BODY {
+        return Err(BridgeError::Wire(format!(
+            "response {:?} claims a body of {length} bytes (more than {MAX_BODY})",
+            status.trim()
+        )));
+    }
+    let mut body = vec![0u8; length];
+    reader
+        .read_exact(&mut body)
+        .map_err(io("reading the next action"))?;
+    if code != "200" {
+        return Err(BridgeError::Wire(format!(
+            "/train answered {} ({})",
+            status.trim(),
+            String::from_utf8_lossy(&body)
+                .chars()
+                .take(200)
+                .collect::<String>()
+        )));
+    }
+    Ok((body, close))
 }
 
 /// Longest status or header line read (a real one is under 200 bytes).
