@@ -353,6 +353,8 @@ pub fn evaluate(run: &EvalRun<'_>) -> Result<(Vec<EpisodeResult>, usize)> {
                             &result,
                         ) {
                             Ok(()) => result,
+                            // A full disk stops the run: every later write would fail too.
+                            Err(e) if disk_full(&e) => return Err(e),
                             Err(e) => EpisodeResult::errored(
                                 episode,
                                 &run.constants,
@@ -367,8 +369,9 @@ pub fn evaluate(run: &EvalRun<'_>) -> Result<(Vec<EpisodeResult>, usize)> {
                     let mut f = file
                         .lock()
                         .unwrap_or_else(std::sync::PoisonError::into_inner);
-                    f.write_all(line.as_bytes())?;
-                    f.flush()?;
+                    f.write_all(line.as_bytes())
+                        .and_then(|()| f.flush())
+                        .with_context(|| format!("appending to {}", run.results.display()))?;
                 }
                 (run.on_episode)(&result);
                 new.lock()
@@ -385,6 +388,18 @@ pub fn evaluate(run: &EvalRun<'_>) -> Result<(Vec<EpisodeResult>, usize)> {
     // A stable order, whatever order the workers finished in.
     finished.sort_by(|a, b| (&a.task, a.repeat_idx).cmp(&(&b.task, b.repeat_idx)));
     Ok((finished, skipped))
+}
+
+/// Whether an error comes from a full disk (or quota), which no later episode can escape.
+fn disk_full(e: &anyhow::Error) -> bool {
+    e.chain().any(|c| {
+        c.downcast_ref::<std::io::Error>().is_some_and(|io| {
+            matches!(
+                io.kind(),
+                std::io::ErrorKind::StorageFull | std::io::ErrorKind::QuotaExceeded
+            )
+        })
+    })
 }
 
 /// Merge shard files that share a header; an episode in two shards is kept once.

@@ -312,3 +312,69 @@ fn a_killed_training_resumes_to_the_same_weights() {
     );
     assert!(params(&whole) == params(&cut), "resumed weights differ");
 }
+
+/// A tmpfs mounted for one test, unmounted when dropped.
+struct SmallDisk(std::path::PathBuf);
+
+impl Drop for SmallDisk {
+    fn drop(&mut self) {
+        let _ = Command::new("umount").arg(&self.0).status();
+    }
+}
+
+/// A disk that fills up mid-run: the run stops with an error naming the file, and what it
+/// finished is intact (a resume elsewhere completes it to the uninterrupted metrics). Needs
+/// root to mount a tmpfs; elsewhere it says so and checks nothing.
+#[test]
+fn a_full_disk_stops_the_run_and_keeps_what_it_finished() {
+    let dir = tempfile::tempdir().unwrap();
+    let mnt = dir.path().join("small");
+    std::fs::create_dir(&mnt).unwrap();
+    let mounted = Command::new("mount")
+        .args(["-t", "tmpfs", "-o", "size=12k", "tmpfs"])
+        .arg(&mnt)
+        .stderr(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success());
+    if !mounted {
+        eprintln!("skipped: cannot mount a tmpfs here (not root)");
+        return;
+    }
+    let disk = SmallDisk(mnt.clone());
+    let results = mnt.join("r.jsonl");
+    let run = eval_args(&results, EPISODES).output().unwrap();
+    assert!(!run.status.success(), "{EPISODES} episodes fit in 12 kB?");
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(
+        err.contains("r.jsonl") && err.contains("No space left"),
+        "{err}"
+    );
+    let kept = episodes_in(&results);
+    assert!(!kept.is_empty() && kept.len() < EPISODES, "{}", kept.len());
+    // Moved to a disk with room, it resumes to the metrics of an uninterrupted run.
+    let moved = dir.path().join("r.jsonl");
+    std::fs::copy(&results, &moved).unwrap();
+    // Episode logs on the full disk stop the run too, instead of failing every episode.
+    std::fs::remove_file(&results).unwrap();
+    let run = eval_args(&dir.path().join("logged.jsonl"), EPISODES)
+        .arg("--logs")
+        .arg(mnt.join("logs"))
+        .output()
+        .unwrap();
+    assert!(!run.status.success());
+    assert!(String::from_utf8_lossy(&run.stderr).contains("No space left"));
+    drop(disk);
+    let (json, whole_json) = (dir.path().join("r.json"), dir.path().join("w.json"));
+    ok(&eval_args(&moved, EPISODES)
+        .arg("--resume")
+        .arg("--json")
+        .arg(&json)
+        .output()
+        .unwrap());
+    ok(&eval_args(&dir.path().join("w.jsonl"), EPISODES)
+        .arg("--json")
+        .arg(&whole_json)
+        .output()
+        .unwrap());
+    assert_eq!(summary(&json), summary(&whole_json));
+}
