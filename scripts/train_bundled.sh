@@ -6,7 +6,11 @@
 #   4. stage 2 from those weights on the paper's tokens (0.18 m, classes first), 1,300 steps;
 #   5. stage 2 from those weights reading the goal as goal tokens (the frozen 8-bit MiniLM of
 #      data/encoder) and the grounded "I saw" texts: a fresh goal projection, 1,200 steps (its
-#      schedule was shortened twice while it ran, at steps 100 and 200; replayed as it ran).
+#      schedule was shortened twice while it ran, at steps 100 and 200; replayed as it ran);
+#   6. stage 2 from those weights with the goal parser (heads over the goal tokens' states,
+#      fitted in seconds on the train goals) writing its sentence into every planning prompt,
+#      1,000 steps.
+# Then scripts/bundle_checkpoint.sh "$out/goal-parse" data/model copies what inference needs.
 # Usage: scripts/train_bundled.sh TRAIN_JSONL_GZ OUT
 set -euo pipefail
 train=${1:?train split, e.g. ../shared/alfred/train.jsonl.gz}
@@ -40,3 +44,7 @@ for plan in "1500 --until 100" "1000 --until 200" "1200"; do
   $bin train --data "$train" --out "$out/goal-grounded" --stage 2 --init "$out/stage2-paper" \
     --goal-tokens --saw grounded --steps $plan --batch 16 --lr 5e-4 --checkpoint-every 100
 done
+# The goal parser's sentence in every planning prompt (the goal tokens stay).
+$bin train --data "$train" --out "$out/goal-parse" --stage 2 --init "$out/goal-grounded" \
+  --goal-tokens --goal-parse --saw grounded --steps 1000 --batch 16 --lr 5e-4 \
+  --checkpoint-every 100
