@@ -286,7 +286,26 @@ enum SawArg {
     Grounded,
 }
 
+/// A closed pipe (`scene-llm demo | head`) ends the program quietly with the status a shell
+/// reports for SIGPIPE, instead of a panic: `println!` panics on EPIPE, and Rust ignores SIGPIPE.
+fn quiet_on_broken_pipe() {
+    let default = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        let message = info
+            .payload()
+            .downcast_ref::<String>()
+            .map(String::as_str)
+            .or_else(|| info.payload().downcast_ref::<&str>().copied())
+            .unwrap_or("");
+        if message.starts_with("failed printing to std") && message.contains("Broken pipe") {
+            std::process::exit(141);
+        }
+        default(info);
+    }));
+}
+
 fn main() -> Result<()> {
+    quiet_on_broken_pipe();
     let cli = Cli::parse();
     let data_dir = cli.data_dir.unwrap_or_else(data::default_dir);
     match cli.command {

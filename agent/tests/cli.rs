@@ -503,3 +503,29 @@ fn a_cache_made_from_other_inputs_is_rebuilt() {
     );
     assert!(!String::from_utf8_lossy(&run.stderr).contains("other inputs"));
 }
+
+/// `scene-llm … | head -1`: the reader goes away; the program ends quietly with SIGPIPE's
+/// status (141), not a panic (101).
+#[test]
+fn a_closed_pipe_ends_the_program_quietly() {
+    use std::io::BufRead;
+    let mut child = scene_llm()
+        .args([
+            "plan",
+            "--planner",
+            "symbolic",
+            "--verbose",
+            "--limit",
+            "30",
+        ])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut err = std::io::BufReader::new(child.stderr.take().unwrap());
+    let mut first = String::new();
+    err.read_line(&mut first).unwrap();
+    drop(err);
+    let status = child.wait().unwrap();
+    assert_eq!(status.code(), Some(141), "first line: {first}");
+}
