@@ -123,6 +123,38 @@ fn load_model(
 }
 
 pub fn eval(statics: &StaticData, args: &EvalArgs) -> Result<()> {
+    // Every output is checked, and the episodes chosen, before the model loads.
+    if let Some(json) = &args.json {
+        agent::files::check_output_file(json, "--json")?;
+    }
+    if args.results.is_dir() {
+        anyhow::bail!(
+            "--results {}: is a folder; give a file name",
+            args.results.display()
+        );
+    }
+    if let Some(logs) = &args.logs {
+        agent::files::check_output_dir(logs, "--logs")?;
+    }
+    let episodes = agent::eval::selected_episodes(&args.data, args.episodes, args.shard)?;
+    if episodes.is_empty() {
+        let mut chosen = Vec::new();
+        if let Some(n) = args.episodes {
+            chosen.push(format!("--episodes {n}"));
+        }
+        if let Some((i, k)) = args.shard {
+            chosen.push(format!("--shard {i}/{k}"));
+        }
+        anyhow::bail!(
+            "no episodes to evaluate: {}{} selects none",
+            args.data.display(),
+            if chosen.is_empty() {
+                String::new()
+            } else {
+                format!(" with {}", chosen.join(" "))
+            }
+        );
+    }
     let (model, checkpoint) = load_model(statics, args.planner, args.checkpoint.as_deref())?;
     let (planner, planner_name) = match &model {
         Some(m) => (
@@ -131,7 +163,6 @@ pub fn eval(statics: &StaticData, args: &EvalArgs) -> Result<()> {
         ),
         None => (Planner::Oracle, "oracle".to_string()),
     };
-    let episodes = agent::eval::selected_episodes(&args.data, args.episodes, args.shard)?;
     let bar = ProgressBar::new(episodes.len() as u64);
     bar.set_style(
         ProgressStyle::with_template(
@@ -143,8 +174,8 @@ pub fn eval(statics: &StaticData, args: &EvalArgs) -> Result<()> {
     let on_episode = |r: &agent::episode::EpisodeResult| {
         let s = successes.fetch_add(usize::from(r.success), std::sync::atomic::Ordering::Relaxed)
             + usize::from(r.success);
-        bar.set_message(format!("{s} succeeded"));
         bar.inc(1);
+        bar.set_message(format!("{s} succeeded"));
     };
     let run = EvalRun {
         data: &args.data,
@@ -174,6 +205,10 @@ pub fn eval(statics: &StaticData, args: &EvalArgs) -> Result<()> {
 }
 
 pub fn merge_cmd(inputs: &[PathBuf], out: &Path, json: Option<&Path>) -> Result<()> {
+    agent::files::check_output_file(out, "--out")?;
+    if let Some(json) = json {
+        agent::files::check_output_file(json, "--json")?;
+    }
     let refs: Vec<&Path> = inputs.iter().map(PathBuf::as_path).collect();
     let all = merge(&refs, out)?;
     println!("merged {} episodes into {}", all.len(), out.display());

@@ -21,6 +21,44 @@ pub fn replace_with(path: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Res
     envs::files::replace_with(path, write).with_context(|| format!("writing {}", path.display()))
 }
 
+/// Check before any work that `path` can be written as a file by `flag`'s owner: not a
+/// folder, in a folder that exists, and writable. A run that would fail at its end to write
+/// its summary fails at its start instead.
+pub fn check_output_file(path: &Path, flag: &str) -> Result<()> {
+    if path.is_dir() {
+        bail!("{flag} {}: is a folder; give a file name", path.display());
+    }
+    let parent = path.parent().filter(|p| !p.as_os_str().is_empty());
+    if let Some(dir) = parent {
+        if !dir.is_dir() {
+            bail!(
+                "{flag} {}: the folder {} does not exist",
+                path.display(),
+                dir.display()
+            );
+        }
+    }
+    let existed = path.exists();
+    std::fs::OpenOptions::new()
+        .append(true)
+        .create(true)
+        .open(path)
+        .with_context(|| format!("{flag} {}: cannot be written", path.display()))?;
+    if !existed {
+        let _ = std::fs::remove_file(path);
+    }
+    Ok(())
+}
+
+/// Check before any work that `path` can hold files (`--logs`, `--out` folders): a folder, or
+/// nothing yet (it is created).
+pub fn check_output_dir(path: &Path, flag: &str) -> Result<()> {
+    if path.exists() && !path.is_dir() {
+        bail!("{flag} {}: is a file; give a folder", path.display());
+    }
+    Ok(())
+}
+
 /// The lock file of a results file: `results.jsonl` → `results.jsonl.lock`.
 pub fn lock_path(path: &Path) -> PathBuf {
     let mut name = path.file_name().unwrap_or_default().to_os_string();

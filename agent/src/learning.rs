@@ -1069,6 +1069,9 @@ pub fn plan(statics: &StaticData, data: &Path, options: &PlanOptions) -> Result<
         beam,
         true_description,
     } = *options;
+    if let Some(j) = json {
+        agent::files::check_output_file(j, "--json")?;
+    }
     let model = match kind {
         PlannerKind::SceneLlm | PlannerKind::TextOnly => {
             let dir = checkpoint.map_or_else(agent::data::default_checkpoint, Path::to_path_buf);
@@ -1095,6 +1098,12 @@ pub fn plan(statics: &StaticData, data: &Path, options: &PlanOptions) -> Result<
         records = kept;
     }
     let inputs = inputs_of(records, statics, limit, recipe, saw)?;
+    anyhow::ensure!(
+        !inputs.is_empty(),
+        "no episodes to plan: {}{} selects none",
+        data.display(),
+        limit.map_or_else(String::new, |n| format!(" with --limit {n}"))
+    );
     // The start frame's "I saw": the model's own, as in the loop, or the ground truth's (an
     // upper bound: grounded texts name where the task's objects are).
     let descriptions: Vec<String> = match &model {
@@ -1390,7 +1399,10 @@ pub fn plan(statics: &StaticData, data: &Path, options: &PlanOptions) -> Result<
         );
     }
     if let Some(path) = json {
-        std::fs::write(path, serde_json::to_string_pretty(&report)? + "\n")?;
+        agent::files::write_atomic(
+            path,
+            (serde_json::to_string_pretty(&report)? + "\n").as_bytes(),
+        )?;
     }
     Ok(())
 }
@@ -1461,8 +1473,11 @@ pub fn describe_scores(
         s.exact
     );
     if let Some(path) = json {
-        std::fs::write(path, serde_json::to_string_pretty(&report)? + "\n")
-            .with_context(|| format!("writing {}", path.display()))?;
+        agent::files::write_atomic(
+            path,
+            (serde_json::to_string_pretty(&report)? + "\n").as_bytes(),
+        )
+        .with_context(|| format!("writing {}", path.display()))?;
     }
     Ok(())
 }

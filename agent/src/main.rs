@@ -507,6 +507,9 @@ fn main() -> Result<()> {
             log,
             frames,
         } => {
+            if let Some(out) = &json {
+                agent::files::check_output_file(out, "--json")?;
+            }
             if let Some(log) = log {
                 let statics = StaticData::load(&data_dir)?;
                 let r = agent::episode_log::replay_log(
@@ -533,7 +536,10 @@ fn main() -> Result<()> {
                     }
                 );
                 if let Some(out) = json {
-                    std::fs::write(&out, serde_json::to_string_pretty(&r)? + "\n")?;
+                    agent::files::write_atomic(
+                        &out,
+                        (serde_json::to_string_pretty(&r)? + "\n").as_bytes(),
+                    )?;
                 }
                 anyhow::ensure!(r.same_outcome(), "{} did not reproduce", log.display());
                 return Ok(());
@@ -547,6 +553,12 @@ fn main() -> Result<()> {
             if let Some(n) = limit {
                 records.truncate(n);
             }
+            anyhow::ensure!(
+                !records.is_empty(),
+                "no trajectories to replay: {}{} selects none",
+                path.display(),
+                limit.map_or_else(String::new, |n| format!(" with --limit {n}"))
+            );
             let visibility = match visibility {
                 VisibilityArg::Rendered => envs::sim::Visibility::Rendered,
                 VisibilityArg::Geometric => envs::sim::Visibility::Geometric,
@@ -572,8 +584,7 @@ fn main() -> Result<()> {
             println!("{}", report.summary_line());
             if let Some(out) = json {
                 let text = serde_json::to_string_pretty(&report)?;
-                std::fs::write(&out, text + "\n")
-                    .with_context(|| format!("writing {}", out.display()))?;
+                agent::files::write_atomic(&out, (text + "\n").as_bytes())?;
             }
         }
     }

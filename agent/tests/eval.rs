@@ -340,3 +340,88 @@ fn an_episode_whose_scene_cannot_be_built_is_a_failure_and_the_run_goes_on() {
     );
     assert!(rows.len() > broken.len(), "the good trajectory still ran");
 }
+
+/// Empty episode sets are errors, and outputs are checked before any episode runs.
+#[test]
+fn empty_inputs_and_unwritable_outputs_stop_before_the_work() {
+    let dir = tempfile::tempdir().unwrap();
+    let results = dir.path().join("r.jsonl");
+    let fails_with = |args: &[&str], says: &str| {
+        let run = scene_llm().args(args).output().unwrap();
+        let err = String::from_utf8_lossy(&run.stderr);
+        assert!(
+            !run.status.success() && err.contains(says),
+            "{args:?}: {err}"
+        );
+    };
+    let r = results.to_str().unwrap();
+    fails_with(
+        &[
+            "eval",
+            "--planner",
+            "oracle",
+            "--episodes",
+            "0",
+            "--results",
+            r,
+        ],
+        "--episodes 0 selects none",
+    );
+    assert!(!results.exists(), "no results file for an empty run");
+    let empty = dir.path().join("empty.jsonl");
+    std::fs::write(&empty, "").unwrap();
+    fails_with(
+        &[
+            "eval",
+            "--planner",
+            "oracle",
+            "--data",
+            empty.to_str().unwrap(),
+            "--results",
+            r,
+        ],
+        "selects none",
+    );
+    fails_with(&["replay", "--limit", "0"], "no trajectories to replay");
+    fails_with(
+        &["plan", "--planner", "symbolic", "--limit", "0"],
+        "no episodes to plan",
+    );
+    // --json naming a folder is refused at once, not after every episode has run.
+    let d = dir.path().to_str().unwrap();
+    let start = Instant::now();
+    fails_with(
+        &["eval", "--planner", "oracle", "--results", r, "--json", d],
+        "is a folder",
+    );
+    assert!(start.elapsed() < Duration::from_secs(20));
+    assert!(!results.exists());
+    fails_with(
+        &["eval", "--planner", "oracle", "--results", d],
+        "is a folder",
+    );
+    let file = dir.path().join("a-file");
+    std::fs::write(&file, "x").unwrap();
+    fails_with(
+        &[
+            "eval",
+            "--planner",
+            "oracle",
+            "--results",
+            r,
+            "--logs",
+            file.to_str().unwrap(),
+        ],
+        "is a file",
+    );
+    fails_with(
+        &[
+            "plan",
+            "--planner",
+            "symbolic",
+            "--json",
+            &format!("{d}/no/such/x.json"),
+        ],
+        "does not exist",
+    );
+}
