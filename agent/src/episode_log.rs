@@ -2,7 +2,6 @@
 //! the "I saw" text the planner read) as JSON lines, and their re-execution: `scene-llm replay
 //! --log` runs the logged actions in a fresh simulator and checks the same outcome.
 
-use std::io::BufRead;
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
@@ -103,17 +102,29 @@ pub fn write_log(
     crate::files::write_atomic(path, text.as_bytes())
 }
 
+/// Longest line an episode log may hold (a step with its "I saw" is a few kB).
+pub const MAX_LINE_BYTES: usize = 1 << 20;
+
 pub fn read_log(path: &Path) -> Result<Vec<LogLine>> {
     let file = std::fs::File::open(path).with_context(|| format!("opening {}", path.display()))?;
-    std::io::BufReader::new(file)
-        .lines()
-        .enumerate()
-        .map(|(i, l)| {
-            let l = l.with_context(|| format!("reading {}", path.display()))?;
-            serde_json::from_str(&l)
-                .with_context(|| format!("{}: line {} is not a log line", path.display(), i + 1))
-        })
-        .collect()
+    let mut reader = std::io::BufReader::new(file);
+    let mut out = Vec::new();
+    while let Some(line) = envs::files::read_line_bounded(&mut reader, MAX_LINE_BYTES)
+        .with_context(|| format!("{}: line {}", path.display(), out.len() + 1))?
+    {
+        let text = String::from_utf8_lossy(&line);
+        if text.trim().is_empty() {
+            continue;
+        }
+        out.push(serde_json::from_str(&text).with_context(|| {
+            format!(
+                "{}: line {} is not a log line",
+                path.display(),
+                out.len() + 1
+            )
+        })?);
+    }
+    Ok(out)
 }
 
 /// What re-executing a log found.

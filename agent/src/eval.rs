@@ -3,7 +3,7 @@
 //! summary of SR, GC, PLW-SR, PLW-GC and dynamic HLP, overall and per task type.
 
 use std::collections::{BTreeMap, HashSet};
-use std::io::{BufRead, Read, Write};
+use std::io::Write;
 use std::path::Path;
 use std::sync::Mutex;
 
@@ -57,21 +57,17 @@ pub fn read_results(path: &Path) -> Result<Results> {
     let mut lines = Vec::new();
     let mut complete_len = 0u64;
     loop {
-        let mut line = Vec::new();
-        let n = (&mut reader)
-            .take(MAX_LINE_BYTES as u64 + 1)
-            .read_until(b'\n', &mut line)
-            .with_context(|| format!("reading {}", path.display()))?;
-        if n == 0 {
-            break;
-        }
-        if line.len() > MAX_LINE_BYTES {
-            bail!(
+        let line = match envs::files::read_line_bounded(&mut reader, MAX_LINE_BYTES) {
+            Ok(Some(l)) => l,
+            Ok(None) => break,
+            Err(e) if e.kind() == std::io::ErrorKind::InvalidData => bail!(
                 "{}: line {} is longer than {MAX_LINE_BYTES} bytes; not a results file",
                 path.display(),
                 lines.len() + 1
-            );
-        }
+            ),
+            Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
+        };
+        let n = line.len();
         if line.ends_with(b"\n") {
             complete_len += n as u64;
             let text = String::from_utf8(line).with_context(|| {

@@ -46,6 +46,28 @@ pub fn replace_with<E: From<std::io::Error>>(
     Ok(sync_dir(path.parent().unwrap_or(Path::new(".")))?)
 }
 
+/// One line of at most `max` bytes (its `\n` kept): `Ok(None)` at the end, `Err` of kind
+/// `InvalidData` for a longer one — read from outside, a line must not decide how much memory
+/// is taken.
+pub fn read_line_bounded(
+    reader: &mut impl std::io::BufRead,
+    max: usize,
+) -> std::io::Result<Option<Vec<u8>>> {
+    use std::io::{BufRead, Read};
+    let mut bytes = Vec::new();
+    let n = reader.take(max as u64 + 1).read_until(b'\n', &mut bytes)?;
+    if n == 0 {
+        return Ok(None);
+    }
+    if bytes.len() > max {
+        return Err(std::io::Error::new(
+            std::io::ErrorKind::InvalidData,
+            format!("a line longer than {max} bytes"),
+        ));
+    }
+    Ok(Some(bytes))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

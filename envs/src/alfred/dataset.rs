@@ -3,7 +3,7 @@
 
 use std::collections::BTreeMap;
 use std::fs::File;
-use std::io::{BufRead, BufReader, Read};
+use std::io::{BufReader, Read};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
@@ -58,6 +58,9 @@ impl Record {
     }
 }
 
+/// Longest trajectory record read (one JSON line): ALFRED's largest are about 200 kB.
+pub const MAX_RECORD_BYTES: usize = 16 << 20;
+
 /// Read every trajectory record under `path`: a `.jsonl.gz`/`.jsonl` file, a `traj_data.json`,
 /// or a directory searched recursively for `traj_data.json` files (sorted, so runs are stable).
 pub fn read_records(path: &Path) -> Result<Vec<Record>> {
@@ -83,8 +86,28 @@ pub fn read_records(path: &Path) -> Result<Vec<Record>> {
         Box::new(file)
     };
     let mut records = Vec::new();
-    for (i, line) in BufReader::new(reader).lines().enumerate() {
-        let line = line.map_err(io)?;
+    let mut reader = BufReader::new(reader);
+    for i in 0.. {
+        let bytes = match crate::files::read_line_bounded(&mut reader, MAX_RECORD_BYTES) {
+            Ok(Some(b)) => b,
+            Ok(None) => break,
+            Err(e) if e.kind() == std::io::ErrorKind::InvalidData => {
+                return Err(EnvError::Data {
+                    file: path.display().to_string(),
+                    item: format!("line {}", i + 1),
+                    message: format!(
+                        "longer than {MAX_RECORD_BYTES} bytes; not a trajectory record"
+                    ),
+                })
+            }
+            Err(e) => return Err(io(e)),
+        };
+        let line = String::from_utf8(bytes).map_err(|_| EnvError::Data {
+            file: path.display().to_string(),
+            item: format!("line {}", i + 1),
+            message: "not UTF-8".into(),
+        })?;
+        let line = line.trim_end_matches(['\n', '\r']).to_string();
         if line.trim().is_empty() {
             continue;
         }
@@ -317,6 +340,17 @@ mod tests {
         let (task, split) = records[0].task_from_path.clone().unwrap();
         assert_eq!(task, "trial_T20190907_000000_000000");
         assert_eq!(split, "tests_seen");
+    }
+
+    #[test]
+    fn an_overlong_line_is_refused_with_its_number() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("big.jsonl");
+        let mut text = "{}\n".to_string();
+        text.push_str(&"x".repeat(MAX_RECORD_BYTES + 10));
+        std::fs::write(&p, text).unwrap();
+        let err = read_records(&p).unwrap_err().to_string();
+        assert!(err.contains("big.jsonl") && err.contains("line 2"), "{err}");
     }
 
     #[test]
