@@ -66,14 +66,19 @@ enum Command {
         /// Checkpoint folder: weights, optimiser, tokenizer, pairs.jsonl, loss.csv, loss.png.
         #[arg(long)]
         out: PathBuf,
+        /// 1: the projection only, on frame–language pairs; 2: everything, on plans and pairs.
         #[arg(long, default_value_t = 2)]
         stage: u8,
+        /// Length of the schedule (warm-up 5%, cosine decay); a resumed run goes on to it.
         #[arg(long, default_value_t = 2000)]
         steps: usize,
+        /// Examples per step.
         #[arg(long, default_value_t = 8)]
         batch: usize,
+        /// Peak learning rate (AdamW); a resumed run keeps the one it started with.
         #[arg(long, default_value_t = 1e-3)]
         lr: f64,
+        /// Seed of the initial weights and of the batches drawn at each step.
         #[arg(long, default_value_t = 0)]
         seed: u64,
         /// Use only the first N trajectories.
@@ -116,13 +121,16 @@ enum Command {
         /// Episodes (default: the bundled valid_seen).
         #[arg(long)]
         data: Option<PathBuf>,
+        /// Who plans.
         #[arg(long, value_enum, default_value = "scene-llm")]
         planner: learning::PlannerKind,
         /// A checkpoint folder written by `scene-llm train` (default: the bundled data/model).
         #[arg(long)]
         checkpoint: Option<PathBuf>,
+        /// Only the first N trajectories (each with all its annotations).
         #[arg(long)]
         limit: Option<usize>,
+        /// Write the scores as JSON here (overall and by task type).
         #[arg(long)]
         json: Option<PathBuf>,
         /// Print every predicted plan beside the expected one.
@@ -169,11 +177,13 @@ enum Command {
         /// Only the first N episodes.
         #[arg(long)]
         episodes: Option<usize>,
+        /// Who plans the high-level steps.
         #[arg(long, value_enum, default_value = "scene-llm")]
         planner: evaluate_cmd::LoopPlanner,
         /// Checkpoint folder (default: the bundled data/model).
         #[arg(long)]
         checkpoint: Option<PathBuf>,
+        /// Episodes run at once, each with its own simulator.
         #[arg(long, default_value_t = 2)]
         workers: usize,
         /// Run only episodes i, i + n, i + 2n, … (`i/n`).
@@ -186,6 +196,7 @@ enum Command {
         /// Continue a results file written by the same run.
         #[arg(long)]
         resume: bool,
+        /// Write the summary (SR, GC, PLW, HLP, parameters; by task type) as JSON here.
         #[arg(long)]
         json: Option<PathBuf>,
         /// Write every episode's step log (JSON lines) into this folder.
@@ -224,8 +235,10 @@ enum Command {
         /// Your own instruction instead of the annotation's.
         #[arg(long)]
         goal: Option<String>,
+        /// Who plans the high-level steps.
         #[arg(long, value_enum, default_value = "scene-llm")]
         planner: evaluate_cmd::LoopPlanner,
+        /// Checkpoint folder (default: the bundled data/model).
         #[arg(long)]
         checkpoint: Option<PathBuf>,
     },
@@ -234,8 +247,10 @@ enum Command {
         /// Shard results files.
         #[arg(required = true)]
         inputs: Vec<PathBuf>,
+        /// The merged results file (may be one of the inputs: it is replaced whole).
         #[arg(long)]
         out: PathBuf,
+        /// Write the merged summary as JSON here.
         #[arg(long)]
         json: Option<PathBuf>,
     },
@@ -257,6 +272,7 @@ enum Command {
         /// Voxel size of the top-down scene picture, metres.
         #[arg(long, default_value_t = planner::voxels::DEFAULT_RESOLUTION_M)]
         voxel: f32,
+        /// Folder for the PNGs.
         #[arg(long)]
         out: PathBuf,
     },
@@ -652,4 +668,26 @@ fn render(
         out.display()
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every flag of every command says what it does in `--help`.
+    #[test]
+    fn every_flag_has_help_text() {
+        use clap::CommandFactory;
+        let cli = Cli::command();
+        let mut missing = Vec::new();
+        for sub in cli.get_subcommands() {
+            for arg in sub.get_arguments() {
+                let id = arg.get_id().as_str();
+                if id != "help" && id != "version" && arg.get_help().is_none() {
+                    missing.push(format!("{} --{id}", sub.get_name()));
+                }
+            }
+        }
+        assert!(missing.is_empty(), "flags without help: {missing:?}");
+    }
 }
