@@ -91,6 +91,12 @@ pub struct EpisodeResult {
 impl EpisodeResult {
     /// An episode the backend could not run (a broken scene, a dead server): a failure with
     /// its reason and the goal conditions it would have had, so the metrics still count it.
+    /// Whether the episode ended in an error of the run (its scene, its simulator), not by
+    /// the agent: `--resume` runs it again.
+    pub fn is_error(&self) -> bool {
+        self.ended_because.starts_with("error: ")
+    }
+
     pub fn errored(episode: &Episode, constants: &Constants, reason: String) -> EpisodeResult {
         let t = &episode.trajectory;
         let total = Goal::from_trajectory(t).map_or(0, |g| g.total());

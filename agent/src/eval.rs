@@ -37,7 +37,8 @@ pub const FORMAT: &str = "scene-llm-eval-1";
 /// A results file: its header and the episodes finished so far.
 pub struct Results {
     pub header: Header,
-    /// Each episode once: the first line of an episode written twice is kept.
+    /// Each episode once: of an episode written twice (an errored one run again by
+    /// `--resume`), the last line.
     pub episodes: Vec<EpisodeResult>,
     /// Bytes of the complete lines: a resumed run cuts the file to this length.
     pub complete_len: u64,
@@ -101,12 +102,20 @@ pub fn read_results(path: &Path) -> Result<Results> {
             })
         })
         .collect::<Result<Vec<EpisodeResult>>>()?;
-    let mut seen = HashSet::new();
     let all = episodes.len();
-    let episodes: Vec<EpisodeResult> = episodes
-        .into_iter()
-        .filter(|e| seen.insert((e.task.clone(), e.repeat_idx)))
-        .collect();
+    let mut at: std::collections::HashMap<(String, usize), usize> =
+        std::collections::HashMap::new();
+    let mut kept: Vec<EpisodeResult> = Vec::new();
+    for e in episodes {
+        match at.get(&(e.task.clone(), e.repeat_idx)) {
+            Some(&i) => kept[i] = e,
+            None => {
+                at.insert((e.task.clone(), e.repeat_idx), kept.len());
+                kept.push(e);
+            }
+        }
+    }
+    let episodes = kept;
     Ok(Results {
         header,
         duplicates: all - episodes.len(),
@@ -131,6 +140,10 @@ pub struct Summary {
     /// The pursued plan names the task's parameters (object, destination, movable, lamp).
     #[serde(default)]
     pub parameters_accuracy: f64,
+    /// Episodes that ended in an error of the run (counted as failures above; `--resume`
+    /// runs them again).
+    #[serde(default)]
+    pub errors: usize,
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub by_task_type: BTreeMap<String, Summary>,
 }
@@ -164,6 +177,7 @@ impl Summary {
             hlp_accuracy: share(|r| r.plan_match),
             hlp_prefix_accuracy: share(|r| r.plan_prefix_match),
             parameters_accuracy: share(|r| r.parameters_match),
+            errors: results.iter().filter(|r| r.is_error()).count(),
             by_task_type: BTreeMap::new(),
         }
     }
@@ -184,6 +198,13 @@ impl Summary {
             )
         };
         row("all", self);
+        if self.errors > 0 {
+            println!(
+                "{} episodes ended in an error of the run (counted as failures; --resume runs \
+                 them again)",
+                self.errors
+            );
+        }
         for (k, s) in &self.by_task_type {
             row(&format!("  {k}"), s);
         }
@@ -206,6 +227,8 @@ pub struct EvalRun<'a> {
     pub workers: usize,
     pub results: &'a Path,
     pub resume: bool,
+    /// With `resume`: keep episodes that ended in an error instead of running them again.
+    pub keep_errors: bool,
     /// Write each episode's step log into this folder.
     pub logs: Option<&'a Path>,
     /// Called after each finished episode (progress bars).
@@ -265,6 +288,9 @@ pub fn evaluate(run: &EvalRun<'_>) -> Result<(Vec<EpisodeResult>, usize)> {
             );
         }
         finished = prior.episodes;
+        if !run.keep_errors {
+            finished.retain(|r| !r.is_error());
+        }
         // Cut a line left short by a kill, so appends start on a fresh line; the complete
         // lines are never rewritten, so a kill here loses nothing.
         let f = std::fs::OpenOptions::new()
@@ -300,6 +326,7 @@ pub fn evaluate(run: &EvalRun<'_>) -> Result<(Vec<EpisodeResult>, usize)> {
         .filter(|e| !done.contains(&(e.trajectory.task.clone(), e.repeat_idx)))
         .collect();
     let skipped = finished.len();
+    // Results keep the last line of an episode: a re-run replaces its errored line.
     if let Some(dir) = run.logs {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }

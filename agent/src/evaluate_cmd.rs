@@ -72,6 +72,7 @@ pub struct EvalArgs {
     pub shard: Option<(usize, usize)>,
     pub results: PathBuf,
     pub resume: bool,
+    pub keep_errors: bool,
     pub json: Option<PathBuf>,
     pub logs: Option<PathBuf>,
     pub options: LoopOptions,
@@ -189,6 +190,7 @@ pub fn eval(statics: &StaticData, args: &EvalArgs) -> Result<()> {
         workers: args.workers,
         results: &args.results,
         resume: args.resume,
+        keep_errors: args.keep_errors,
         logs: args.logs.as_deref(),
         on_episode: &on_episode,
     };

@@ -196,6 +196,10 @@ enum Command {
         /// Continue a results file written by the same run.
         #[arg(long)]
         resume: bool,
+        /// With --resume: keep the episodes that ended in an error of the run (a scene that
+        /// could not be built, a simulator that died) instead of running them again.
+        #[arg(long, requires = "resume")]
+        keep_errors: bool,
         /// Write the summary (SR, GC, PLW, HLP, parameters; by task type) as JSON here.
         #[arg(long)]
         json: Option<PathBuf>,
@@ -426,6 +430,7 @@ fn main() -> Result<()> {
             shard,
             results,
             resume,
+            keep_errors,
             json,
             no_egocentric_update,
             no_scene_update,
@@ -472,6 +477,7 @@ fn main() -> Result<()> {
                 shard,
                 results,
                 resume,
+                keep_errors,
                 json,
                 logs,
                 options: agent::episode::LoopOptions {

@@ -119,6 +119,9 @@ pub struct ModelPlanner {
     words: StepWords,
     /// The token that closes a step ([`STEP_END`]).
     step_end: u32,
+    /// The 3D tokenizer (its semantic table read once, at load: a missing table is a setup
+    /// error, not every episode's).
+    tokens: Tokenizer3d,
 }
 
 /// Longest "I saw" answer, in tokens: plain texts are about half as long as grounded ones.
@@ -182,7 +185,9 @@ impl ModelPlanner {
         } else {
             None
         };
+        let tokens = tokenizer_3d(trainer.state().tokens)?;
         Ok(ModelPlanner {
+            tokens,
             trainer,
             goal_encoder,
             goal_parser,
@@ -210,7 +215,7 @@ impl ModelPlanner {
 
     /// The 3D tokens this checkpoint was trained on.
     pub fn tokenizer_3d(&self) -> Result<Tokenizer3d> {
-        tokenizer_3d(self.trainer.state().tokens)
+        Ok(self.tokens.clone())
     }
 
     /// `[3D] features [/3D]` (if any) followed by the prompt's embeddings, as (T, H).

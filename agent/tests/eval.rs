@@ -339,6 +339,47 @@ fn an_episode_whose_scene_cannot_be_built_is_a_failure_and_the_run_goes_on() {
         broken[0]
     );
     assert!(rows.len() > broken.len(), "the good trajectory still ran");
+
+    // --resume runs the errored episodes again (here they fail again), each counted once and
+    // reported apart; --keep-errors keeps them as they are.
+    let json = dir.path().join("r.json");
+    let resume = |extra: &[&str]| {
+        scene_llm()
+            .args(["eval", "--planner", "oracle", "--resume", "--data"])
+            .arg(&data)
+            .arg("--results")
+            .arg(&results)
+            .arg("--json")
+            .arg(&json)
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    let lines = |p: &Path| std::fs::read_to_string(p).unwrap().lines().count();
+    let before = lines(&results);
+    let run = resume(&[]);
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    assert_eq!(
+        lines(&results),
+        before + broken.len(),
+        "the errored ones ran again"
+    );
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(summary["episodes"], rows.len());
+    assert_eq!(summary["errors"], broken.len());
+    assert!(String::from_utf8_lossy(&run.stdout).contains("ended in an error"));
+    let run = resume(&["--keep-errors"]);
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    assert_eq!(lines(&results), before + broken.len(), "nothing ran again");
 }
 
 /// Empty episode sets are errors, and outputs are checked before any episode runs.
@@ -424,4 +465,22 @@ fn empty_inputs_and_unwritable_outputs_stop_before_the_work() {
         ],
         "does not exist",
     );
+}
+
+/// A fault that breaks every episode (here the semantic table) stops the run before its first
+/// episode, with a non-zero exit and the file named, instead of scoring every episode failed.
+#[test]
+fn a_setup_error_stops_the_run_before_any_episode() {
+    let dir = tempfile::tempdir().unwrap();
+    let results = dir.path().join("r.jsonl");
+    let run = scene_llm()
+        .env("SCENE_LLM_SEMANTIC", dir.path().join("no-table.json"))
+        .args(["eval", "--episodes", "2", "--results"])
+        .arg(&results)
+        .output()
+        .unwrap();
+    assert!(!run.status.success());
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(err.contains("no-table.json"), "{err}");
+    assert!(!results.exists(), "no episode was scored");
 }

@@ -18,9 +18,13 @@ pub struct SemanticTable {
     pub vectors: Vec<f32>,
 }
 
-/// The bundled table (`data/semantic/minilm_l6_classes.json`, see its README).
+/// The bundled table (`data/semantic/minilm_l6_classes.json`, see its README), overridable
+/// with `SCENE_LLM_SEMANTIC`.
 pub fn bundled_path() -> std::path::PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/semantic/minilm_l6_classes.json")
+    std::env::var_os("SCENE_LLM_SEMANTIC").map_or_else(
+        || Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/semantic/minilm_l6_classes.json"),
+        std::path::PathBuf::from,
+    )
 }
 
 impl SemanticTable {
