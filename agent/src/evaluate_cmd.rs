@@ -228,6 +228,12 @@ pub struct DemoArgs {
 
 /// A step-by-step planning demo of one episode on the terminal.
 pub fn demo(statics: &StaticData, args: &DemoArgs) -> Result<()> {
+    if let Some(g) = &args.goal {
+        anyhow::ensure!(
+            !g.trim().is_empty(),
+            "--goal is empty: give an instruction, or leave --goal out to use the annotation's"
+        );
+    }
     let trajectory = std::sync::Arc::new(data::find_trajectory(&args.data, &args.task)?);
     anyhow::ensure!(
         args.repeat_idx < trajectory.turk_annotations.anns.len().max(1),
@@ -246,7 +252,16 @@ pub fn demo(statics: &StaticData, args: &DemoArgs) -> Result<()> {
         .goal
         .clone()
         .unwrap_or_else(|| episode.goal_instruction().to_string());
-    println!("task: {}\ngoal: {goal}\n", episode.trajectory.task);
+    println!("task: {}\ngoal: {goal}", episode.trajectory.task);
+    if args.goal.is_some() {
+        // The simulator can only check the goal conditions of the trajectory's own task.
+        println!(
+            "note: success is judged on this trajectory's task, {} (\"{}\"), not on the typed goal",
+            episode.trajectory.task_type.as_deref().unwrap_or("?"),
+            episode.goal_instruction()
+        );
+    }
+    println!();
     let mut n = 0;
     let hooks = agent::episode::Hooks {
         goal: Some(goal),

@@ -529,3 +529,31 @@ fn a_closed_pipe_ends_the_program_quietly() {
     let status = child.wait().unwrap();
     assert_eq!(status.code(), Some(141), "first line: {first}");
 }
+
+/// `demo --goal`: an empty goal is refused; a typed one is shown beside the task it is judged
+/// on.
+#[test]
+fn a_demo_with_a_typed_goal_says_what_success_is_judged_on() {
+    let run = scene_llm()
+        .args(["demo", "--task", "Mug-None-Cabinet-26", "--goal", "  "])
+        .output()
+        .unwrap();
+    assert!(!run.status.success());
+    assert!(String::from_utf8_lossy(&run.stderr).contains("--goal is empty"));
+    let run = scene_llm()
+        .args([
+            "demo",
+            "--task",
+            "Mug-None-Cabinet-26",
+            "--planner",
+            "oracle",
+        ])
+        .args(["--goal", "put the mug in the fridge"])
+        .output()
+        .unwrap();
+    let out = String::from_utf8_lossy(&run.stdout);
+    assert!(
+        out.contains("success is judged on this trajectory's task, pick_heat_then_place_in_recep"),
+        "{out}"
+    );
+}
