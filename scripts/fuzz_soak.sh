@@ -6,5 +6,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export SCENE_LLM_FUZZ_CASES="${1:-1000000}"
-cargo test --release -p integration-tests --test fuzz_parsers ${2:+"$2"} -- --nocapture \
-    --test-threads 1 2>&1 | grep -E '^(fuzz |test |test result)'
+# Run the test binary itself, so cargo's build lock is not held for the hours it may take.
+bin=$(cargo test --release -p integration-tests --test fuzz_parsers --no-run 2>&1 |
+    grep -o 'target/release/deps/fuzz_parsers-[0-9a-f]*' | tail -1)
+(cd tests && "../$bin" ${2:+"$2"} --nocapture) 2>&1 | grep -E '^(fuzz |test |test result)'

@@ -96,3 +96,27 @@ impl ThorConfig {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `--thor-config` files from outside: mutations of a full config never panic.
+    #[test]
+    fn thor_configs_are_fuzzed() {
+        let dir = tempfile::tempdir().unwrap();
+        let seed = serde_json::to_vec_pretty(&serde_json::json!({
+            "executable": null, "x_display": "0", "platform": null, "width": 300,
+            "height": 300, "quality": "MediumCloseFitShadows", "python_path": ["/tmp"],
+            "home": null, "server_timeout_s": 100.0
+        }))
+        .unwrap();
+        let path = dir.path().join("thor.json");
+        std::fs::write(&path, &seed).unwrap();
+        ThorConfig::load(&path).unwrap();
+        envs::fuzz::run("thor.json", &[seed], |bytes| {
+            std::fs::write(&path, bytes).unwrap();
+            let _ = ThorConfig::load(&path);
+        });
+    }
+}
