@@ -91,6 +91,10 @@ fn checkpoint_state() {
 
 /// A small GGUF with the metadata and embedding the loader reads.
 fn tiny_gguf() -> Vec<u8> {
+    gguf_with_heads(2)
+}
+
+fn gguf_with_heads(heads: u32) -> Vec<u8> {
     use candle_core::quantized::{gguf_file, QTensor};
     let embd =
         candle_core::Tensor::zeros((8, 4), candle_core::DType::F32, &candle_core::Device::Cpu)
@@ -104,7 +108,7 @@ fn tiny_gguf() -> Vec<u8> {
         ("llama.embedding_length", gguf_file::Value::U32(4)),
         ("llama.feed_forward_length", gguf_file::Value::U32(8)),
         ("llama.block_count", gguf_file::Value::U32(1)),
-        ("llama.attention.head_count", gguf_file::Value::U32(2)),
+        ("llama.attention.head_count", gguf_file::Value::U32(heads)),
         ("llama.attention.head_count_kv", gguf_file::Value::U32(1)),
         ("llama.context_length", gguf_file::Value::U32(16)),
         (
@@ -116,6 +120,22 @@ fn tiny_gguf() -> Vec<u8> {
     let mut out = std::io::Cursor::new(Vec::new());
     gguf_file::write(&mut out, &meta, &[("token_embd.weight", &q)]).unwrap();
     out.into_inner()
+}
+
+/// Zero heads once divided by zero in the decoder: the GGUF config is refused by field.
+#[test]
+fn a_gguf_with_zero_heads_is_refused() {
+    let scratch = Scratch::new();
+    let p = scratch.write("m.gguf", &gguf_with_heads(0));
+    let err = planner::model::gguf::GgufFile::open(&p)
+        .unwrap()
+        .config()
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("m.gguf") && err.contains("num_heads is 0"),
+        "{err}"
+    );
 }
 
 #[test]

@@ -484,3 +484,70 @@ fn a_setup_error_stops_the_run_before_any_episode() {
     assert!(err.contains("no-table.json"), "{err}");
     assert!(!results.exists(), "no episode was scored");
 }
+
+/// A log that cannot be written (a task name too long for a file name) fails its episode,
+/// not the run; `train --checkpoint-every 0` is refused before any work (it once divided by
+/// zero).
+#[test]
+fn a_log_that_cannot_be_written_fails_only_its_episode() {
+    use std::io::Read;
+    let dir = tempfile::tempdir().unwrap();
+    let mut text = String::new();
+    flate2::read::GzDecoder::new(std::fs::File::open(agent::data::default_trajectories()).unwrap())
+        .read_to_string(&mut text)
+        .unwrap();
+    let mut lines = text.lines();
+    let mut long: serde_json::Value = serde_json::from_str(lines.next().unwrap()).unwrap();
+    long["task"] = format!("{}/{}", "x".repeat(300), "trial").into();
+    let good = lines.next().unwrap();
+    let data = dir.path().join("two.jsonl");
+    std::fs::write(&data, format!("{long}\n{good}\n")).unwrap();
+    let results = dir.path().join("r.jsonl");
+    let run = scene_llm()
+        .args(["eval", "--planner", "oracle", "--data"])
+        .arg(&data)
+        .arg("--results")
+        .arg(&results)
+        .arg("--logs")
+        .arg(dir.path().join("logs"))
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let text = std::fs::read_to_string(&results).unwrap();
+    let rows: Vec<serde_json::Value> = text
+        .lines()
+        .skip(1)
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let failed: Vec<_> = rows
+        .iter()
+        .filter(|r| {
+            r["ended_because"]
+                .as_str()
+                .unwrap()
+                .contains("writing its log")
+        })
+        .collect();
+    assert!(!failed.is_empty(), "{text}");
+    assert!(failed
+        .iter()
+        .all(|r| r["task"].as_str().unwrap().starts_with("xxx")));
+    assert!(
+        rows.len() > failed.len(),
+        "the other trajectory's episodes ran and logged"
+    );
+
+    let run = scene_llm()
+        .args(["train", "--checkpoint-every", "0", "--out"])
+        .arg(dir.path().join("t"))
+        .args(["--data"])
+        .arg(&data)
+        .output()
+        .unwrap();
+    assert!(!run.status.success());
+    assert!(String::from_utf8_lossy(&run.stderr).contains("checkpoint-every"));
+}

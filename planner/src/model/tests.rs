@@ -337,5 +337,28 @@ fn bad_hugging_face_checkpoints_are_named_errors() {
         e.contains("model.safetensors") && e.contains("truncated"),
         "{e}"
     );
+    // A shard named outside the folder is refused, not opened.
+    let dir = base.join("shards");
+    let _ = write_hf_checkpoint(&dir, 2);
+    std::fs::write(
+        dir.join("model.safetensors.index.json"),
+        r#"{"weight_map": {"a": "../elsewhere.safetensors"}}"#,
+    )
+    .unwrap();
+    let e = err(&dir);
+    assert!(
+        e.contains("../elsewhere") && e.contains("not a file name"),
+        "{e}"
+    );
+    // Zero heads: refused by field before anything is allocated (it once divided by zero).
+    let dir = base.join("heads");
+    let _ = write_hf_checkpoint(&dir, 2);
+    let c: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("config.json")).unwrap()).unwrap();
+    let mut c = c;
+    c["num_attention_heads"] = 0.into();
+    std::fs::write(dir.join("config.json"), c.to_string()).unwrap();
+    let e = err(&dir);
+    assert!(e.contains("config.json") && e.contains("heads"), "{e}");
     std::fs::remove_dir_all(&base).unwrap();
 }
