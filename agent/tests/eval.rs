@@ -32,6 +32,16 @@ fn eval(results: &Path, json: &Path, extra: &[&str]) -> std::process::Output {
         .unwrap()
 }
 
+/// The bundled valid_seen as JSON lines.
+fn bundled_text() -> String {
+    use std::io::Read;
+    let mut text = String::new();
+    flate2::read::GzDecoder::new(std::fs::File::open(agent::data::default_trajectories()).unwrap())
+        .read_to_string(&mut text)
+        .unwrap();
+    text
+}
+
 fn lines(path: &Path) -> usize {
     std::fs::read_to_string(path).map_or(0, |s| s.lines().count())
 }
@@ -290,12 +300,8 @@ fn an_episode_log_replays_to_the_same_outcome_and_a_changed_one_does_not() {
 
 #[test]
 fn an_episode_whose_scene_cannot_be_built_is_a_failure_and_the_run_goes_on() {
-    use std::io::Read;
     let dir = tempfile::tempdir().unwrap();
-    let mut text = String::new();
-    flate2::read::GzDecoder::new(std::fs::File::open(agent::data::default_trajectories()).unwrap())
-        .read_to_string(&mut text)
-        .unwrap();
+    let text = bundled_text();
     let mut lines = text.lines();
     let good = lines.next().unwrap().to_string();
     let mut bad: serde_json::Value = serde_json::from_str(lines.next().unwrap()).unwrap();
@@ -490,12 +496,8 @@ fn a_setup_error_stops_the_run_before_any_episode() {
 /// zero).
 #[test]
 fn a_log_that_cannot_be_written_fails_only_its_episode() {
-    use std::io::Read;
     let dir = tempfile::tempdir().unwrap();
-    let mut text = String::new();
-    flate2::read::GzDecoder::new(std::fs::File::open(agent::data::default_trajectories()).unwrap())
-        .read_to_string(&mut text)
-        .unwrap();
+    let text = bundled_text();
     let mut lines = text.lines();
     let mut long: serde_json::Value = serde_json::from_str(lines.next().unwrap()).unwrap();
     long["task"] = format!("{}/{}", "x".repeat(300), "trial").into();
