@@ -510,14 +510,9 @@ fn a_cache_made_from_other_inputs_is_rebuilt() {
 fn a_closed_pipe_ends_the_program_quietly() {
     use std::io::BufRead;
     let mut child = scene_llm()
-        .args([
-            "plan",
-            "--planner",
-            "symbolic",
-            "--verbose",
-            "--limit",
-            "30",
-        ])
+        .args(["plan", "--planner", "symbolic", "--verbose"])
+        // All 820 episodes: far more than a pipe's 64 kB buffer, so the writer is still
+        // writing when the reader goes away, however loaded the machine.
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::piped())
         .spawn()
