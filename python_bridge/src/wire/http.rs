@@ -2,7 +2,7 @@
 //! each result to `/train` as multipart form data and the response body is the next action
 //! (docs/ai2thor.md §6.1). One persistent connection; bodies sized by `Content-Length`.
 
-use std::io::{BufRead, BufReader, Read, Write};
+use std::io::{BufRead, BufReader, Write};
 use std::net::TcpStream;
 use std::time::Duration;
 
@@ -207,28 +207,29 @@ pub const MAX_HEADERS: usize = 100;
 /// Largest body read: an action is a JSON document of a few kB.
 pub const MAX_BODY: usize = 64 << 20;
 
-/// One line, at most [`MAX_LINE`] bytes; a longer one is a wire error, not an allocation.
+/// One line, at most [`MAX_LINE`] bytes (`envs::files::read_line_bounded`); a longer one is a
+/// wire error, not an allocation.
 fn read_line_bounded(reader: &mut impl BufRead, line: &mut String) -> Result<usize> {
-    let mut bytes = Vec::new();
-    let n = reader
-        .take(MAX_LINE as u64 + 1)
-        .read_until(b'\n', &mut bytes)
-        .map_err(|source| BridgeError::Io {
+    match envs::files::read_line_bounded(reader, MAX_LINE) {
+        Ok(Some(bytes)) => {
+            line.push_str(&String::from_utf8_lossy(&bytes));
+            Ok(bytes.len())
+        }
+        Ok(None) => Ok(0),
+        Err(e) if e.kind() == std::io::ErrorKind::InvalidData => Err(BridgeError::Wire(format!(
+            "an HTTP line longer than {MAX_LINE} bytes"
+        ))),
+        Err(source) => Err(BridgeError::Io {
             what: "reading the next action".into(),
             source,
-        })?;
-    if n > MAX_LINE {
-        return Err(BridgeError::Wire(format!(
-            "an HTTP line longer than {MAX_LINE} bytes"
-        )));
+        }),
     }
-    line.push_str(&String::from_utf8_lossy(&bytes));
-    Ok(n)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::io::Read;
 
     #[test]
     fn the_body_follows_the_2_1_0_parser_rules() {
