@@ -131,7 +131,12 @@ pub fn read_log(path: &Path) -> Result<Vec<LogLine>> {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct LogReplay {
     pub task: String,
+    /// The logged actions re-executed.
     pub steps: usize,
+    /// The result's `path_len_agent`: also the look-around turns (four right turns, back to
+    /// the same pose), which the log leaves out.
+    #[serde(default)]
+    pub path_len_agent: usize,
     /// Steps whose pose or result differed from the log (first few).
     pub mismatches: Vec<String>,
     pub progress: GoalProgress,
@@ -228,6 +233,7 @@ pub fn replay_log(
     Ok(LogReplay {
         task: task.clone(),
         steps,
+        path_len_agent: result.path_len_agent,
         mismatches,
         progress,
         logged: GoalProgress {

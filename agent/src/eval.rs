@@ -14,25 +14,160 @@ use serde::{Deserialize, Serialize};
 
 use crate::episode::{run_episode, EpisodeResult, LoopOptions, Planner};
 
-/// The first line of a results file: what produced it. Resuming or merging demands a match.
+/// The first line of a results file: what produced it, its identity. Resuming demands the same
+/// identity; merging, the same but for the shard.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Header {
     pub format: String,
-    /// The episodes file, as given.
+    /// The episodes file, its canonical path (format 1: as given).
     pub data: String,
-    /// `oracle` or `scene-llm (checkpoint)`.
+    /// [`envs::files::digest`] of the episodes (absent in format 1).
+    #[serde(default)]
+    pub data_digest: String,
+    /// `oracle` or `scene-llm` (format 1: `scene-llm (checkpoint)`).
     pub planner: String,
+    /// The model's checkpoint folder, canonical.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub checkpoint: Option<String>,
+    /// The digest of the checkpoint's weights, tokenizer and settings.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub checkpoint_digest: Option<String>,
     pub options: LoopOptions,
     /// `builtin` or `thor` (files from before the bridge ran on the built-in simulator).
     #[serde(default = "builtin")]
     pub env: String,
+    /// `--shard i/n`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub shard: Option<(usize, usize)>,
+    /// `--sample N --seed S`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sample: Option<(usize, u64)>,
 }
 
 fn builtin() -> String {
     "builtin".into()
 }
 
-pub const FORMAT: &str = "scene-llm-eval-1";
+pub const FORMAT: &str = "scene-llm-eval-2";
+/// Results files before their header held digests: still read and merged, not resumed.
+pub const FORMAT_1: &str = "scene-llm-eval-1";
+
+impl Header {
+    /// The identity of a run: canonical paths and digests of its episodes and checkpoint.
+    pub fn of_run(run: &EvalRun<'_>) -> Result<Header> {
+        let canonical = |p: &Path| {
+            std::fs::canonicalize(p)
+                .map(|c| c.display().to_string())
+                .with_context(|| format!("reading {}", p.display()))
+        };
+        let (checkpoint, checkpoint_digest) = match run.checkpoint {
+            Some(dir) => (Some(canonical(dir)?), Some(checkpoint_digest(dir)?)),
+            None => (None, None),
+        };
+        Ok(Header {
+            format: FORMAT.into(),
+            data: canonical(run.data)?,
+            data_digest: envs::files::digest(run.data)
+                .with_context(|| format!("reading {}", run.data.display()))?,
+            planner: run.planner_name.clone(),
+            checkpoint,
+            checkpoint_digest,
+            options: run.options,
+            env: run.backend.name().into(),
+            shard: run.selection.shard,
+            sample: run.selection.sample.map(|n| (n, run.selection.seed)),
+        })
+    }
+
+    /// Each setting in which `other` (this run) differs from `self` (the file), in words.
+    pub fn differences(&self, other: &Header, with_shard: bool) -> Vec<String> {
+        let mut out = Vec::new();
+        let mut differ = |what: &str, file: String, run: String| {
+            if file != run {
+                out.push(format!("{what}: {run} here, {file} in the file"));
+            }
+        };
+        let on = |b: bool| if b { "on" } else { "off" }.to_string();
+        differ("the episodes", self.data.clone(), other.data.clone());
+        if self.data == other.data {
+            differ(
+                "the episodes' content (digest)",
+                self.data_digest.clone(),
+                other.data_digest.clone(),
+            );
+        }
+        differ("the planner", self.planner.clone(), other.planner.clone());
+        let none = || "none".to_string();
+        differ(
+            "the checkpoint",
+            self.checkpoint.clone().unwrap_or_else(none),
+            other.checkpoint.clone().unwrap_or_else(none),
+        );
+        if self.checkpoint == other.checkpoint {
+            differ(
+                "the checkpoint's weights (digest)",
+                self.checkpoint_digest.clone().unwrap_or_else(none),
+                other.checkpoint_digest.clone().unwrap_or_else(none),
+            );
+        }
+        differ(
+            "the egocentric update (--no-egocentric-update turns it off)",
+            on(self.options.egocentric_update),
+            on(other.options.egocentric_update),
+        );
+        differ(
+            "the scene update (--no-scene-update turns it off)",
+            on(self.options.scene_update),
+            on(other.options.scene_update),
+        );
+        let limits = |o: &LoopOptions| {
+            format!(
+                "{} steps, {} failed actions",
+                o.limits.max_steps, o.limits.max_fails
+            )
+        };
+        differ(
+            "the episode limits",
+            limits(&self.options),
+            limits(&other.options),
+        );
+        differ(
+            "the environment (--env)",
+            self.env.clone(),
+            other.env.clone(),
+        );
+        if with_shard {
+            let shard = |s: Option<(usize, usize)>| {
+                s.map_or_else(|| "no shard".to_string(), |(i, n)| format!("{i}/{n}"))
+            };
+            differ("--shard", shard(self.shard), shard(other.shard));
+        }
+        let sample = |s: Option<(usize, u64)>| {
+            s.map_or_else(
+                || "no sample".to_string(),
+                |(n, seed)| format!("--sample {n} --seed {seed}"),
+            )
+        };
+        differ("the sample", sample(self.sample), sample(other.sample));
+        out
+    }
+}
+
+/// The digest of the files a checkpoint's planner reads (its `.json` and `.safetensors`).
+fn checkpoint_digest(dir: &Path) -> Result<String> {
+    let at = planner::train::Trainer::checkpoint_files(dir)?;
+    let mut files: Vec<std::path::PathBuf> = std::fs::read_dir(&at)
+        .with_context(|| format!("reading {}", at.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.is_file()
+                && p.extension()
+                    .is_some_and(|x| x == "json" || x == "safetensors")
+        })
+        .collect();
+    files.sort();
+    envs::files::digest_files(&files).with_context(|| format!("reading {}", at.display()))
+}
 
 /// A results file: its header and the episodes finished so far.
 pub struct Results {
@@ -82,7 +217,7 @@ pub fn read_results(path: &Path) -> Result<Results> {
     };
     let header: Header = serde_json::from_str(first)
         .ok()
-        .filter(|h: &Header| h.format == FORMAT)
+        .filter(|h: &Header| h.format == FORMAT || h.format == FORMAT_1)
         .with_context(|| {
             format!(
                 "{}: line 1 is not a {FORMAT} header; refusing to resume or merge a foreign file",
@@ -124,9 +259,19 @@ pub fn read_results(path: &Path) -> Result<Results> {
     })
 }
 
-/// The summary `scene-llm eval --json` writes.
+/// The summary `scene-llm eval --json` and `merge --json` write (the shape `plan --json`
+/// shares: README's "Summaries").
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Summary {
+    /// `eval` (dynamic scores; `merge` writes the same); empty inside `by_task_type`.
+    #[serde(default, skip_serializing_if = "String::is_empty")]
+    pub command: String,
+    /// `scene-llm` or `oracle`; empty inside `by_task_type`.
+    #[serde(default, skip_serializing_if = "String::is_empty")]
+    pub planner: String,
+    /// The model's checkpoint folder, canonical.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub checkpoint: Option<String>,
     pub episodes: usize,
     pub success_rate: f64,
     pub goal_condition_rate: f64,
@@ -169,6 +314,9 @@ impl Summary {
             results.iter().filter(|r| f(r)).count() as f64 / results.len().max(1) as f64
         };
         Summary {
+            command: String::new(),
+            planner: String::new(),
+            checkpoint: None,
             episodes: m.episodes,
             success_rate: m.success_rate,
             goal_condition_rate: m.goal_condition_rate,
@@ -217,7 +365,12 @@ pub struct EvalRun<'a> {
     pub layouts: std::sync::Arc<Layouts>,
     pub constants: std::sync::Arc<Constants>,
     pub planner: Planner<'a>,
+    /// `scene-llm` or `oracle`.
     pub planner_name: String,
+    /// The model's checkpoint folder (with a model planner).
+    pub checkpoint: Option<&'a Path>,
+    /// How the episodes were chosen: its shard and sample are part of the run's identity.
+    pub selection: Selection,
     pub options: LoopOptions,
     /// Where episodes run; each worker opens its own environment.
     pub backend: crate::backend::Backend,
@@ -235,56 +388,151 @@ pub struct EvalRun<'a> {
     pub on_episode: &'a (dyn Fn(&EpisodeResult) + Sync),
 }
 
-/// The episodes a run covers, in order: the first `limit`, then, with a shard (i, n), those
-/// whose index ≡ i (mod n).
-pub fn selected_episodes(
-    data: &Path,
-    limit: Option<usize>,
-    shard: Option<(usize, usize)>,
-) -> Result<Vec<Episode>> {
+/// Which episodes of a data file a run covers (`--episodes`, `--sample`, `--seed`, `--shard`).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Selection {
+    /// The first N episodes in the file's order (the file is sorted by task type, so a small N
+    /// is one type).
+    pub first: Option<usize>,
+    /// N episodes stratified by task type: each type's share of the file, its episodes drawn
+    /// by `seed`, kept in the file's order.
+    pub sample: Option<usize>,
+    pub seed: u64,
+    /// Then those whose index ≡ i (mod n).
+    pub shard: Option<(usize, usize)>,
+}
+
+impl Selection {
+    pub fn select(&self, mut all: Vec<Episode>) -> Vec<Episode> {
+        if let Some(n) = self.first {
+            all.truncate(n);
+        }
+        if let Some(n) = self.sample {
+            all = stratified(all, n, self.seed);
+        }
+        match self.shard {
+            Some((i, n)) => all
+                .into_iter()
+                .enumerate()
+                .filter(|(k, _)| k % n == i)
+                .map(|(_, e)| e)
+                .collect(),
+            None => all,
+        }
+    }
+
+    /// The flags that chose, for messages (" with --sample 5 --seed 0").
+    pub fn flags(&self) -> String {
+        let mut chosen = Vec::new();
+        if let Some(n) = self.first {
+            chosen.push(format!("--episodes {n}"));
+        }
+        if let Some(n) = self.sample {
+            chosen.push(format!("--sample {n} --seed {}", self.seed));
+        }
+        if let Some((i, k)) = self.shard {
+            chosen.push(format!("--shard {i}/{k}"));
+        }
+        if chosen.is_empty() {
+            String::new()
+        } else {
+            format!(" with {}", chosen.join(" "))
+        }
+    }
+}
+
+/// `n` of `all` (or all, if fewer), each task type given its share by largest remainder; within
+/// a type the episodes with the smallest seeded hash of (task, annotation) are drawn.
+fn stratified(all: Vec<Episode>, n: usize, seed: u64) -> Vec<Episode> {
+    if n >= all.len() {
+        return all;
+    }
+    let kind = |e: &Episode| e.trajectory.task_type.clone().unwrap_or_default();
+    let mut by_type: BTreeMap<String, Vec<usize>> = BTreeMap::new();
+    for (i, e) in all.iter().enumerate() {
+        by_type.entry(kind(e)).or_default().push(i);
+    }
+    let total = all.len();
+    let mut quota: Vec<(String, usize, usize)> = by_type
+        .iter()
+        .map(|(t, v)| (t.clone(), v.len() * n / total, v.len() * n % total))
+        .collect();
+    let mut left = n - quota.iter().map(|q| q.1).sum::<usize>();
+    // Largest remainders first; ties by name, so the draw is reproducible.
+    let mut order: Vec<usize> = (0..quota.len()).collect();
+    order.sort_by(|&a, &b| {
+        quota[b]
+            .2
+            .cmp(&quota[a].2)
+            .then(quota[a].0.cmp(&quota[b].0))
+    });
+    for k in order {
+        if left == 0 {
+            break;
+        }
+        quota[k].1 += 1;
+        left -= 1;
+    }
+    let mut keep = vec![false; total];
+    for (t, q, _) in &quota {
+        let mut members = by_type[t].clone();
+        members.sort_by_key(|&i| draw(seed, &all[i]));
+        for &i in members.iter().take(*q) {
+            keep[i] = true;
+        }
+    }
+    all.into_iter()
+        .zip(keep)
+        .filter(|(_, k)| *k)
+        .map(|(e, _)| e)
+        .collect()
+}
+
+/// A seeded hash of an episode (splitmix64 over FNV of its name): its place in the draw.
+fn draw(seed: u64, e: &Episode) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in e.trajectory.task.bytes().chain(e.repeat_idx.to_le_bytes()) {
+        h = (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
+    }
+    let mut z = h ^ seed.wrapping_mul(0x9e37_79b9_7f4a_7c15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^ (z >> 31)
+}
+
+/// The episodes of `data` that `selection` covers, in the file's order.
+pub fn selected_episodes(data: &Path, selection: &Selection) -> Result<Vec<Episode>> {
     let records = read_records(data).with_context(|| format!("reading {}", data.display()))?;
     let trajectories = records
         .iter()
         .map(|r| r.parse().map(std::sync::Arc::new))
         .collect::<envs::Result<Vec<_>>>()
         .with_context(|| format!("parsing {}", data.display()))?;
-    let mut all = episodes(&trajectories, None);
-    if let Some(n) = limit {
-        all.truncate(n);
-    }
-    Ok(match shard {
-        Some((i, n)) => all
-            .into_iter()
-            .enumerate()
-            .filter(|(k, _)| k % n == i)
-            .map(|(_, e)| e)
-            .collect(),
-        None => all,
-    })
+    Ok(selection.select(episodes(&trajectories, None)))
 }
 
 /// Run (or resume) an evaluation; returns every result in the file.
 pub fn evaluate(run: &EvalRun<'_>) -> Result<(Vec<EpisodeResult>, usize)> {
-    let header = Header {
-        format: FORMAT.into(),
-        data: run.data.display().to_string(),
-        planner: run.planner_name.clone(),
-        options: run.options,
-        env: run.backend.name().into(),
-    };
+    let header = Header::of_run(run)?;
     let mut finished: Vec<EpisodeResult> = Vec::new();
     // One writer per results file for the whole run.
     let _lock = crate::files::lock_for_writing(run.results)?;
     if run.results.exists() && run.resume {
         let prior = read_results(run.results)?;
-        if prior.header != header {
+        if prior.header.format != FORMAT {
             bail!(
-                "{} was written by another run ({} with {:?} on {}, env {}); refusing to resume it",
+                "{} was written by an older scene-llm ({}), whose header cannot show that the \
+                 episodes and checkpoint are the same; start a new --results file",
                 run.results.display(),
-                prior.header.planner,
-                prior.header.options,
-                prior.header.data,
-                prior.header.env
+                prior.header.format
+            );
+        }
+        let differ = prior.header.differences(&header, true);
+        if !differ.is_empty() {
+            bail!(
+                "{} was written by another run; refusing to resume it. It differs in {}",
+                run.results.display(),
+                differ.join("; ")
             );
         }
         finished = prior.episodes;
@@ -328,7 +576,7 @@ pub fn evaluate(run: &EvalRun<'_>) -> Result<(Vec<EpisodeResult>, usize)> {
     let skipped = finished.len();
     // Results keep the last line of an episode: a re-run replaces its errored line.
     if let Some(dir) = run.logs {
-        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        claim_logs(dir, &header, run.resume)?;
     }
     let file = Mutex::new(
         std::fs::OpenOptions::new()
@@ -340,10 +588,14 @@ pub fn evaluate(run: &EvalRun<'_>) -> Result<(Vec<EpisodeResult>, usize)> {
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(run.workers.max(1))
         .build()?;
-    pool.install(|| {
+    let outcome = pool.install(|| {
         todo.par_iter().try_for_each_init(
             || run.backend.open(&run.layouts, &run.constants),
             |env, episode| -> Result<()> {
+                // Ctrl-C: no new episode starts; those running finish and are kept.
+                if crate::interrupt::requested() {
+                    return Err(anyhow::Error::new(Stop));
+                }
                 let env = match env {
                     Ok(env) => env,
                     Err(e) => bail!("cannot open the {} environment: {e:#}", run.backend.name()),
@@ -403,14 +655,92 @@ pub fn evaluate(run: &EvalRun<'_>) -> Result<(Vec<EpisodeResult>, usize)> {
                 Ok(())
             },
         )
-    })?;
-    finished.extend(
-        new.into_inner()
-            .unwrap_or_else(std::sync::PoisonError::into_inner),
-    );
+    });
+    let new = new
+        .into_inner()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
+    if let Err(e) = outcome {
+        if e.downcast_ref::<Stop>().is_some() {
+            bail!(crate::interrupt::Interrupted {
+                kept: format!(
+                    "{} of {} episodes are in {}",
+                    finished.len() + new.len(),
+                    finished.len() + todo.len(),
+                    run.results.display()
+                ),
+                resume: crate::interrupt::command_line(Some("--resume")),
+            });
+        }
+        return Err(e);
+    }
+    finished.extend(new);
     // A stable order, whatever order the workers finished in.
     finished.sort_by(|a, b| (&a.task, a.repeat_idx).cmp(&(&b.task, b.repeat_idx)));
     Ok((finished, skipped))
+}
+
+/// A worker's answer to Ctrl-C (see [`crate::interrupt`]).
+#[derive(Debug)]
+struct Stop;
+
+impl std::fmt::Display for Stop {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("stopped by Ctrl-C")
+    }
+}
+
+impl std::error::Error for Stop {}
+
+/// The file in a `--logs` folder that names the run whose logs it holds.
+pub const LOGS_RUN: &str = "run.json";
+
+/// Make `dir` this run's logs folder: a fresh run needs a folder without logs; a resumed one,
+/// the folder its run started (same identity in `run.json`). Logs of another run are never
+/// overwritten.
+fn claim_logs(dir: &Path, header: &Header, resume: bool) -> Result<()> {
+    let marker = dir.join(LOGS_RUN);
+    if marker.exists() {
+        let text = std::fs::read_to_string(&marker)
+            .with_context(|| format!("reading {}", marker.display()))?;
+        let theirs: Header = serde_json::from_str(&text)
+            .with_context(|| format!("{}: not a scene-llm run header", marker.display()))?;
+        let differ = theirs.differences(header, true);
+        if !differ.is_empty() {
+            bail!(
+                "--logs {} holds the logs of another run, which differs in {}; choose another \
+                 --logs folder",
+                dir.display(),
+                differ.join("; ").replace(" in the file", " there")
+            );
+        }
+        if !resume {
+            bail!(
+                "--logs {} holds the logs of an earlier run like this one; pass --resume with \
+                 its --results, or choose another --logs folder",
+                dir.display()
+            );
+        }
+        return Ok(());
+    }
+    if dir.exists() {
+        let has_logs = std::fs::read_dir(dir)
+            .with_context(|| format!("reading {}", dir.display()))?
+            .filter_map(|e| e.ok())
+            .any(|e| e.path().extension().is_some_and(|x| x == "jsonl"));
+        if has_logs {
+            bail!(
+                "--logs {} holds episode logs without a {LOGS_RUN} (an earlier scene-llm's run); \
+                 choose another --logs folder",
+                dir.display()
+            );
+        }
+    }
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    crate::files::write_atomic(
+        &marker,
+        (serde_json::to_string_pretty(header)? + "\n").as_bytes(),
+    )?;
+    Ok(())
 }
 
 /// Whether an error comes from a full disk (or quota), which no later episode can escape.
@@ -426,7 +756,7 @@ fn disk_full(e: &anyhow::Error) -> bool {
 }
 
 /// Merge shard files that share a header; an episode in two shards is kept once.
-pub fn merge(inputs: &[&Path], out: &Path) -> Result<Vec<EpisodeResult>> {
+pub fn merge(inputs: &[&Path], out: &Path) -> Result<(Header, Vec<EpisodeResult>)> {
     let mut header: Option<Header> = None;
     let mut seen = HashSet::new();
     let mut all = Vec::new();
@@ -434,14 +764,23 @@ pub fn merge(inputs: &[&Path], out: &Path) -> Result<Vec<EpisodeResult>> {
         let r = read_results(path)?;
         match &header {
             None => header = Some(r.header.clone()),
-            Some(h) if *h != r.header => bail!(
-                "{} comes from another run ({} on {}) than {}",
-                path.display(),
-                r.header.planner,
-                r.header.data,
-                inputs[0].display()
-            ),
-            Some(_) => {}
+            Some(h) => {
+                let mut differ = h.differences(&r.header, false);
+                if h.format != r.header.format {
+                    differ.insert(
+                        0,
+                        format!("the format: {} here, {} there", r.header.format, h.format),
+                    );
+                }
+                if !differ.is_empty() {
+                    bail!(
+                        "{} comes from another run than {}; it differs in {}",
+                        path.display(),
+                        inputs[0].display(),
+                        differ.join("; ").replace(" in the file", " there")
+                    );
+                }
+            }
         }
         for e in r.episodes {
             if seen.insert((e.task.clone(), e.repeat_idx)) {
@@ -449,7 +788,9 @@ pub fn merge(inputs: &[&Path], out: &Path) -> Result<Vec<EpisodeResult>> {
             }
         }
     }
-    let header = header.context("nothing to merge")?;
+    let mut header = header.context("nothing to merge")?;
+    // The merged file is the whole run, not one shard of it.
+    header.shard = None;
     all.sort_by(|a, b| (&a.task, a.repeat_idx).cmp(&(&b.task, b.repeat_idx)));
     // Whole or not at all: `out` may be one of the inputs.
     let _lock = crate::files::lock_for_writing(out)?;
@@ -459,5 +800,5 @@ pub fn merge(inputs: &[&Path], out: &Path) -> Result<Vec<EpisodeResult>> {
         text.push('\n');
     }
     crate::files::write_atomic(out, text.as_bytes())?;
-    Ok(all)
+    Ok((header, all))
 }

@@ -8,6 +8,7 @@ pub mod episode;
 pub mod episode_log;
 pub mod eval;
 pub mod files;
+pub mod interrupt;
 pub mod pictures;
 pub mod planning;
 pub mod replay;

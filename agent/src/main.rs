@@ -2,18 +2,14 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use clap::{Parser, Subcommand};
-use indicatif::{ProgressBar, ProgressStyle};
 
 use agent::data::{self, StaticData};
-use agent::pictures;
-use agent::replay;
-use envs::alfred::expert_actions;
-use envs::{Env, Simulator};
 
-mod evaluate_cmd;
-mod learning;
+mod commands;
+
+use commands::{demo, eval, learning, paths, render, replay_cmd, tasks};
 
 #[derive(Parser)]
 #[command(
@@ -31,6 +27,18 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Print which bundled files (ALFRED data, model, semantic table, goal encoder) this binary
+    /// uses, how it found them, and how to point it at others.
+    Paths,
+    /// List the tasks of an episodes file (those containing PATTERN), for `demo --task` and
+    /// `render --task`.
+    Tasks {
+        /// Show only task names that contain this.
+        pattern: Option<String>,
+        /// Episodes (default: the bundled valid_seen).
+        #[arg(long)]
+        data: Option<PathBuf>,
+    },
     /// Replay the expert's low-level actions of every trajectory in the built-in simulator and
     /// check ALFRED's goal conditions at the end.
     Replay {
@@ -53,7 +61,7 @@ enum Command {
         #[arg(long)]
         log: Option<PathBuf>,
         /// With --log: write every frame and a top-down map of the path here.
-        #[arg(long)]
+        #[arg(long, requires = "log")]
         frames: Option<PathBuf>,
     },
     /// Train the `tiny` backbone: stage 1 (projection only) on frame–language pairs, stage 2
@@ -75,9 +83,10 @@ enum Command {
         /// Examples per step.
         #[arg(long, default_value_t = 8)]
         batch: usize,
-        /// Peak learning rate (AdamW); a resumed run keeps the one it started with.
-        #[arg(long, default_value_t = 1e-3)]
-        lr: f64,
+        /// Peak learning rate (AdamW; default 1e-3); a resumed run keeps the one it started
+        /// with, and refuses another.
+        #[arg(long)]
+        lr: Option<f64>,
         /// Seed of the initial weights and of the batches drawn at each step.
         #[arg(long, default_value_t = 0)]
         seed: u64,
@@ -127,9 +136,8 @@ enum Command {
         /// A checkpoint folder written by `scene-llm train` (default: the bundled data/model).
         #[arg(long)]
         checkpoint: Option<PathBuf>,
-        /// Only the first N trajectories (each with all its annotations).
-        #[arg(long)]
-        limit: Option<usize>,
+        #[command(flatten)]
+        choose: ChooseArgs,
         /// Write the scores as JSON here (overall and by task type).
         #[arg(long)]
         json: Option<PathBuf>,
@@ -174,23 +182,19 @@ enum Command {
         /// Episodes (default: the bundled valid_seen).
         #[arg(long)]
         data: Option<PathBuf>,
-        /// Only the first N episodes.
-        #[arg(long)]
-        episodes: Option<usize>,
+        #[command(flatten)]
+        choose: ChooseArgs,
         /// Who plans the high-level steps.
         #[arg(long, value_enum, default_value = "scene-llm")]
-        planner: evaluate_cmd::LoopPlanner,
+        planner: eval::LoopPlanner,
         /// Checkpoint folder (default: the bundled data/model).
         #[arg(long)]
         checkpoint: Option<PathBuf>,
         /// Episodes run at once, each with its own simulator.
         #[arg(long, default_value_t = 2)]
         workers: usize,
-        /// Run only episodes i, i + n, i + 2n, … (`i/n`).
-        #[arg(long, value_parser = evaluate_cmd::parse_shard)]
-        shard: Option<(usize, usize)>,
         /// Results file (JSON lines; a header, then one line per episode). Default:
-        /// runs/eval/<planner>[-no-ego][-no-scene][-shard-i-n].jsonl.
+        /// runs/eval/<planner>[-no-ego][-no-scene][-thor][-sample-N-seed-S][-shard-i-n].jsonl.
         #[arg(long)]
         results: Option<PathBuf>,
         /// Continue a results file written by the same run.
@@ -215,7 +219,7 @@ enum Command {
         /// Where episodes run: the built-in simulator, or AI2-THOR through the ai2thor
         /// Python client (build with `--features thor`).
         #[arg(long, value_enum, default_value = "builtin")]
-        env: evaluate_cmd::EnvKind,
+        env: eval::EnvKind,
         /// AI2-THOR controller settings (JSON: executable, x_display, platform, width,
         /// height, quality, python_path, home, server_timeout_s); ALFRED's defaults otherwise.
         #[arg(long)]
@@ -241,7 +245,7 @@ enum Command {
         goal: Option<String>,
         /// Who plans the high-level steps.
         #[arg(long, value_enum, default_value = "scene-llm")]
-        planner: evaluate_cmd::LoopPlanner,
+        planner: eval::LoopPlanner,
         /// Checkpoint folder (default: the bundled data/model).
         #[arg(long)]
         checkpoint: Option<PathBuf>,
@@ -268,7 +272,7 @@ enum Command {
         #[arg(long)]
         task: String,
         /// Render after this many expert actions (default 0: the start).
-        #[arg(long, default_value_t = 0)]
+        #[arg(long, default_value_t = 0, conflicts_with = "interactions")]
         step: usize,
         /// Instead of one step, render the frame before every expert interaction.
         #[arg(long)]
@@ -280,6 +284,35 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+}
+
+/// Which episodes `eval` and `plan` run (an episode: a trajectory under one annotation).
+#[derive(clap::Args)]
+struct ChooseArgs {
+    /// Only the first N episodes, in the file's order (sorted by task type, so a small N is
+    /// one type; --sample spreads over all).
+    #[arg(long)]
+    episodes: Option<usize>,
+    /// N episodes stratified by task type (each type's share of the file), drawn by --seed.
+    #[arg(long, conflicts_with = "episodes")]
+    sample: Option<usize>,
+    /// The draw of --sample.
+    #[arg(long, default_value_t = 0, requires = "sample")]
+    seed: u64,
+    /// Run only episodes i, i + n, i + 2n, … of those chosen (`i/n`).
+    #[arg(long, value_parser = eval::parse_shard)]
+    shard: Option<(usize, usize)>,
+}
+
+impl ChooseArgs {
+    fn selection(&self) -> agent::eval::Selection {
+        agent::eval::Selection {
+            first: self.episodes,
+            sample: self.sample,
+            seed: self.seed,
+            shard: self.shard,
+        }
+    }
 }
 
 #[derive(Clone, Copy, clap::ValueEnum)]
@@ -324,11 +357,46 @@ fn quiet_on_broken_pipe() {
     }));
 }
 
-fn main() -> Result<()> {
+/// An error and its causes on one line, each cause once: a cause whose text the message
+/// already holds (`cannot read X: No such file`) is not repeated.
+fn error_line(error: &anyhow::Error) -> String {
+    let mut line = String::new();
+    for cause in error.chain() {
+        let text = cause.to_string();
+        if line.contains(&text) {
+            continue;
+        }
+        if !line.is_empty() {
+            line.push_str(": ");
+        }
+        line.push_str(&text);
+    }
+    line
+}
+
+fn main() -> std::process::ExitCode {
     quiet_on_broken_pipe();
     let cli = Cli::parse();
-    let data_dir = cli.data_dir.unwrap_or_else(data::default_dir);
+    match run(cli) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {}", error_line(&e));
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    let data_dir = || data::data_dir_or_bundled(cli.data_dir.as_deref());
     match cli.command {
+        Command::Paths => paths::paths(cli.data_dir.as_deref()),
+        Command::Tasks { pattern, data } => {
+            let data = match data {
+                Some(d) => d,
+                None => data_dir()?.join(data::VALID_SEEN),
+            };
+            tasks::tasks(&data, pattern.as_deref())?;
+        }
         Command::Train {
             data,
             out,
@@ -347,6 +415,7 @@ fn main() -> Result<()> {
             loop_steps,
             goal_parse,
         } => {
+            let data_dir = data_dir()?;
             let statics = StaticData::load(&data_dir)?;
             let args = learning::TrainArgs {
                 data,
@@ -378,23 +447,39 @@ fn main() -> Result<()> {
             data,
             planner,
             checkpoint,
-            limit,
+            choose,
             json,
             verbose,
             goals,
             beam,
             true_description,
         } => {
+            let data_dir = data_dir()?;
             let statics = StaticData::load(&data_dir)?;
-            let data = data.unwrap_or_else(data::default_trajectories);
+            let data = data.unwrap_or_else(|| data_dir.join(data::VALID_SEEN));
             anyhow::ensure!(beam >= 1, "--beam must be at least 1");
+            // The symbolic planner reads the goal's parameters: it has no beams, no "I saw"
+            // and no checkpoint, so these would be ignored.
+            if planner == learning::PlannerKind::Symbolic {
+                for (given, flag) in [
+                    (beam > 1, "--beam"),
+                    (true_description, "--true-description"),
+                    (checkpoint.is_some(), "--checkpoint"),
+                ] {
+                    anyhow::ensure!(
+                        !given,
+                        "{flag} does not apply to --planner symbolic (it plans from the goal's \
+                         parameters, with no model)"
+                    );
+                }
+            }
             learning::plan(
                 &statics,
                 &data,
                 &learning::PlanOptions {
                     kind: planner,
                     checkpoint: checkpoint.as_deref(),
-                    limit,
+                    selection: choose.selection(),
                     json: json.as_deref(),
                     verbose,
                     goals: goals.as_deref(),
@@ -410,8 +495,9 @@ fn main() -> Result<()> {
             json,
             verbose,
         } => {
+            let data_dir = data_dir()?;
             let statics = StaticData::load(&data_dir)?;
-            let data = data.unwrap_or_else(data::default_trajectories);
+            let data = data.unwrap_or_else(|| data_dir.join(data::VALID_SEEN));
             learning::describe_scores(
                 &statics,
                 &data,
@@ -423,11 +509,10 @@ fn main() -> Result<()> {
         }
         Command::Eval {
             data,
-            episodes,
+            choose,
             planner,
             checkpoint,
             workers,
-            shard,
             results,
             resume,
             keep_errors,
@@ -446,13 +531,13 @@ fn main() -> Result<()> {
             if workers > 1 && std::env::var_os("RAYON_NUM_THREADS").is_none() {
                 std::env::set_var("RAYON_NUM_THREADS", "1");
             }
-            let backend =
-                evaluate_cmd::backend(env, thor_config.as_deref(), thor_executable.as_deref())?;
+            let backend = eval::backend(env, thor_config.as_deref(), thor_executable.as_deref())?;
+            let data_dir = data_dir()?;
             let statics = StaticData::load(&data_dir)?;
             let results = results.unwrap_or_else(|| {
                 let mut name = match planner {
-                    evaluate_cmd::LoopPlanner::SceneLlm => "scene-llm".to_string(),
-                    evaluate_cmd::LoopPlanner::Oracle => "oracle".to_string(),
+                    eval::LoopPlanner::SceneLlm => "scene-llm".to_string(),
+                    eval::LoopPlanner::Oracle => "oracle".to_string(),
                 };
                 if no_egocentric_update {
                     name.push_str("-no-ego");
@@ -460,21 +545,23 @@ fn main() -> Result<()> {
                 if no_scene_update {
                     name.push_str("-no-scene");
                 }
-                if env == evaluate_cmd::EnvKind::Thor {
+                if env == eval::EnvKind::Thor {
                     name.push_str("-thor");
                 }
-                if let Some((i, n)) = shard {
+                if let Some(n) = choose.sample {
+                    name.push_str(&format!("-sample-{n}-seed-{}", choose.seed));
+                }
+                if let Some((i, n)) = choose.shard {
                     name.push_str(&format!("-shard-{i}-{n}"));
                 }
                 PathBuf::from("runs/eval").join(name + ".jsonl")
             });
-            let args = evaluate_cmd::EvalArgs {
-                data: data.unwrap_or_else(data::default_trajectories),
-                episodes,
+            let args = eval::EvalArgs {
+                data: data.unwrap_or_else(|| data_dir.join(data::VALID_SEEN)),
+                selection: choose.selection(),
                 planner,
                 checkpoint,
                 workers,
-                shard,
                 results,
                 resume,
                 keep_errors,
@@ -487,7 +574,7 @@ fn main() -> Result<()> {
                 },
                 backend,
             };
-            evaluate_cmd::eval(&statics, &args)?;
+            eval::eval(&statics, &args)?;
         }
         Command::Demo {
             data,
@@ -497,11 +584,12 @@ fn main() -> Result<()> {
             planner,
             checkpoint,
         } => {
+            let data_dir = data_dir()?;
             let statics = StaticData::load(&data_dir)?;
-            evaluate_cmd::demo(
+            demo::demo(
                 &statics,
-                &evaluate_cmd::DemoArgs {
-                    data: data.unwrap_or_else(data::default_trajectories),
+                &demo::DemoArgs {
+                    data: data.unwrap_or_else(|| data_dir.join(data::VALID_SEEN)),
                     task,
                     repeat_idx: repeat,
                     goal,
@@ -511,7 +599,7 @@ fn main() -> Result<()> {
             )?;
         }
         Command::Merge { inputs, out, json } => {
-            evaluate_cmd::merge_cmd(&inputs, &out, json.as_deref())?;
+            eval::merge_cmd(&inputs, &out, json.as_deref())?;
         }
         Command::Render {
             data,
@@ -520,7 +608,7 @@ fn main() -> Result<()> {
             interactions,
             voxel,
             out,
-        } => render(&data_dir, data, &task, step, interactions, voxel, &out)?,
+        } => render::render(&data_dir()?, data, &task, step, interactions, voxel, &out)?,
         Command::Replay {
             data,
             limit,
@@ -528,151 +616,21 @@ fn main() -> Result<()> {
             visibility,
             log,
             frames,
-        } => {
-            if let Some(out) = &json {
-                agent::files::check_output_file(out, "--json")?;
-            }
-            if let Some(log) = log {
-                let statics = StaticData::load(&data_dir)?;
-                let r = agent::episode_log::replay_log(
-                    &log,
-                    statics.layouts,
-                    statics.constants,
-                    frames.as_deref(),
-                )?;
-                for m in &r.mismatches {
-                    eprintln!("MISMATCH {m}");
-                }
-                println!(
-                    "{}: {} steps re-executed; goal conditions {}/{} (log: {}/{}); {}",
-                    r.task,
-                    r.steps,
-                    r.progress.met,
-                    r.progress.total,
-                    r.logged.met,
-                    r.logged.total,
-                    if r.same_outcome() {
-                        "same outcome"
-                    } else {
-                        "DIFFERENT outcome"
-                    }
-                );
-                if let Some(out) = json {
-                    agent::files::write_atomic(
-                        &out,
-                        (serde_json::to_string_pretty(&r)? + "\n").as_bytes(),
-                    )?;
-                }
-                anyhow::ensure!(r.same_outcome(), "{} did not reproduce", log.display());
-                return Ok(());
-            }
-            let path = data.unwrap_or_else(data::default_trajectories);
-            let statics = StaticData::load(&data_dir).with_context(|| {
-                format!("loading layouts and constants from {}", data_dir.display())
-            })?;
-            let mut records = envs::alfred::read_records(&path)
-                .with_context(|| format!("reading trajectories from {}", path.display()))?;
-            if let Some(n) = limit {
-                records.truncate(n);
-            }
-            anyhow::ensure!(
-                !records.is_empty(),
-                "no trajectories to replay: {}{} selects none",
-                path.display(),
-                limit.map_or_else(String::new, |n| format!(" with --limit {n}"))
-            );
-            let visibility = match visibility {
-                VisibilityArg::Rendered => envs::sim::Visibility::Rendered,
-                VisibilityArg::Geometric => envs::sim::Visibility::Geometric,
-            };
-            let sim =
-                Simulator::new(statics.layouts, statics.constants).with_visibility(visibility);
-            let bar = ProgressBar::new(records.len() as u64);
-            bar.set_style(
-                ProgressStyle::with_template(
-                    "{elapsed_precise} [{bar:40}] {pos}/{len} trajectories {msg}",
-                )?
-                .progress_chars("=> "),
-            );
-            let report = replay::replay_records(&records, &sim, |_| bar.inc(1));
-            bar.finish_and_clear();
-            for f in &report.failures {
-                let step = f.step.map_or_else(|| "-".to_string(), |s| s.to_string());
-                eprintln!(
-                    "FAIL {} ({}) step {step} {}: {}",
-                    f.task, f.source, f.action, f.reason
-                );
-            }
-            println!("{}", report.summary_line());
-            if let Some(out) = json {
-                let text = serde_json::to_string_pretty(&report)?;
-                agent::files::write_atomic(&out, (text + "\n").as_bytes())?;
-            }
-        }
+        } => replay_cmd::replay(
+            &data_dir()?,
+            replay_cmd::ReplayArgs {
+                data,
+                limit,
+                json,
+                visibility: match visibility {
+                    VisibilityArg::Rendered => envs::sim::Visibility::Rendered,
+                    VisibilityArg::Geometric => envs::sim::Visibility::Geometric,
+                },
+                log,
+                frames,
+            },
+        )?,
     }
-    Ok(())
-}
-
-fn render(
-    data_dir: &std::path::Path,
-    data: Option<PathBuf>,
-    task: &str,
-    step: usize,
-    interactions: bool,
-    voxel_m: f32,
-    out: &std::path::Path,
-) -> Result<()> {
-    let table_path = planner::semantic::bundled_path();
-    let table = planner::SemanticTable::load(&table_path)?;
-    let mut voxelizer = planner::Voxelizer::new(voxel_m)?;
-    let mut memory = planner::SceneMemory::new(voxel_m)?;
-    let path = data.unwrap_or_else(data::default_trajectories);
-    let statics = StaticData::load(data_dir)?;
-    let trajectory = data::find_trajectory(&path, task)?;
-    let actions = expert_actions(&trajectory)?;
-    anyhow::ensure!(
-        step <= actions.len(),
-        "--step {step} is past the end of {} ({} expert actions)",
-        trajectory.task,
-        actions.len()
-    );
-    let mut sim = Simulator::new(statics.layouts, statics.constants);
-    sim.reset_trajectory(&trajectory)?;
-    let mut written = 0;
-    for (i, action) in actions.iter().enumerate() {
-        let obs = sim.observe()?;
-        memory
-            .update(&voxelizer.voxelize(&planner::FramePoints::from_observation(&obs, &table)?))?;
-        if interactions && action.is_interaction() {
-            pictures::write_observation(out, &format!("step_{i:03}_"), &obs)?;
-            written += 1;
-        }
-        if !interactions && i == step {
-            break;
-        }
-        let outcome = sim.step(action)?;
-        if let Some(f) = outcome.failure {
-            eprintln!("step {i} {action}: {f}");
-        }
-    }
-    // The frame after the last step (or at `step`) is part of what the agent has seen.
-    let obs = sim.observe()?;
-    if interactions || step == actions.len() {
-        memory
-            .update(&voxelizer.voxelize(&planner::FramePoints::from_observation(&obs, &table)?))?;
-    }
-    if !interactions {
-        pictures::write_observation(out, "", &obs)?;
-        written = 1;
-    }
-    let (w, h, rgb) = pictures::scene_topdown(&memory, &table, [obs.pose.x_m(), obs.pose.z_m()]);
-    pictures::write_rgb(&out.join("scene_voxels.png"), w, h, &rgb)?;
-    println!(
-        "wrote {written} frame(s) and scene_voxels.png ({} voxels of {voxel_m} m) of {} to {}",
-        memory.len(),
-        trajectory.task,
-        out.display()
-    );
     Ok(())
 }
 

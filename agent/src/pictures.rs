@@ -161,14 +161,123 @@ pub fn trajectory_map(
         }
     };
     for &c in cells {
-        fill(c, 1, [210, 210, 210]);
+        fill(c, 1, FLOOR);
     }
     for &c in path {
-        fill(c, 3, [200, 40, 40]);
+        fill(c, 3, PATH);
     }
     if let (Some(&first), Some(&last)) = (path.first(), path.last()) {
-        fill(first, 2, [40, 160, 40]);
-        fill(last, 2, [40, 60, 200]);
+        fill(first, 2, START);
+        fill(last, 2, END);
     }
-    (w, h, rgb)
+    with_legend(
+        w,
+        h,
+        rgb,
+        &[
+            ("floor", FLOOR),
+            ("path", PATH),
+            ("start", START),
+            ("end", END),
+        ],
+    )
+}
+
+const FLOOR: [u8; 3] = [210, 210, 210];
+const PATH: [u8; 3] = [200, 40, 40];
+const START: [u8; 3] = [40, 160, 40];
+const END: [u8; 3] = [40, 60, 200];
+
+/// 5×7 glyphs of the legends' letters, one string of `#`/`.` per row.
+fn glyph(c: char) -> [&'static str; 7] {
+    match c {
+        'a' => [
+            ".....", ".....", ".###.", "....#", ".####", "#...#", ".####",
+        ],
+        'd' => [
+            "....#", "....#", ".####", "#...#", "#...#", "#...#", ".####",
+        ],
+        'e' => [
+            ".....", ".....", ".###.", "#...#", "#####", "#....", ".###.",
+        ],
+        'f' => [
+            "..##.", ".#...", "####.", ".#...", ".#...", ".#...", ".#...",
+        ],
+        'h' => [
+            "#....", "#....", "####.", "#...#", "#...#", "#...#", "#...#",
+        ],
+        'l' => [
+            ".##..", "..#..", "..#..", "..#..", "..#..", "..#..", ".###.",
+        ],
+        'n' => [
+            ".....", ".....", "####.", "#...#", "#...#", "#...#", "#...#",
+        ],
+        'o' => [
+            ".....", ".....", ".###.", "#...#", "#...#", "#...#", ".###.",
+        ],
+        'p' => [
+            ".....", ".....", "####.", "#...#", "####.", "#....", "#....",
+        ],
+        'r' => [
+            ".....", ".....", "#.##.", "##..#", "#....", "#....", "#....",
+        ],
+        's' => [
+            ".....", ".....", ".####", "#....", ".###.", "....#", "####.",
+        ],
+        't' => [
+            ".#...", ".#...", "####.", ".#...", ".#...", ".#..#", "..##.",
+        ],
+        _ => [
+            "#####", "#...#", "#...#", "#...#", "#...#", "#...#", "#####",
+        ],
+    }
+}
+
+/// The picture with a legend below it: a swatch and a label per entry, one per row.
+fn with_legend(
+    w: usize,
+    h: usize,
+    rgb: Vec<u8>,
+    entries: &[(&str, [u8; 3])],
+) -> (usize, usize, Vec<u8>) {
+    const SCALE: usize = 2;
+    const ROW: usize = 7 * SCALE + 6;
+    let longest = entries.iter().map(|e| e.0.len()).max().unwrap_or(0);
+    let legend_w = 4 + 14 + 6 + longest * 6 * SCALE + 4;
+    let (nw, nh) = (w.max(legend_w), h + 4 + entries.len() * ROW);
+    let mut out = vec![255u8; nw * nh * 3];
+    for y in 0..h {
+        out[y * nw * 3..(y * nw + w) * 3].copy_from_slice(&rgb[y * w * 3..(y + 1) * w * 3]);
+    }
+    let mut put = |x: usize, y: usize, color: [u8; 3]| {
+        if x < nw && y < nh {
+            let i = (y * nw + x) * 3;
+            out[i..i + 3].copy_from_slice(&color);
+        }
+    };
+    for (row, (label, color)) in entries.iter().enumerate() {
+        let top = h + 4 + row * ROW + 3;
+        for y in top..top + 14 {
+            for x in 4..18 {
+                put(x, y, *color);
+            }
+        }
+        for (k, c) in label.chars().enumerate() {
+            let left = 24 + k * 6 * SCALE;
+            for (gy, line) in glyph(c).iter().enumerate() {
+                for (gx, bit) in line.bytes().enumerate() {
+                    if bit == b'#' {
+                        for d in 0..SCALE * SCALE {
+                            put(
+                                left + gx * SCALE + d % SCALE,
+                                top + gy * SCALE + d / SCALE,
+                                [0, 0, 0],
+                            );
+                        }
+                    }
+                }
+            }
+        }
+    }
+    (nw, nh, out)
 }

@@ -65,7 +65,7 @@ pub fn parse_step(text: &str) -> Option<PlanStep> {
 
 /// The 3D tokenizer over the bundled semantic table.
 pub fn tokenizer_3d(recipe: TokenRecipe) -> Result<Tokenizer3d> {
-    let path = planner::semantic::bundled_path();
+    let path = envs::bundled::SEMANTIC.require()?;
     let table =
         SemanticTable::load(&path).with_context(|| format!("loading {}", path.display()))?;
     Ok(Tokenizer3d::new(table, recipe)?)
@@ -125,6 +125,11 @@ pub struct ModelPlanner {
 }
 
 /// Longest "I saw" answer, in tokens: plain texts are about half as long as grounded ones.
+/// A description cut at the token cap, back to its last whole item (items are joined by "; ").
+fn whole_items(text: &str) -> &str {
+    text.rfind("; ").map_or(text, |at| text[..at].trim_end())
+}
+
 fn max_description_tokens(saw: planner::saw::SawFormat) -> usize {
     match saw {
         planner::saw::SawFormat::Plain => 64,
@@ -156,7 +161,7 @@ impl ModelPlanner {
             let at = if own.exists() {
                 own
             } else {
-                planner::text_encoder::bundled_dir()
+                envs::bundled::ENCODER.require()?
             };
             let encoder = TextEncoder::load(&at)
                 .with_context(|| format!("loading the goal encoder {}", at.display()))?;
@@ -317,6 +322,7 @@ impl ModelPlanner {
         let mut logits = self.next_logits(&prefix, 0, &mut cache)?;
         let mut out = Vec::new();
         let cap = max_description_tokens(self.trainer.state().saw);
+        let mut ended = false;
         for pos in prefix.dims()[0]..prefix.dims()[0] + cap {
             let best = logits
                 .iter()
@@ -324,15 +330,22 @@ impl ModelPlanner {
                 .max_by(|a, b| a.1.total_cmp(b.1))
                 .map_or(self.trainer.eos(), |(i, _)| i as u32);
             if best == self.trainer.eos() {
+                ended = true;
                 break;
             }
             out.push(best);
             logits = self.next_logits(&self.embed(&[best])?, pos, &mut cache)?;
         }
-        self.trainer
+        let text = self
+            .trainer
             .tokenizer()
             .decode(&out, true)
-            .map_err(|e| anyhow::anyhow!("decoding the description: {e}"))
+            .map_err(|e| anyhow::anyhow!("decoding the description: {e}"))?;
+        Ok(if ended {
+            text
+        } else {
+            whole_items(&text).to_string()
+        })
     }
 
     /// One "Next-step:" answer under the step grammar.
@@ -570,6 +583,16 @@ fn unreachable_logits() -> planner::Result<Vec<f32>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A description cut by the token cap loses its unfinished item, not a whole one.
+    #[test]
+    fn a_capped_description_ends_on_a_whole_item() {
+        assert_eq!(
+            whole_items("a mug on the table ahead, near; a fridge on the le"),
+            "a mug on the table ahead, near"
+        );
+        assert_eq!(whole_items("a mug ahead"), "a mug ahead");
+    }
 
     fn bundled() -> (ModelPlanner, Constants) {
         let statics = crate::data::StaticData::load(&envs::alfred::default_data_dir()).unwrap();

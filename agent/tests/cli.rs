@@ -237,7 +237,7 @@ fn train_resumes_and_plan_reports_hlp() {
 
     let out = dir.path().join("hlp.json");
     let run = scene_llm()
-        .args(["plan", "--limit", "2", "--checkpoint"])
+        .args(["plan", "--episodes", "6", "--checkpoint"])
         .arg(&ckpt)
         .arg("--json")
         .arg(&out)
@@ -268,8 +268,8 @@ fn train_resumes_and_plan_reports_hlp() {
             "plan",
             "--planner",
             "text-only",
-            "--limit",
-            "1",
+            "--episodes",
+            "3",
             "--checkpoint",
         ])
         .arg(&ckpt)
@@ -284,7 +284,7 @@ fn train_resumes_and_plan_reports_hlp() {
 
     // The symbolic planner needs no checkpoint; a missing checkpoint is a clear error.
     let run = scene_llm()
-        .args(["plan", "--planner", "symbolic", "--limit", "2", "--json"])
+        .args(["plan", "--planner", "symbolic", "--episodes", "6", "--json"])
         .arg(&out)
         .output()
         .unwrap();
@@ -300,7 +300,7 @@ fn train_resumes_and_plan_reports_hlp() {
     assert_eq!(report["parameters_accuracy"], 1.0);
     let missing = dir.path().join("no-such-checkpoint");
     let run = scene_llm()
-        .args(["plan", "--limit", "2", "--checkpoint"])
+        .args(["plan", "--episodes", "6", "--checkpoint"])
         .arg(&missing)
         .output()
         .unwrap();
@@ -414,7 +414,7 @@ fn a_goal_token_model_trains_plans_and_describes() {
     assert!(loop_pairs.lines().all(|l| l.contains("Task: ")));
     let out = dir.path().join("hlp.json");
     let run = scene_llm()
-        .args(["plan", "--limit", "1", "--checkpoint"])
+        .args(["plan", "--episodes", "3", "--checkpoint"])
         .arg(&ckpt)
         .args(["--goals", "../data/paraphrases/valid_seen.jsonl", "--json"])
         .arg(&out)
@@ -513,14 +513,14 @@ fn a_closed_pipe_ends_the_program_quietly() {
         .args(["plan", "--planner", "symbolic", "--verbose"])
         // All 820 episodes: far more than a pipe's 64 kB buffer, so the writer is still
         // writing when the reader goes away, however loaded the machine.
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
         .spawn()
         .unwrap();
-    let mut err = std::io::BufReader::new(child.stderr.take().unwrap());
+    let mut out = std::io::BufReader::new(child.stdout.take().unwrap());
     let mut first = String::new();
-    err.read_line(&mut first).unwrap();
-    drop(err);
+    out.read_line(&mut first).unwrap();
+    drop(out);
     let status = child.wait().unwrap();
     assert_eq!(status.code(), Some(141), "first line: {first}");
 }

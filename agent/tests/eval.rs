@@ -260,9 +260,12 @@ fn an_episode_log_replays_to_the_same_outcome_and_a_changed_one_does_not() {
     let mut files: Vec<_> = std::fs::read_dir(&logs)
         .unwrap()
         .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|x| x == "jsonl"))
         .collect();
     files.sort();
+    // Two episode logs, and the run they belong to.
     assert_eq!(files.len(), 2);
+    assert!(logs.join("run.json").exists());
     let frames = dir.path().join("frames");
     let run = scene_llm()
         .args(["replay", "--log"])
@@ -431,7 +434,7 @@ fn empty_inputs_and_unwritable_outputs_stop_before_the_work() {
     );
     fails_with(&["replay", "--limit", "0"], "no trajectories to replay");
     fails_with(
-        &["plan", "--planner", "symbolic", "--limit", "0"],
+        &["plan", "--planner", "symbolic", "--episodes", "0"],
         "no episodes to plan",
     );
     // --json naming a folder is refused at once, not after every episode has run.

@@ -6,6 +6,13 @@ use std::path::PathBuf;
 
 #[derive(Debug, thiserror::Error)]
 pub enum EnvError {
+    /// A bundled file that no lookup rule found (`envs::bundled`).
+    #[error("the bundled {what} was not found (looked in {searched}); {hint}")]
+    NotBundled {
+        what: &'static str,
+        searched: String,
+        hint: String,
+    },
     #[error("cannot read {path}: {source}")]
     Io {
         path: PathBuf,

@@ -87,3 +87,88 @@ mod tests {
         assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 2);
     }
 }
+
+/// FNV-1a over bytes: a change detector, not a security boundary.
+struct Fnv(u64);
+
+impl Fnv {
+    fn new() -> Fnv {
+        Fnv(0xcbf2_9ce4_8422_2325)
+    }
+
+    fn eat(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.0 = (self.0 ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
+        }
+    }
+
+    fn eat_file(&mut self, path: &Path) -> std::io::Result<()> {
+        let mut f = std::fs::File::open(path)?;
+        let mut buf = vec![0u8; 1 << 20];
+        loop {
+            let n = std::io::Read::read(&mut f, &mut buf)?;
+            if n == 0 {
+                return Ok(());
+            }
+            self.eat(&buf[..n]);
+        }
+    }
+
+    fn hex(&self) -> String {
+        format!("{:016x}", self.0)
+    }
+}
+
+/// A change detector for an input file or folder (16 hex digits): a file's bytes, or a
+/// folder's file names (relative to it), sizes and modification times (a json_2.1.0 tree
+/// holds thousands of files; reading them all would take longer than most runs it
+/// identifies). Folders reached twice through links are read once.
+pub fn digest(path: &Path) -> std::io::Result<String> {
+    let mut h = Fnv::new();
+    if path.is_dir() {
+        let mut files = Vec::new();
+        let mut stack = vec![path.to_path_buf()];
+        let mut seen = std::collections::HashSet::new();
+        while let Some(dir) = stack.pop() {
+            if !seen.insert(std::fs::canonicalize(&dir)?) {
+                continue;
+            }
+            for entry in std::fs::read_dir(&dir)? {
+                let p = entry?.path();
+                if p.is_dir() {
+                    stack.push(p);
+                } else {
+                    let m = std::fs::metadata(&p)?;
+                    let time = m
+                        .modified()
+                        .ok()
+                        .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
+                        .map_or(0, |d| d.as_nanos());
+                    let name = p.strip_prefix(path).unwrap_or(&p).display().to_string();
+                    files.push(format!("{name}\t{}\t{time}", m.len()));
+                }
+            }
+        }
+        files.sort();
+        for f in &files {
+            h.eat(f.as_bytes());
+            h.eat(b"\n");
+        }
+    } else {
+        h.eat_file(path)?;
+    }
+    Ok(h.hex())
+}
+
+/// The digest of the bytes of `files` (in the order given) and their names: what a set of
+/// files holds, wherever it lies.
+pub fn digest_files(files: &[PathBuf]) -> std::io::Result<String> {
+    let mut h = Fnv::new();
+    for f in files {
+        let name = f.file_name().map(|n| n.to_string_lossy().into_owned());
+        h.eat(name.unwrap_or_default().as_bytes());
+        h.eat(b"\0");
+        h.eat_file(f)?;
+    }
+    Ok(h.hex())
+}

@@ -4,6 +4,7 @@
 
 pub mod action;
 pub mod alfred;
+pub mod bundled;
 pub mod classes;
 pub mod env;
 pub mod error;

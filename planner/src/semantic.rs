@@ -19,12 +19,9 @@ pub struct SemanticTable {
 }
 
 /// The bundled table (`data/semantic/minilm_l6_classes.json`, see its README), overridable
-/// with `SCENE_LLM_SEMANTIC`.
+/// with `SCENE_LLM_SEMANTIC` (see `envs::bundled` for where else it is looked for).
 pub fn bundled_path() -> std::path::PathBuf {
-    std::env::var_os("SCENE_LLM_SEMANTIC").map_or_else(
-        || Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/semantic/minilm_l6_classes.json"),
-        std::path::PathBuf::from,
-    )
+    envs::bundled::SEMANTIC.locate().path
 }
 
 impl SemanticTable {

@@ -119,11 +119,9 @@ impl TextEncoder {
 }
 
 /// The bundled goal encoder (`data/encoder`, see its README), overridable with
-/// `SCENE_LLM_ENCODER`.
+/// `SCENE_LLM_ENCODER` (see `envs::bundled` for where else it is looked for).
 pub fn bundled_dir() -> std::path::PathBuf {
-    std::env::var_os("SCENE_LLM_ENCODER")
-        .map(std::path::PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/encoder"))
+    envs::bundled::ENCODER.locate().path
 }
 
 /// Width of the bundled encoder's states: the goal tokens' `goal_dim`.

@@ -55,6 +55,21 @@ impl TokenRecipe {
     pub fn unrecorded() -> TokenRecipe {
         TokenRecipe::COARSE
     }
+
+    /// The recipe in words, as `train --tokens` names it.
+    pub fn name(&self) -> String {
+        if *self == TokenRecipe::PAPER {
+            format!("paper ({} m grid, classes first)", self.resolution_m)
+        } else if *self == TokenRecipe::COARSE {
+            format!("coarse ({} m grid, most points first)", self.resolution_m)
+        } else {
+            let choice = match self.choice {
+                TokenChoice::ClassesFirst => "classes first",
+                TokenChoice::MostPoints => "most points first",
+            };
+            format!("a {} m grid, {choice}", self.resolution_m)
+        }
+    }
 }
 
 /// Turns frames into frame tokens and a scene memory into scene tokens.

@@ -522,22 +522,27 @@ impl Trainer {
         Trainer::open(dir, train, true)
     }
 
-    fn open(dir: &Path, train: Option<TrainConfig>, with_optimizer: bool) -> Result<Trainer> {
-        let dir = &Trainer::checkpoint_files(dir)?;
-        let state_path = dir.join("state.json");
+    /// A checkpoint's `state.json`, checked, without its weights.
+    pub fn read_state(dir: &Path) -> Result<TrainState> {
+        let state_path = Trainer::checkpoint_files(dir)?.join("state.json");
         let text = std::fs::read_to_string(&state_path).map_err(|source| PlannerError::Io {
             path: state_path.clone(),
             source,
         })?;
-        let mut state: TrainState =
-            serde_json::from_str(&text).map_err(|e| PlannerError::Table {
-                path: state_path.clone(),
-                message: e.to_string(),
-            })?;
+        let state: TrainState = serde_json::from_str(&text).map_err(|e| PlannerError::Table {
+            path: state_path.clone(),
+            message: e.to_string(),
+        })?;
         state.validate().map_err(|message| PlannerError::Table {
             path: state_path,
             message,
         })?;
+        Ok(state)
+    }
+
+    fn open(dir: &Path, train: Option<TrainConfig>, with_optimizer: bool) -> Result<Trainer> {
+        let mut state = Trainer::read_state(dir)?;
+        let dir = &Trainer::checkpoint_files(dir)?;
         let tokenizer_path = dir.join("tokenizer.json");
         let tokenizer =
             Tokenizer::from_file(&tokenizer_path).map_err(|e| PlannerError::Tokenizer {

@@ -19,11 +19,9 @@ pub use plans::{ground_truth_plan, plan_is_prefix, plans_match, Plan, PlanStep};
 pub use trajectory::Trajectory;
 
 /// The project's bundled ALFRED files (`data/alfred`: valid_seen, layouts, constants),
-/// overridable with `SCENE_LLM_DATA`.
+/// overridable with `SCENE_LLM_DATA` (see [`crate::bundled`] for where else it is looked for).
 pub fn default_data_dir() -> std::path::PathBuf {
-    std::env::var_os("SCENE_LLM_DATA")
-        .map(std::path::PathBuf::from)
-        .unwrap_or_else(|| std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/alfred"))
+    crate::bundled::ALFRED.locate().path
 }
 
 /// Read and parse a JSON file; errors name the file and `item`.

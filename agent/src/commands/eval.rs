@@ -65,11 +65,10 @@ pub enum LoopPlanner {
 
 pub struct EvalArgs {
     pub data: PathBuf,
-    pub episodes: Option<usize>,
+    pub selection: agent::eval::Selection,
     pub planner: LoopPlanner,
     pub checkpoint: Option<PathBuf>,
     pub workers: usize,
-    pub shard: Option<(usize, usize)>,
     pub results: PathBuf,
     pub resume: bool,
     pub keep_errors: bool,
@@ -96,8 +95,20 @@ pub fn parse_shard(text: &str) -> Result<(usize, usize), String> {
     Ok((i, n))
 }
 
-fn report(results: &[agent::episode::EpisodeResult], json: Option<&Path>) -> Result<()> {
-    let summary = Summary::of(results);
+fn report(
+    results: &[agent::episode::EpisodeResult],
+    header: &agent::eval::Header,
+    json: Option<&Path>,
+) -> Result<()> {
+    let mut summary = Summary::of(results);
+    summary.command = "eval".into();
+    // Format-1 headers name the checkpoint in the planner's name: `scene-llm (…)`.
+    let (planner, old_checkpoint) = match header.planner.split_once(" (") {
+        Some((p, rest)) => (p, Some(rest.trim_end_matches(')').to_string())),
+        None => (header.planner.as_str(), None),
+    };
+    summary.planner = planner.into();
+    summary.checkpoint = header.checkpoint.clone().or(old_checkpoint);
     summary.print();
     if let Some(path) = json {
         agent::files::write_atomic(
@@ -110,17 +121,27 @@ fn report(results: &[agent::episode::EpisodeResult], json: Option<&Path>) -> Res
 
 /// The checkpoint a model planner loads (default: the bundled one), and the model if the
 /// planner is Scene-LLM.
-fn load_model(
+pub fn load_model(
     statics: &StaticData,
     planner: LoopPlanner,
     checkpoint: Option<&Path>,
 ) -> Result<(Option<ModelPlanner>, PathBuf)> {
-    let checkpoint = checkpoint.map_or_else(data::default_checkpoint, Path::to_path_buf);
-    let model = match planner {
-        LoopPlanner::SceneLlm => Some(ModelPlanner::load(&checkpoint, &statics.constants)?),
-        LoopPlanner::Oracle => None,
-    };
-    Ok((model, checkpoint))
+    match planner {
+        LoopPlanner::SceneLlm => {
+            let checkpoint = data::checkpoint_or_bundled(checkpoint)?;
+            Ok((
+                Some(ModelPlanner::load(&checkpoint, &statics.constants)?),
+                checkpoint,
+            ))
+        }
+        LoopPlanner::Oracle => {
+            anyhow::ensure!(
+                checkpoint.is_none(),
+                "--checkpoint does not apply to --planner oracle (it follows the ground-truth plan)"
+            );
+            Ok((None, PathBuf::new()))
+        }
+    }
 }
 
 pub fn eval(statics: &StaticData, args: &EvalArgs) -> Result<()> {
@@ -137,31 +158,17 @@ pub fn eval(statics: &StaticData, args: &EvalArgs) -> Result<()> {
     if let Some(logs) = &args.logs {
         agent::files::check_output_dir(logs, "--logs")?;
     }
-    let episodes = agent::eval::selected_episodes(&args.data, args.episodes, args.shard)?;
+    let episodes = agent::eval::selected_episodes(&args.data, &args.selection)?;
     if episodes.is_empty() {
-        let mut chosen = Vec::new();
-        if let Some(n) = args.episodes {
-            chosen.push(format!("--episodes {n}"));
-        }
-        if let Some((i, k)) = args.shard {
-            chosen.push(format!("--shard {i}/{k}"));
-        }
         anyhow::bail!(
             "no episodes to evaluate: {}{} selects none",
             args.data.display(),
-            if chosen.is_empty() {
-                String::new()
-            } else {
-                format!(" with {}", chosen.join(" "))
-            }
+            args.selection.flags()
         );
     }
     let (model, checkpoint) = load_model(statics, args.planner, args.checkpoint.as_deref())?;
     let (planner, planner_name) = match &model {
-        Some(m) => (
-            Planner::SceneLlm(m),
-            format!("scene-llm ({})", checkpoint.display()),
-        ),
+        Some(m) => (Planner::SceneLlm(m), "scene-llm".to_string()),
         None => (Planner::Oracle, "oracle".to_string()),
     };
     let bar = ProgressBar::new(episodes.len() as u64);
@@ -184,6 +191,8 @@ pub fn eval(statics: &StaticData, args: &EvalArgs) -> Result<()> {
         constants: statics.constants.clone(),
         planner,
         planner_name,
+        checkpoint: model.as_ref().map(|_| checkpoint.as_path()),
+        selection: args.selection,
         options: args.options,
         backend: args.backend.clone(),
         episodes,
@@ -194,7 +203,14 @@ pub fn eval(statics: &StaticData, args: &EvalArgs) -> Result<()> {
         logs: args.logs.as_deref(),
         on_episode: &on_episode,
     };
-    let (results, resumed) = evaluate(&run)?;
+    agent::interrupt::install()?;
+    let (results, resumed) = match evaluate(&run) {
+        Ok(r) => r,
+        Err(e) => {
+            bar.finish_and_clear();
+            return Err(e);
+        }
+    };
     bar.set_position(results.len() as u64);
     bar.finish_and_clear();
     if resumed > 0 {
@@ -203,7 +219,11 @@ pub fn eval(statics: &StaticData, args: &EvalArgs) -> Result<()> {
             args.results.display()
         );
     }
-    report(&results, args.json.as_deref())
+    report(
+        &results,
+        &agent::eval::Header::of_run(&run)?,
+        args.json.as_deref(),
+    )
 }
 
 pub fn merge_cmd(inputs: &[PathBuf], out: &Path, json: Option<&Path>) -> Result<()> {
@@ -212,106 +232,7 @@ pub fn merge_cmd(inputs: &[PathBuf], out: &Path, json: Option<&Path>) -> Result<
         agent::files::check_output_file(json, "--json")?;
     }
     let refs: Vec<&Path> = inputs.iter().map(PathBuf::as_path).collect();
-    let all = merge(&refs, out)?;
+    let (header, all) = merge(&refs, out)?;
     println!("merged {} episodes into {}", all.len(), out.display());
-    report(&all, json)
-}
-
-pub struct DemoArgs {
-    pub data: PathBuf,
-    pub task: String,
-    pub repeat_idx: usize,
-    pub goal: Option<String>,
-    pub planner: LoopPlanner,
-    pub checkpoint: Option<PathBuf>,
-}
-
-/// A step-by-step planning demo of one episode on the terminal.
-pub fn demo(statics: &StaticData, args: &DemoArgs) -> Result<()> {
-    if let Some(g) = &args.goal {
-        anyhow::ensure!(
-            !g.trim().is_empty(),
-            "--goal is empty: give an instruction, or leave --goal out to use the annotation's"
-        );
-    }
-    let trajectory = std::sync::Arc::new(data::find_trajectory(&args.data, &args.task)?);
-    anyhow::ensure!(
-        args.repeat_idx < trajectory.turk_annotations.anns.len().max(1),
-        "--repeat {} but {} has {} annotations",
-        args.repeat_idx,
-        trajectory.task,
-        trajectory.turk_annotations.anns.len()
-    );
-    let episode = envs::alfred::Episode {
-        trajectory,
-        repeat_idx: args.repeat_idx,
-    };
-    let (model, _) = load_model(statics, args.planner, args.checkpoint.as_deref())?;
-    let planner = model.as_ref().map_or(Planner::Oracle, Planner::SceneLlm);
-    let goal = args
-        .goal
-        .clone()
-        .unwrap_or_else(|| episode.goal_instruction().to_string());
-    println!("task: {}\ngoal: {goal}", episode.trajectory.task);
-    if args.goal.is_some() {
-        // The simulator can only check the goal conditions of the trajectory's own task.
-        println!(
-            "note: success is judged on this trajectory's task, {} (\"{}\"), not on the typed goal",
-            episode.trajectory.task_type.as_deref().unwrap_or("?"),
-            episode.goal_instruction()
-        );
-    }
-    println!();
-    let mut n = 0;
-    let hooks = agent::episode::Hooks {
-        goal: Some(goal),
-        on_step: Some(Box::new(
-            |r: &agent::episode::HighLevelRecord, p: envs::alfred::GoalProgress| {
-                n += 1;
-                if !r.saw.is_empty() {
-                    println!("{n:>2}. I saw {}", r.saw);
-                }
-                println!("    Next-step: {}", r.step);
-                let actions: Vec<String> = r
-                    .actions
-                    .iter()
-                    .map(|a| match &a.failure {
-                        None => a.action.to_string(),
-                        Some(f) => format!("{} (failed: {f})", a.action),
-                    })
-                    .collect();
-                println!(
-                    "    actions: {}",
-                    if actions.is_empty() {
-                        "none".into()
-                    } else {
-                        actions.join(", ")
-                    }
-                );
-                match &r.failure {
-                    None => println!("    done; goal conditions {}/{}", p.met, p.total),
-                    Some(f) => println!("    FAILED: {f}; goal conditions {}/{}", p.met, p.total),
-                }
-            },
-        )),
-    };
-    let mut sim = envs::Simulator::new(statics.layouts.clone(), statics.constants.clone());
-    let (result, _) = agent::episode::run_episode_with(
-        &mut sim,
-        &episode,
-        &statics.constants,
-        &planner,
-        &LoopOptions::default(),
-        hooks,
-    )?;
-    println!(
-        "\n{}: {}/{} goal conditions, {} steps, {} failed actions ({})",
-        if result.success { "SUCCESS" } else { "FAILURE" },
-        result.goal_conditions_met,
-        result.goal_conditions_total,
-        result.path_len_agent,
-        result.fails,
-        result.ended_because
-    );
-    Ok(())
+    report(&all, &header, json)
 }

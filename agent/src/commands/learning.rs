@@ -217,7 +217,8 @@ pub struct TrainArgs {
     pub stage: u8,
     pub steps: usize,
     pub batch: usize,
-    pub learning_rate: f64,
+    /// `--lr`: a new run's peak (default [`DEFAULT_LR`]); a resumed run keeps its own.
+    pub learning_rate: Option<f64>,
     pub seed: u64,
     pub limit: Option<usize>,
     pub checkpoint_every: usize,
@@ -299,7 +300,7 @@ fn goal_blocks(
             return Ok((load_features(&states_path, dim)?, targets));
         }
     }
-    let encoder = planner::text_encoder::TextEncoder::load(&planner::text_encoder::bundled_dir())
+    let encoder = planner::text_encoder::TextEncoder::load(&envs::bundled::ENCODER.require()?)
         .context("loading the goal encoder")?;
     anyhow::ensure!(
         encoder.dim() == dim,
@@ -371,58 +372,11 @@ fn add_goal_lines(
 fn cache_key(args: &TrainArgs) -> Result<serde_json::Value> {
     let data = std::fs::canonicalize(&args.data)
         .with_context(|| format!("reading {}", args.data.display()))?;
-    // FNV-1a: a change detector, not a security boundary.
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    let mut eat = |bytes: &[u8]| {
-        for &b in bytes {
-            h = (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
-        }
-    };
-    if data.is_dir() {
-        let mut files = Vec::new();
-        let mut stack = vec![data.clone()];
-        let mut seen = std::collections::HashSet::new();
-        while let Some(dir) = stack.pop() {
-            if !seen.insert(std::fs::canonicalize(&dir)?) {
-                continue;
-            }
-            for e in
-                std::fs::read_dir(&dir).with_context(|| format!("reading {}", dir.display()))?
-            {
-                let p = e?.path();
-                if p.is_dir() {
-                    stack.push(p);
-                } else {
-                    let m = std::fs::metadata(&p)?;
-                    let time = m
-                        .modified()
-                        .ok()
-                        .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
-                        .map_or(0, |d| d.as_nanos());
-                    files.push(format!("{}\t{}\t{time}", p.display(), m.len()));
-                }
-            }
-        }
-        files.sort();
-        for f in &files {
-            eat(f.as_bytes());
-        }
-    } else {
-        let mut f =
-            std::fs::File::open(&data).with_context(|| format!("reading {}", data.display()))?;
-        let mut buf = vec![0u8; 1 << 20];
-        loop {
-            let n = std::io::Read::read(&mut f, &mut buf)
-                .with_context(|| format!("reading {}", data.display()))?;
-            if n == 0 {
-                break;
-            }
-            eat(&buf[..n]);
-        }
-    }
+    let digest =
+        envs::files::digest(&data).with_context(|| format!("reading {}", data.display()))?;
     Ok(serde_json::json!({
         "data": data.display().to_string(),
-        "data_digest": format!("{h:016x}"),
+        "data_digest": digest,
         "limit": args.limit,
         "tokens": format!("{:?}", args.tokens),
         "saw": args.saw.name(),
@@ -454,6 +408,7 @@ fn cache_is_for(key_path: &Path, key: &serde_json::Value, pairs: &Path) -> Resul
 }
 
 pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
+    agent::files::check_output_dir(&args.out, "--out")?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
     // Pairs depend on the "I saw" format; the plain ones keep their old name.
@@ -466,9 +421,28 @@ pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
         2 => Stage::Two,
         s => anyhow::bail!("--stage must be 1 or 2, got {s}"),
     };
+    // A resumed run of the same stage keeps its schedule; a new stage starts its own.
+    let stored = if Trainer::has_checkpoint(&args.out) {
+        Some(Trainer::read_state(&args.out)?.train).filter(|t| t.stage == stage)
+    } else {
+        None
+    };
+    let learning_rate = if let Some(stored) = stored.map(|t| t.learning_rate) {
+        if let Some(lr) = args.learning_rate.filter(|lr| *lr != stored) {
+            bail!(
+                "{} resumes with the learning rate it started with, {stored}; --lr {lr} would \
+                 be ignored. Leave --lr out, or start a new --out (--init {} keeps the weights)",
+                args.out.display(),
+                args.out.display()
+            );
+        }
+        stored
+    } else {
+        args.learning_rate.unwrap_or(DEFAULT_LR)
+    };
     let config = TrainConfig {
         stage,
-        learning_rate: args.learning_rate,
+        learning_rate,
         warmup_steps: (args.steps / 20).max(1),
         total_steps: args.steps,
         clip_norm: 1.0,
@@ -578,10 +552,10 @@ pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
     if resumed {
         anyhow::ensure!(
             trainer.state().tokens == args.tokens,
-            "{} was trained on 3D tokens {:?}, not the {:?} asked for (--tokens)",
+            "{} was trained on {} 3D tokens, not the {} asked for (--tokens)",
             state_file.display(),
-            trainer.state().tokens,
-            args.tokens
+            trainer.state().tokens.name(),
+            args.tokens.name()
         );
     }
     trainer.set_token_recipe(args.tokens);
@@ -660,6 +634,8 @@ pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
     let progress = bar(args.steps, "steps")?;
     progress.set_position(trainer.step_count() as u64);
     let last = args.until.unwrap_or(args.steps).min(args.steps);
+    let start = trainer.step_count();
+    agent::interrupt::install()?;
     while trainer.step_count() < last {
         let step = trainer.step_count();
         // A deterministic pseudo-random batch per step (resumable: depends on the step only).
@@ -688,19 +664,47 @@ pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
         log.flush()?;
         progress.set_message(format!("loss {loss:.3}"));
         progress.inc(1);
-        if (step + 1) % args.checkpoint_every == 0 || step + 1 == last {
+        let stop = agent::interrupt::requested();
+        if (step + 1) % args.checkpoint_every == 0 || step + 1 == last || stop {
             trainer.save(&args.out)?;
             plot_loss(&log_path, &args.out.join("loss.png"))?;
         }
+        if stop {
+            progress.finish_and_clear();
+            bail!(agent::interrupt::Interrupted {
+                kept: format!(
+                    "{} is saved at step {} of {}",
+                    args.out.display(),
+                    trainer.step_count(),
+                    args.steps
+                ),
+                resume: agent::interrupt::command_line(None),
+            });
+        }
     }
     progress.finish_and_clear();
-    println!(
-        "trained {} steps into {}",
-        trainer.step_count(),
-        args.out.display()
-    );
+    if trainer.step_count() == start {
+        println!(
+            "{} is already at step {start} (--steps {}{}): nothing to train; raise --steps to \
+             go on",
+            args.out.display(),
+            args.steps,
+            args.until
+                .map_or_else(String::new, |u| format!(", --until {u}"))
+        );
+    } else {
+        println!(
+            "trained steps {} to {} into {}",
+            start + 1,
+            trainer.step_count(),
+            args.out.display()
+        );
+    }
     Ok(())
 }
+
+/// `train --lr` of a new run.
+pub const DEFAULT_LR: f64 = 1e-3;
 
 /// Share of frame pairs in a stage-2 batch (stage 1 trains on frame pairs only).
 const FRAME_SHARE_PERCENT: u64 = 15;
@@ -903,11 +907,23 @@ impl PlanScores {
 
 #[derive(Serialize, Deserialize)]
 pub struct HlpReport {
+    /// `plan` (static scores).
+    pub command: String,
     pub episodes: usize,
     pub hlp_accuracy: f64,
     pub parameters_accuracy: f64,
     pub by_task_type: BTreeMap<String, PlanScores>,
+    /// `scene-llm`, `text-only` or `symbolic`.
     pub planner: String,
+    /// The model's checkpoint folder, canonical.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub checkpoint: Option<String>,
+    /// Beams of the plan search (1: greedy).
+    #[serde(default)]
+    pub beam: usize,
+    /// Planned from the simulator's "I saw" instead of the model's own.
+    #[serde(default)]
+    pub true_description: bool,
     /// With `--goals`: the same episodes under their original words, and the unknown words.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub wording: Option<WordingReport>,
@@ -992,21 +1008,13 @@ pub enum PlannerKind {
     Symbolic,
 }
 
-/// Static HLP: each episode's whole plan from the initial state, completed steps fed back, no
-/// environment feedback; exact match against the ground truth.
-fn beams(width: usize) -> String {
-    if width > 1 {
-        format!(", {width} beams")
-    } else {
-        String::new()
-    }
-}
-
-/// How `scene-llm plan` runs.
+/// How `scene-llm plan` runs: static HLP, each episode's whole plan from the initial state,
+/// completed steps fed back, no environment feedback; exact match against the ground truth.
 pub struct PlanOptions<'a> {
     pub kind: PlannerKind,
     pub checkpoint: Option<&'a Path>,
-    pub limit: Option<usize>,
+    /// Which episodes (the same options as `eval`).
+    pub selection: agent::eval::Selection,
     pub json: Option<&'a Path>,
     pub verbose: bool,
     /// Reworded goals: plan only their episodes, under both wordings.
@@ -1062,7 +1070,7 @@ pub fn plan(statics: &StaticData, data: &Path, options: &PlanOptions) -> Result<
     let PlanOptions {
         kind,
         checkpoint,
-        limit,
+        selection,
         json,
         verbose,
         goals,
@@ -1074,7 +1082,7 @@ pub fn plan(statics: &StaticData, data: &Path, options: &PlanOptions) -> Result<
     }
     let model = match kind {
         PlannerKind::SceneLlm | PlannerKind::TextOnly => {
-            let dir = checkpoint.map_or_else(agent::data::default_checkpoint, Path::to_path_buf);
+            let dir = agent::data::checkpoint_or_bundled(checkpoint)?;
             Some(ModelPlanner::load(&dir, &statics.constants)?)
         }
         PlannerKind::Symbolic => None,
@@ -1097,13 +1105,31 @@ pub fn plan(statics: &StaticData, data: &Path, options: &PlanOptions) -> Result<
         }
         records = kept;
     }
-    let inputs = inputs_of(records, statics, limit, recipe, saw)?;
+    // The episodes chosen, as `eval` chooses them; only their trajectories are looked at.
+    let trajectories = records
+        .iter()
+        .map(|r| r.parse().map(std::sync::Arc::new))
+        .collect::<envs::Result<Vec<_>>>()?;
+    let chosen: std::collections::HashSet<(String, usize)> = selection
+        .select(envs::alfred::episodes(&trajectories, None))
+        .iter()
+        .map(|e| (e.trajectory.task.clone(), e.repeat_idx))
+        .collect();
     anyhow::ensure!(
-        !inputs.is_empty(),
+        !chosen.is_empty(),
         "no episodes to plan: {}{} selects none",
         data.display(),
-        limit.map_or_else(String::new, |n| format!(" with --limit {n}"))
+        selection.flags()
     );
+    let records: Vec<_> = records
+        .into_iter()
+        .zip(&trajectories)
+        .filter(|(_, t)| {
+            (0..t.turk_annotations.anns.len().max(1)).any(|k| chosen.contains(&(t.task.clone(), k)))
+        })
+        .map(|(r, _)| r)
+        .collect();
+    let inputs = inputs_of(records, statics, None, recipe, saw)?;
     // The start frame's "I saw": the model's own, as in the loop, or the ground truth's (an
     // upper bound: grounded texts name where the task's objects are).
     let descriptions: Vec<String> = match &model {
@@ -1129,6 +1155,7 @@ pub fn plan(statics: &StaticData, data: &Path, options: &PlanOptions) -> Result<
             .flat_map(|(i, e)| {
                 (0..e.trajectory.turk_annotations.anns.len()).map(move |k| (i, k, None))
             })
+            .filter(|(i, k, _)| chosen.contains(&(inputs[*i].trajectory.task.clone(), *k)))
             .collect(),
         Some(all) => {
             let index: BTreeMap<&str, usize> = inputs
@@ -1138,10 +1165,11 @@ pub fn plan(statics: &StaticData, data: &Path, options: &PlanOptions) -> Result<
                 .collect();
             let mut out = Vec::new();
             for w in all {
+                let everything = selection == agent::eval::Selection::default();
+                if !everything && !chosen.contains(&(w.task.clone(), w.repeat_idx)) {
+                    continue;
+                }
                 let Some(&i) = index.get(w.task.as_str()) else {
-                    if limit.is_some() {
-                        continue;
-                    }
                     bail!(
                         "{}: task {} is not in {}",
                         goals.map_or_else(String::new, |g| g.display().to_string()),
@@ -1223,7 +1251,7 @@ pub fn plan(statics: &StaticData, data: &Path, options: &PlanOptions) -> Result<
             });
             if verbose {
                 progress.suspend(|| {
-                    eprintln!(
+                    println!(
                         "{} {}#{k}: {}\n  predicted: {}\n  expected:  {gt}",
                         if ok { "OK  " } else { "MISS" },
                         t.task,
@@ -1231,14 +1259,14 @@ pub fn plan(statics: &StaticData, data: &Path, options: &PlanOptions) -> Result<
                         done.join(", ")
                     );
                     if let Some(Ok(Some(p))) = model.as_ref().map(|m| m.parse_goal(goal)) {
-                        eprintln!("  goal parse: {}", p.sentence());
+                        println!("  goal parse: {}", p.sentence());
                     }
                     if let Some(c) = ceiling.as_ref().filter(|_| !first_steps.is_empty()) {
                         let counts: Vec<String> = first_steps
                             .iter()
                             .map(|(s, n)| format!("{s} ×{n}"))
                             .collect();
-                        eprintln!(
+                        println!(
                             "  first step over every choice: {}; the most frequent plan's share \
                          {:.3}{}",
                             counts.join(", "),
@@ -1296,6 +1324,7 @@ pub fn plan(statics: &StaticData, data: &Path, options: &PlanOptions) -> Result<
     let goal_parse_accuracy = (!parses.is_empty())
         .then(|| parses.iter().filter(|&&r| r).count() as f64 / parses.len() as f64);
     let report = HlpReport {
+        command: "plan".into(),
         episodes: overall.episodes,
         hlp_accuracy: overall.hlp_accuracy,
         parameters_accuracy: overall.parameters_accuracy,
@@ -1303,19 +1332,22 @@ pub fn plan(statics: &StaticData, data: &Path, options: &PlanOptions) -> Result<
             .into_iter()
             .map(|(k, v)| (k, PlanScores::of(&v)))
             .collect(),
-        planner: {
-            let dir = checkpoint.map_or_else(agent::data::default_checkpoint, Path::to_path_buf);
-            let saw = if true_description { ", true I saw" } else { "" };
-            match kind {
-                PlannerKind::SceneLlm => {
-                    format!("scene-llm ({}){}{saw}", dir.display(), beams(beam))
-                }
-                PlannerKind::TextOnly => {
-                    format!("text-only ({}){}{saw}", dir.display(), beams(beam))
-                }
-                PlannerKind::Symbolic => "symbolic".to_string(),
-            }
+        planner: match kind {
+            PlannerKind::SceneLlm => "scene-llm",
+            PlannerKind::TextOnly => "text-only",
+            PlannerKind::Symbolic => "symbolic",
+        }
+        .to_string(),
+        checkpoint: match kind {
+            PlannerKind::Symbolic => None,
+            _ => Some(
+                std::fs::canonicalize(agent::data::checkpoint_or_bundled(checkpoint)?)?
+                    .display()
+                    .to_string(),
+            ),
         },
+        beam,
+        true_description,
         wording: match (&rewordings, &model) {
             (Some(all), model) => {
                 let original: Vec<(bool, bool)> =
@@ -1325,7 +1357,7 @@ pub fn plan(statics: &StaticData, data: &Path, options: &PlanOptions) -> Result<
                     ..WordingReport::default()
                 };
                 for w in all {
-                    // Only the episodes planned (--limit may leave some out).
+                    // Only the episodes planned (the selection may leave some out).
                     let Some(t) = inputs
                         .iter()
                         .find(|e| e.trajectory.task == w.task)
@@ -1426,7 +1458,7 @@ pub fn describe_scores(
     json: Option<&Path>,
     verbose: bool,
 ) -> Result<()> {
-    let dir = checkpoint.map_or_else(agent::data::default_checkpoint, Path::to_path_buf);
+    let dir = agent::data::checkpoint_or_bundled(checkpoint)?;
     let model = ModelPlanner::load(&dir, &statics.constants)?;
     let state = model.trainer.state();
     let inputs = episode_inputs(data, statics, limit, state.tokens, state.saw)?;

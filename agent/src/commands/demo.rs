@@ -1,0 +1,109 @@
+//! `scene-llm demo`: one episode step by step on the terminal.
+
+use std::path::PathBuf;
+
+use anyhow::Result;
+
+use agent::data::{self, StaticData};
+use agent::episode::{LoopOptions, Planner};
+
+use super::eval::{load_model, LoopPlanner};
+
+pub struct DemoArgs {
+    pub data: PathBuf,
+    pub task: String,
+    pub repeat_idx: usize,
+    pub goal: Option<String>,
+    pub planner: LoopPlanner,
+    pub checkpoint: Option<PathBuf>,
+}
+
+/// A step-by-step planning demo of one episode on the terminal.
+pub fn demo(statics: &StaticData, args: &DemoArgs) -> Result<()> {
+    if let Some(g) = &args.goal {
+        anyhow::ensure!(
+            !g.trim().is_empty(),
+            "--goal is empty: give an instruction, or leave --goal out to use the annotation's"
+        );
+    }
+    let trajectory = std::sync::Arc::new(data::find_trajectory(&args.data, &args.task)?);
+    anyhow::ensure!(
+        args.repeat_idx < trajectory.turk_annotations.anns.len().max(1),
+        "--repeat {} but {} has {} annotations",
+        args.repeat_idx,
+        trajectory.task,
+        trajectory.turk_annotations.anns.len()
+    );
+    let episode = envs::alfred::Episode {
+        trajectory,
+        repeat_idx: args.repeat_idx,
+    };
+    let (model, _) = load_model(statics, args.planner, args.checkpoint.as_deref())?;
+    let planner = model.as_ref().map_or(Planner::Oracle, Planner::SceneLlm);
+    let goal = args
+        .goal
+        .clone()
+        .unwrap_or_else(|| episode.goal_instruction().to_string());
+    println!("task: {}\ngoal: {goal}", episode.trajectory.task);
+    if args.goal.is_some() {
+        // The simulator can only check the goal conditions of the trajectory's own task.
+        println!(
+            "note: success is judged on this trajectory's task, {} (\"{}\"), not on the typed goal",
+            episode.trajectory.task_type.as_deref().unwrap_or("?"),
+            episode.goal_instruction()
+        );
+    }
+    println!();
+    let mut n = 0;
+    let hooks = agent::episode::Hooks {
+        goal: Some(goal),
+        on_step: Some(Box::new(
+            |r: &agent::episode::HighLevelRecord, p: envs::alfred::GoalProgress| {
+                n += 1;
+                if !r.saw.is_empty() {
+                    println!("{n:>2}. I saw {}", r.saw);
+                }
+                println!("    Next-step: {}", r.step);
+                let actions: Vec<String> = r
+                    .actions
+                    .iter()
+                    .map(|a| match &a.failure {
+                        None => a.action.to_string(),
+                        Some(f) => format!("{} (failed: {f})", a.action),
+                    })
+                    .collect();
+                println!(
+                    "    actions: {}",
+                    if actions.is_empty() {
+                        "none".into()
+                    } else {
+                        actions.join(", ")
+                    }
+                );
+                match &r.failure {
+                    None => println!("    done; goal conditions {}/{}", p.met, p.total),
+                    Some(f) => println!("    FAILED: {f}; goal conditions {}/{}", p.met, p.total),
+                }
+            },
+        )),
+    };
+    let mut sim = envs::Simulator::new(statics.layouts.clone(), statics.constants.clone());
+    let (result, _) = agent::episode::run_episode_with(
+        &mut sim,
+        &episode,
+        &statics.constants,
+        &planner,
+        &LoopOptions::default(),
+        hooks,
+    )?;
+    println!(
+        "\n{}: {}/{} goal conditions, {} steps, {} failed actions ({})",
+        if result.success { "SUCCESS" } else { "FAILURE" },
+        result.goal_conditions_met,
+        result.goal_conditions_total,
+        result.path_len_agent,
+        result.fails,
+        result.ended_because
+    );
+    Ok(())
+}

@@ -1,0 +1,42 @@
+//! `scene-llm tasks [PATTERN]`: the tasks of an episodes file, for `demo --task` and
+//! `render --task`.
+
+use std::path::Path;
+
+use anyhow::{Context, Result};
+
+pub fn tasks(data: &Path, pattern: Option<&str>) -> Result<()> {
+    let records =
+        envs::alfred::read_records(data).with_context(|| format!("reading {}", data.display()))?;
+    let mut shown = 0;
+    for record in &records {
+        let t = record.parse()?;
+        if pattern.is_none_or(|p| t.task.contains(p)) {
+            println!(
+                "{}  ({} annotations) {}",
+                t.task,
+                t.turk_annotations.anns.len(),
+                t.turk_annotations
+                    .anns
+                    .first()
+                    .map_or("", |a| a.task_desc.as_str())
+            );
+            shown += 1;
+        }
+    }
+    match pattern {
+        Some(p) if shown == 0 => {
+            let names: Vec<String> = records
+                .iter()
+                .map(|r| r.parse().map(|t| t.task))
+                .collect::<envs::Result<_>>()?;
+            anyhow::bail!(
+                "no task in {} contains {p:?}{}",
+                data.display(),
+                agent::data::suggestions(p, &names)
+            )
+        }
+        _ => eprintln!("{shown} of {} tasks", records.len()),
+    }
+    Ok(())
+}
