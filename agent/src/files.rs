@@ -22,21 +22,28 @@ pub fn replace_with(path: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Res
 }
 
 /// Check before any work that `path` can be written as a file by `flag`'s owner: not a
-/// folder, in a folder that exists, and writable. A run that would fail at its end to write
-/// its summary fails at its start instead.
+/// folder, in a folder (created if missing), and writable. A run that would fail at its end to
+/// write its summary fails at its start instead.
 pub fn check_output_file(path: &Path, flag: &str) -> Result<()> {
     if path.is_dir() {
         bail!("{flag} {}: is a folder; give a file name", path.display());
     }
     let parent = path.parent().filter(|p| !p.as_os_str().is_empty());
     if let Some(dir) = parent {
-        if !dir.is_dir() {
+        if dir.exists() && !dir.is_dir() {
             bail!(
-                "{flag} {}: the folder {} does not exist",
+                "{flag} {}: {} is a file, not a folder",
                 path.display(),
                 dir.display()
             );
         }
+        std::fs::create_dir_all(dir).with_context(|| {
+            format!(
+                "{flag} {}: cannot create the folder {}",
+                path.display(),
+                dir.display()
+            )
+        })?;
     }
     let existed = path.exists();
     std::fs::OpenOptions::new()

@@ -380,6 +380,11 @@ fn main() -> std::process::ExitCode {
     match run(cli) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
+            if let Some(stop) = e.downcast_ref::<agent::interrupt::Interrupted>() {
+                // The shell's status for SIGINT: the run stopped where it may go on.
+                eprintln!("{stop}");
+                return std::process::ExitCode::from(130);
+            }
             eprintln!("error: {}", error_line(&e));
             std::process::ExitCode::FAILURE
         }

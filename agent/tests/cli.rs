@@ -220,8 +220,27 @@ fn train_resumes_and_plan_reports_hlp() {
     assert!(!run.status.success());
     let stderr = String::from_utf8_lossy(&run.stderr);
     assert!(
-        stderr.contains("state.json") && stderr.contains("--tokens"),
+        stderr.contains("state.json")
+            && stderr.contains("--tokens")
+            && stderr.contains("paper (0.18 m grid")
+            && stderr.contains("coarse (0.5 m grid")
+            && !stderr.contains("TokenRecipe"),
         "{stderr}"
+    );
+    // A resumed run keeps its learning rate: another is refused, not ignored.
+    let run = train_with("6", &["--lr", "0.5"]);
+    assert!(!run.status.success());
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(
+        stderr.contains("learning rate it started with, 0.001"),
+        "{stderr}"
+    );
+    // The same --steps again trains nothing, and says so.
+    let run = train("4");
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(
+        run.status.success() && stdout.contains("nothing to train"),
+        "{stdout}"
     );
     // A pause short of the schedule checkpoints where it stops.
     let run = train_with("8", &["--until", "5"]);

@@ -470,9 +470,9 @@ fn empty_inputs_and_unwritable_outputs_stop_before_the_work() {
             "--planner",
             "symbolic",
             "--json",
-            &format!("{d}/no/such/x.json"),
+            &format!("{}/x.json", file.display()),
         ],
-        "does not exist",
+        "is a file, not a folder",
     );
 }
 
@@ -555,4 +555,62 @@ fn a_log_that_cannot_be_written_fails_only_its_episode() {
         .unwrap();
     assert!(!run.status.success());
     assert!(String::from_utf8_lossy(&run.stderr).contains("checkpoint-every"));
+}
+
+/// `--sample N`: each task type gets its share of N (within one, as largest remainders give),
+/// the draw depends on the seed only, and the episodes keep the file's order.
+#[test]
+fn a_sample_is_stratified_by_task_type_and_reproducible() {
+    use agent::eval::{selected_episodes, Selection};
+    let data = agent::data::default_trajectories();
+    let all = selected_episodes(&data, &Selection::default()).unwrap();
+    let kind = |e: &envs::alfred::Episode| e.trajectory.task_type.clone().unwrap();
+    let mut totals: std::collections::BTreeMap<String, usize> = Default::default();
+    for e in &all {
+        *totals.entry(kind(e)).or_default() += 1;
+    }
+    let pick = |n: usize, seed: u64| {
+        selected_episodes(
+            &data,
+            &Selection {
+                sample: Some(n),
+                seed,
+                ..Selection::default()
+            },
+        )
+        .unwrap()
+    };
+    let names = |v: &[envs::alfred::Episode]| -> Vec<(String, usize)> {
+        v.iter()
+            .map(|e| (e.trajectory.task.clone(), e.repeat_idx))
+            .collect()
+    };
+    let sample = pick(82, 0);
+    assert_eq!(sample.len(), 82);
+    let mut counts: std::collections::BTreeMap<String, usize> = Default::default();
+    for e in &sample {
+        *counts.entry(kind(e)).or_default() += 1;
+    }
+    for (t, &n) in &totals {
+        let share = n as f64 * 82.0 / all.len() as f64;
+        let got = counts.get(t).copied().unwrap_or(0) as f64;
+        assert!(
+            (got - share).abs() < 1.0,
+            "{t}: {got} for a share of {share:.2}"
+        );
+    }
+    // In the file's order, each once.
+    let order: Vec<usize> = names(&sample)
+        .iter()
+        .map(|k| names(&all).iter().position(|a| a == k).unwrap())
+        .collect();
+    assert!(order.windows(2).all(|w| w[0] < w[1]));
+    assert_eq!(names(&pick(82, 0)), names(&sample));
+    assert_ne!(names(&pick(82, 1)), names(&sample));
+    // One of each of the seven types in seven.
+    let seven = pick(7, 0);
+    let types: std::collections::BTreeSet<String> = seven.iter().map(kind).collect();
+    assert_eq!(types.len(), 7);
+    // More than there are: all of them.
+    assert_eq!(pick(5000, 0).len(), all.len());
 }

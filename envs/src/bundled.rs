@@ -118,6 +118,17 @@ impl Item {
     /// The item's path, or an error that says where it was looked for and how to point at it.
     pub fn require(self) -> crate::Result<PathBuf> {
         let located = self.locate();
+        if located.found == Found::Variable && !located.path.exists() {
+            return Err(crate::EnvError::NotBundled {
+                what: self.what,
+                searched: located.path.display().to_string(),
+                hint: format!(
+                    "${} names a path that does not exist: fix it, or unset it to use the \
+                     bundled one",
+                    self.var
+                ),
+            });
+        }
         if located.found == Found::Missing {
             return Err(crate::EnvError::NotBundled {
                 what: self.what,
