@@ -511,8 +511,9 @@ pub fn selected_episodes(data: &Path, selection: &Selection) -> Result<Vec<Episo
     Ok(selection.select(episodes(&trajectories, None)))
 }
 
-/// Run (or resume) an evaluation; returns every result in the file.
-pub fn evaluate(run: &EvalRun<'_>) -> Result<(Vec<EpisodeResult>, usize)> {
+/// Run (or resume) an evaluation; returns every result in the file, how many were there
+/// before, and the run's header.
+pub fn evaluate(run: &EvalRun<'_>) -> Result<(Vec<EpisodeResult>, usize, Header)> {
     let header = Header::of_run(run)?;
     let mut finished: Vec<EpisodeResult> = Vec::new();
     // One writer per results file for the whole run.
@@ -676,7 +677,7 @@ pub fn evaluate(run: &EvalRun<'_>) -> Result<(Vec<EpisodeResult>, usize)> {
     finished.extend(new);
     // A stable order, whatever order the workers finished in.
     finished.sort_by(|a, b| (&a.task, a.repeat_idx).cmp(&(&b.task, b.repeat_idx)));
-    Ok((finished, skipped))
+    Ok((finished, skipped, header))
 }
 
 /// A worker's answer to Ctrl-C (see [`crate::interrupt`]).

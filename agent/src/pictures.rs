@@ -281,3 +281,27 @@ fn with_legend(
     }
     (nw, nh, out)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The path map carries its legend below the map: a swatch of each colour in the band.
+    #[test]
+    fn the_path_map_has_a_legend_below_it() {
+        let cells = [(0, 0), (1, 0), (2, 0)];
+        let path = [(0, 0), (1, 0)];
+        let (w, h, rgb) = trajectory_map(&cells, &path);
+        let map_h = 12; // one row of cells, 12 px each
+        assert!(h > map_h + 4 * 14 && w >= 3 * 12);
+        let band = &rgb[map_h * w * 3..];
+        for color in [FLOOR, PATH, START, END] {
+            assert!(
+                band.chunks(3).any(|p| p == color),
+                "{color:?} not in the legend"
+            );
+        }
+        // Black label pixels too.
+        assert!(band.chunks(3).any(|p| p == [0, 0, 0]));
+    }
+}

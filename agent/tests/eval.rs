@@ -281,6 +281,29 @@ fn an_episode_log_replays_to_the_same_outcome_and_a_changed_one_does_not() {
         String::from_utf8_lossy(&run.stderr)
     );
     assert!(frames.join("map.png").exists() && frames.join("frame_0000.png").exists());
+    // The count it prints is the log's steps; the episode's path length also holds its
+    // look-arounds, four turns each, which the log leaves out.
+    let log = std::fs::read_to_string(&files[0]).unwrap();
+    let steps = log
+        .lines()
+        .filter(|l| l.contains("\"kind\":\"step\""))
+        .count();
+    let result: serde_json::Value = serde_json::from_str(log.lines().last().unwrap()).unwrap();
+    let path_len = result["result"]["path_len_agent"].as_u64().unwrap() as usize;
+    assert!(
+        out.contains(&format!(": {steps} logged actions re-executed")),
+        "{out}"
+    );
+    assert!(
+        path_len >= steps && (path_len - steps) % 4 == 0,
+        "{path_len} vs {steps}"
+    );
+    if path_len > steps {
+        assert!(
+            out.contains(&format!("the episode took {path_len} steps")),
+            "{out}"
+        );
+    }
 
     // Drop the last interaction from the log: the replay must notice the different outcome.
     let text = std::fs::read_to_string(&files[1]).unwrap();

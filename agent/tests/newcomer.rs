@@ -109,8 +109,12 @@ fn the_first_hour_in_readme_works_when_copied_in_order() {
             .unwrap();
     assert_eq!(summary["command"], "eval");
     assert_eq!(summary["episodes"], 7);
-    // One episode of each of the seven task types.
-    assert_eq!(summary["by_task_type"].as_object().unwrap().len(), 7);
+    // One episode of each of the seven task types, each a flat row.
+    let by = summary["by_task_type"].as_object().unwrap();
+    assert_eq!(by.len(), 7);
+    assert!(by.values().all(|row| row.get("by_task_type").is_none()
+        && row.get("command").is_none()
+        && row["episodes"] == 1));
     assert!(output_of("scene-llm replay").contains("same outcome"));
     assert!(dir.path().join("runs/frames/map.png").exists());
     assert!(dir.path().join("runs/pictures/rgb.png").exists());

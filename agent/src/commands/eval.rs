@@ -204,7 +204,7 @@ pub fn eval(statics: &StaticData, args: &EvalArgs) -> Result<()> {
         on_episode: &on_episode,
     };
     agent::interrupt::install()?;
-    let (results, resumed) = match evaluate(&run) {
+    let (results, resumed, header) = match evaluate(&run) {
         Ok(r) => r,
         Err(e) => {
             bar.finish_and_clear();
@@ -219,11 +219,7 @@ pub fn eval(statics: &StaticData, args: &EvalArgs) -> Result<()> {
             args.results.display()
         );
     }
-    report(
-        &results,
-        &agent::eval::Header::of_run(&run)?,
-        args.json.as_deref(),
-    )
+    report(&results, &header, args.json.as_deref())
 }
 
 pub fn merge_cmd(inputs: &[PathBuf], out: &Path, json: Option<&Path>) -> Result<()> {
