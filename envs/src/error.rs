@@ -7,7 +7,7 @@ use std::path::PathBuf;
 #[derive(Debug, thiserror::Error)]
 pub enum EnvError {
     /// A bundled file that no lookup rule found (`envs::bundled`).
-    #[error("the bundled {what} was not found (looked in {searched}); {hint}")]
+    #[error("no {what} found (looked in {searched}); {hint}")]
     NotBundled {
         what: &'static str,
         searched: String,
