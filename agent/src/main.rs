@@ -83,8 +83,8 @@ enum Command {
         /// Examples per step.
         #[arg(long, default_value_t = 8)]
         batch: usize,
-        /// Peak learning rate (AdamW; default 1e-3); a resumed run keeps the one it started
-        /// with, and refuses another.
+        /// Peak learning rate (AdamW; default 1e-3). A resumed run keeps the one it ran with
+        /// unless this changes it.
         #[arg(long)]
         lr: Option<f64>,
         /// Seed of the initial weights and of the batches drawn at each step.

@@ -227,14 +227,6 @@ fn train_resumes_and_plan_reports_hlp() {
             && !stderr.contains("TokenRecipe"),
         "{stderr}"
     );
-    // A resumed run keeps its learning rate: another is refused, not ignored.
-    let run = train_with("6", &["--lr", "0.5"]);
-    assert!(!run.status.success());
-    let stderr = String::from_utf8_lossy(&run.stderr);
-    assert!(
-        stderr.contains("learning rate it started with, 0.001"),
-        "{stderr}"
-    );
     // The same --steps again trains nothing, and says so.
     let run = train("4");
     let stdout = String::from_utf8_lossy(&run.stdout);
@@ -253,6 +245,24 @@ fn train_resumes_and_plan_reports_hlp() {
         serde_json::from_str(&std::fs::read_to_string(state_file(&ckpt)).unwrap()).unwrap();
     assert_eq!(state["step"], 5);
     assert_eq!(state["train"]["total_steps"], 8);
+    // A resumed run keeps its learning rate unless --lr changes it, which it says.
+    let lr_of = || -> f64 {
+        let state: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(state_file(&ckpt)).unwrap()).unwrap();
+        state["train"]["learning_rate"].as_f64().unwrap()
+    };
+    assert_eq!(lr_of(), 1e-3);
+    let run = train_with("8", &["--until", "6", "--lr", "5e-4"]);
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(
+        run.status.success()
+            && stderr.contains("peak learning rate 0.0005 (--lr) instead of the 0.001"),
+        "{stderr}"
+    );
+    assert_eq!(lr_of(), 5e-4);
+    let run = train_with("8", &["--until", "7"]);
+    assert!(run.status.success() && !String::from_utf8_lossy(&run.stderr).contains("--lr"));
+    assert_eq!(lr_of(), 5e-4);
 
     let out = dir.path().join("hlp.json");
     let run = scene_llm()

@@ -217,7 +217,8 @@ pub struct TrainArgs {
     pub stage: u8,
     pub steps: usize,
     pub batch: usize,
-    /// `--lr`: a new run's peak (default [`DEFAULT_LR`]); a resumed run keeps its own.
+    /// `--lr`: a new run's peak (default [`DEFAULT_LR`]); a resumed run keeps its own unless
+    /// this is given.
     pub learning_rate: Option<f64>,
     pub seed: u64,
     pub limit: Option<usize>,
@@ -427,16 +428,20 @@ pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
     } else {
         None
     };
+    // A resumed run keeps its peak unless --lr changes it (a lower schedule that keeps the
+    // optimiser's moments: scripts/train_bundled.sh's third phase), which is said aloud.
     let learning_rate = if let Some(stored) = stored.map(|t| t.learning_rate) {
-        if let Some(lr) = args.learning_rate.filter(|lr| *lr != stored) {
-            bail!(
-                "{} resumes with the learning rate it started with, {stored}; --lr {lr} would \
-                 be ignored. Leave --lr out, or start a new --out (--init {} keeps the weights)",
-                args.out.display(),
-                args.out.display()
-            );
+        match args.learning_rate {
+            Some(lr) if lr != stored => {
+                eprintln!(
+                    "{}: resuming with the peak learning rate {lr} (--lr) instead of the {stored} \
+                     it ran with",
+                    args.out.display()
+                );
+                lr
+            }
+            _ => stored,
         }
-        stored
     } else {
         args.learning_rate.unwrap_or(DEFAULT_LR)
     };
