@@ -79,12 +79,13 @@ impl Header {
         })
     }
 
-    /// Each setting in which `other` (this run) differs from `self` (the file), in words.
-    pub fn differences(&self, other: &Header, with_shard: bool) -> Vec<String> {
+    /// Each setting in which `other` (this run) differs from `self` (`theirs`: "in the file",
+    /// "there"), in words.
+    pub fn differences(&self, other: &Header, with_shard: bool, theirs: &str) -> Vec<String> {
         let mut out = Vec::new();
         let mut differ = |what: &str, file: String, run: String| {
             if file != run {
-                out.push(format!("{what}: {run} here, {file} in the file"));
+                out.push(format!("{what}: {run} here, {file} {theirs}"));
             }
         };
         let on = |b: bool| if b { "on" } else { "off" }.to_string();
@@ -490,11 +491,10 @@ fn stratified(all: Vec<Episode>, n: usize, seed: u64) -> Vec<Episode> {
 
 /// A seeded hash of an episode (splitmix64 over FNV of its name): its place in the draw.
 fn draw(seed: u64, e: &Episode) -> u64 {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for b in e.trajectory.task.bytes().chain(e.repeat_idx.to_le_bytes()) {
-        h = (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
-    }
-    let mut z = h ^ seed.wrapping_mul(0x9e37_79b9_7f4a_7c15);
+    let mut fnv = envs::files::Fnv::new();
+    fnv.eat(e.trajectory.task.as_bytes());
+    fnv.eat(&e.repeat_idx.to_le_bytes());
+    let mut z = fnv.value() ^ seed.wrapping_mul(0x9e37_79b9_7f4a_7c15);
     z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
     z ^ (z >> 31)
@@ -528,7 +528,7 @@ pub fn evaluate(run: &EvalRun<'_>) -> Result<(Vec<EpisodeResult>, usize, Header)
                 prior.header.format
             );
         }
-        let differ = prior.header.differences(&header, true);
+        let differ = prior.header.differences(&header, true, "in the file");
         if !differ.is_empty() {
             bail!(
                 "{} was written by another run; refusing to resume it. It differs in {}",
@@ -705,13 +705,13 @@ fn claim_logs(dir: &Path, header: &Header, resume: bool) -> Result<()> {
             .with_context(|| format!("reading {}", marker.display()))?;
         let theirs: Header = serde_json::from_str(&text)
             .with_context(|| format!("{}: not a scene-llm run header", marker.display()))?;
-        let differ = theirs.differences(header, true);
+        let differ = theirs.differences(header, true, "there");
         if !differ.is_empty() {
             bail!(
                 "--logs {} holds the logs of another run, which differs in {}; choose another \
                  --logs folder",
                 dir.display(),
-                differ.join("; ").replace(" in the file", " there")
+                differ.join("; ")
             );
         }
         if !resume {
@@ -766,7 +766,7 @@ pub fn merge(inputs: &[&Path], out: &Path) -> Result<(Header, Vec<EpisodeResult>
         match &header {
             None => header = Some(r.header.clone()),
             Some(h) => {
-                let mut differ = h.differences(&r.header, false);
+                let mut differ = h.differences(&r.header, false, "there");
                 if h.format != r.header.format {
                     differ.insert(
                         0,
@@ -778,7 +778,7 @@ pub fn merge(inputs: &[&Path], out: &Path) -> Result<(Header, Vec<EpisodeResult>
                         "{} comes from another run than {}; it differs in {}",
                         path.display(),
                         inputs[0].display(),
-                        differ.join("; ").replace(" in the file", " there")
+                        differ.join("; ")
                     );
                 }
             }

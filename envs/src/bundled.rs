@@ -66,7 +66,6 @@ pub enum Found {
 /// Where an item is, and how it was found.
 #[derive(Clone, Debug)]
 pub struct Located {
-    pub item: Item,
     pub path: PathBuf,
     pub found: Found,
     /// Every place looked at, in order.
@@ -82,7 +81,6 @@ impl Item {
             // A variable that is set wins, even when wrong: its error then names it.
             let path = PathBuf::from(value);
             return Located {
-                item: self,
                 searched: vec![path.clone()],
                 path,
                 found: Found::Variable,
@@ -92,7 +90,6 @@ impl Item {
             if candidate.exists() {
                 searched.push(candidate.clone());
                 return Located {
-                    item: self,
                     path: candidate,
                     found: Found::BesideExecutable,
                     searched,
@@ -108,7 +105,6 @@ impl Item {
             Found::Missing
         };
         Located {
-            item: self,
             path,
             found,
             searched,

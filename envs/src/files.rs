@@ -68,35 +68,21 @@ pub fn read_line_bounded(
     Ok(Some(bytes))
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
+/// FNV-1a over bytes: a change detector, not a security boundary.
+pub struct Fnv(u64);
 
-    #[test]
-    fn an_atomic_write_replaces_whole_and_leaves_no_temporary() {
-        let dir = tempfile::tempdir().unwrap();
-        let p = dir.path().join("s.json");
-        write_atomic(&p, b"one").unwrap();
-        write_atomic(&p, b"two, longer").unwrap();
-        assert_eq!(std::fs::read_to_string(&p).unwrap(), "two, longer");
-        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
-        // A folder in the way: an error, and nothing left behind.
-        let sub = dir.path().join("sub");
-        std::fs::create_dir(&sub).unwrap();
-        assert!(write_atomic(&sub, b"x").is_err());
-        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 2);
+impl Default for Fnv {
+    fn default() -> Fnv {
+        Fnv::new()
     }
 }
 
-/// FNV-1a over bytes: a change detector, not a security boundary.
-struct Fnv(u64);
-
 impl Fnv {
-    fn new() -> Fnv {
+    pub fn new() -> Fnv {
         Fnv(0xcbf2_9ce4_8422_2325)
     }
 
-    fn eat(&mut self, bytes: &[u8]) {
+    pub fn eat(&mut self, bytes: &[u8]) {
         for &b in bytes {
             self.0 = (self.0 ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
         }
@@ -112,6 +98,10 @@ impl Fnv {
             }
             self.eat(&buf[..n]);
         }
+    }
+
+    pub fn value(&self) -> u64 {
+        self.0
     }
 
     fn hex(&self) -> String {
@@ -171,4 +161,24 @@ pub fn digest_files(files: &[PathBuf]) -> std::io::Result<String> {
         h.eat_file(f)?;
     }
     Ok(h.hex())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_atomic_write_replaces_whole_and_leaves_no_temporary() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("s.json");
+        write_atomic(&p, b"one").unwrap();
+        write_atomic(&p, b"two, longer").unwrap();
+        assert_eq!(std::fs::read_to_string(&p).unwrap(), "two, longer");
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
+        // A folder in the way: an error, and nothing left behind.
+        let sub = dir.path().join("sub");
+        std::fs::create_dir(&sub).unwrap();
+        assert!(write_atomic(&sub, b"x").is_err());
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 2);
+    }
 }
