@@ -2,7 +2,7 @@
 //! results file at once (a killed run resumes where it stopped), shards that merge, and the
 //! summary of SR, GC, PLW-SR, PLW-GC and dynamic HLP, overall and per task type.
 
-use std::collections::{BTreeMap, HashSet};
+use std::collections::{BTreeMap, BTreeSet, HashSet};
 use std::io::Write;
 use std::path::Path;
 use std::sync::Mutex;
@@ -42,13 +42,20 @@ pub struct Header {
     /// `--sample N --seed S`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub sample: Option<(usize, u64)>,
+    /// `--episodes N` (format 3 on): with the rest, which episodes the run covers, so `merge`
+    /// can name those missing. A resumed run may change it (and rewrites the header).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub episodes: Option<usize>,
 }
 
 fn builtin() -> String {
     "builtin".into()
 }
 
-pub const FORMAT: &str = "scene-llm-eval-2";
+pub const FORMAT: &str = "scene-llm-eval-3";
+/// Results files before their header held `--episodes`: resumed (their header then becomes
+/// format 3) and merged, but `merge` cannot tell which of their episodes are missing.
+pub const FORMAT_2: &str = "scene-llm-eval-2";
 /// Results files before their header held digests: still read and merged, not resumed.
 pub const FORMAT_1: &str = "scene-llm-eval-1";
 
@@ -76,6 +83,7 @@ impl Header {
             env: run.backend.name().into(),
             shard: run.selection.shard,
             sample: run.selection.sample.map(|n| (n, run.selection.seed)),
+            episodes: run.selection.first,
         })
     }
 
@@ -218,7 +226,7 @@ pub fn read_results(path: &Path) -> Result<Results> {
     };
     let header: Header = serde_json::from_str(first)
         .ok()
-        .filter(|h: &Header| h.format == FORMAT || h.format == FORMAT_1)
+        .filter(|h: &Header| [FORMAT, FORMAT_2, FORMAT_1].contains(&h.format.as_str()))
         .with_context(|| {
             format!(
                 "{}: line 1 is not a {FORMAT} header; refusing to resume or merge a foreign file",
@@ -292,6 +300,10 @@ pub struct Summary {
     pub errors: usize,
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub by_task_type: BTreeMap<String, Summary>,
+    /// `merge --force`: what the merged files left out of the run or held twice, so a
+    /// summary of fewer episodes says so.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub merge_problems: Vec<String>,
 }
 
 impl Summary {
@@ -328,6 +340,7 @@ impl Summary {
             parameters_accuracy: share(|r| r.parameters_match),
             errors: results.iter().filter(|r| r.is_error()).count(),
             by_task_type: BTreeMap::new(),
+            merge_problems: Vec::new(),
         }
     }
 
@@ -520,7 +533,7 @@ pub fn evaluate(run: &EvalRun<'_>) -> Result<(Vec<EpisodeResult>, usize, Header)
     let _lock = crate::files::lock_for_writing(run.results)?;
     if run.results.exists() && run.resume {
         let prior = read_results(run.results)?;
-        if prior.header.format != FORMAT {
+        if prior.header.format != FORMAT && prior.header.format != FORMAT_2 {
             bail!(
                 "{} was written by an older scene-llm ({}), whose header cannot show that the \
                  episodes and checkpoint are the same; start a new --results file",
@@ -540,16 +553,30 @@ pub fn evaluate(run: &EvalRun<'_>) -> Result<(Vec<EpisodeResult>, usize, Header)
         if !run.keep_errors {
             finished.retain(|r| !r.is_error());
         }
-        // Cut a line left short by a kill, so appends start on a fresh line; the complete
-        // lines are never rewritten, so a kill here loses nothing.
-        let f = std::fs::OpenOptions::new()
-            .write(true)
-            .open(run.results)
-            .with_context(|| format!("opening {}", run.results.display()))?;
-        if f.metadata()?.len() != prior.complete_len {
-            f.set_len(prior.complete_len)
-                .and_then(|()| f.sync_all())
-                .with_context(|| format!("cutting {}", run.results.display()))?;
+        if prior.header.format != header.format || prior.header.episodes != header.episodes {
+            // A new header (format 3, or another --episodes) over the same complete lines,
+            // replaced whole: a kill leaves the old file or the new one.
+            let bytes = std::fs::read(run.results)
+                .with_context(|| format!("reading {}", run.results.display()))?;
+            let body = bytes
+                .get(..prior.complete_len as usize)
+                .and_then(|b| b.iter().position(|&c| c == b'\n').map(|i| &b[i + 1..]))
+                .unwrap_or_default();
+            let mut text = (serde_json::to_string(&header)? + "\n").into_bytes();
+            text.extend_from_slice(body);
+            crate::files::write_atomic(run.results, &text)?;
+        } else {
+            // Cut a line left short by a kill, so appends start on a fresh line; the complete
+            // lines are never rewritten, so a kill here loses nothing.
+            let f = std::fs::OpenOptions::new()
+                .write(true)
+                .open(run.results)
+                .with_context(|| format!("opening {}", run.results.display()))?;
+            if f.metadata()?.len() != prior.complete_len {
+                f.set_len(prior.complete_len)
+                    .and_then(|()| f.sync_all())
+                    .with_context(|| format!("cutting {}", run.results.display()))?;
+            }
         }
     } else if run.results.exists() {
         bail!(
@@ -756,40 +783,72 @@ fn disk_full(e: &anyhow::Error) -> bool {
     })
 }
 
-/// Merge shard files that share a header; an episode in two shards is kept once.
-pub fn merge(inputs: &[&Path], out: &Path) -> Result<(Header, Vec<EpisodeResult>)> {
-    let mut header: Option<Header> = None;
-    let mut seen = HashSet::new();
-    let mut all = Vec::new();
-    for path in inputs {
+/// A merge: the whole run's header, its episodes, and what the files leave out of the run or
+/// hold twice (empty when the files are the whole run, each episode once).
+pub struct Merged {
+    pub header: Header,
+    pub episodes: Vec<EpisodeResult>,
+    pub problems: Vec<String>,
+    /// Why the files could not be checked for missing episodes (format 2 and older, or the
+    /// episodes file is gone or changed).
+    pub unchecked: Option<String>,
+}
+
+/// Merge shard files of one run (their headers must agree) into `out`. Files that overlap,
+/// a shard with no file and a shard short of episodes are named in [`Merged::problems`]; with
+/// any, nothing is written unless `force` (an episode in two files is then kept once).
+pub fn merge(inputs: &[&Path], out: &Path, force: bool) -> Result<Merged> {
+    let mut files: Vec<(&Path, Results)> = Vec::new();
+    for &path in inputs {
         let r = read_results(path)?;
-        match &header {
-            None => header = Some(r.header.clone()),
-            Some(h) => {
-                let mut differ = h.differences(&r.header, false, "there");
-                if h.format != r.header.format {
-                    differ.insert(
-                        0,
-                        format!("the format: {} here, {} there", r.header.format, h.format),
-                    );
-                }
-                if !differ.is_empty() {
-                    bail!(
-                        "{} comes from another run than {}; it differs in {}",
-                        path.display(),
-                        inputs[0].display(),
-                        differ.join("; ")
-                    );
-                }
+        if let Some((first, f)) = files.first() {
+            let h = &f.header;
+            let mut differ = h.differences(&r.header, false, "there");
+            if h.format != r.header.format {
+                differ.insert(
+                    0,
+                    format!("the format: {} here, {} there", r.header.format, h.format),
+                );
+            }
+            if h.episodes != r.header.episodes {
+                let n = |e: Option<usize>| e.map_or_else(|| "all".to_string(), |n| n.to_string());
+                differ.push(format!(
+                    "--episodes: {} here, {} there",
+                    n(r.header.episodes),
+                    n(h.episodes)
+                ));
+            }
+            if !differ.is_empty() {
+                bail!(
+                    "{} comes from another run than {}; it differs in {}",
+                    path.display(),
+                    first.display(),
+                    differ.join("; ")
+                );
             }
         }
+        files.push((path, r));
+    }
+    let mut header = files
+        .first()
+        .map(|(_, r)| r.header.clone())
+        .context("nothing to merge")?;
+    let (problems, unchecked) = coverage(&files, &header)?;
+    if !problems.is_empty() && !force {
+        bail!(
+            "refusing to merge a run with gaps or overlaps (--force merges what there is):\n  {}",
+            problems.join("\n  ")
+        );
+    }
+    let mut seen = HashSet::new();
+    let mut all = Vec::new();
+    for (_, r) in files {
         for e in r.episodes {
             if seen.insert((e.task.clone(), e.repeat_idx)) {
                 all.push(e);
             }
         }
     }
-    let mut header = header.context("nothing to merge")?;
     // The merged file is the whole run, not one shard of it.
     header.shard = None;
     all.sort_by(|a, b| (&a.task, a.repeat_idx).cmp(&(&b.task, b.repeat_idx)));
@@ -801,5 +860,150 @@ pub fn merge(inputs: &[&Path], out: &Path) -> Result<(Header, Vec<EpisodeResult>
         text.push('\n');
     }
     crate::files::write_atomic(out, text.as_bytes())?;
-    Ok((header, all))
+    Ok(Merged {
+        header,
+        episodes: all,
+        problems,
+        unchecked,
+    })
+}
+
+/// The first few names of a list, and how many more.
+fn few(names: &[String]) -> String {
+    const SHOWN: usize = 3;
+    let mut text = names
+        .iter()
+        .take(SHOWN)
+        .cloned()
+        .collect::<Vec<_>>()
+        .join(", ");
+    if names.len() > SHOWN {
+        text.push_str(&format!(" and {} more", names.len() - SHOWN));
+    }
+    text
+}
+
+/// What `files` (one run's, headers agreeing) repeat and leave out of the run their header
+/// describes: the problems in words, and why the missing ones could not be checked, if so.
+fn coverage(files: &[(&Path, Results)], header: &Header) -> Result<(Vec<String>, Option<String>)> {
+    let name = |task: &str, r: usize| format!("{task}#{r}");
+    let mut problems = Vec::new();
+    // Episodes in two files (the same shard twice, or files of overlapping selections).
+    let mut holder: std::collections::HashMap<(String, usize), usize> =
+        std::collections::HashMap::new();
+    let mut twice: BTreeMap<(usize, usize), Vec<String>> = BTreeMap::new();
+    for (k, (_, r)) in files.iter().enumerate() {
+        for e in &r.episodes {
+            let key = (e.task.clone(), e.repeat_idx);
+            match holder.get(&key) {
+                Some(&j) => twice.entry((j, k)).or_default().push(name(&key.0, key.1)),
+                None => {
+                    holder.insert(key, k);
+                }
+            }
+        }
+    }
+    for ((a, b), names) in &twice {
+        problems.push(format!(
+            "{} and {} overlap in {} episodes: {}",
+            files[*a].0.display(),
+            files[*b].0.display(),
+            names.len(),
+            few(names)
+        ));
+    }
+    let shards: BTreeSet<usize> = files
+        .iter()
+        .filter_map(|(_, r)| r.header.shard.map(|(_, n)| n))
+        .collect();
+    let whole: Vec<String> = files
+        .iter()
+        .filter(|(_, r)| r.header.shard.is_none())
+        .map(|(p, _)| p.display().to_string())
+        .collect();
+    if shards.len() > 1 || (!shards.is_empty() && !whole.is_empty()) {
+        let ways: Vec<String> = shards.iter().map(|n| format!("i/{n}")).collect();
+        problems.push(format!(
+            "the files split the run in different ways: --shard {}{}",
+            ways.join(" and --shard "),
+            if whole.is_empty() {
+                String::new()
+            } else {
+                format!(", and no shard in {}", whole.join(", "))
+            }
+        ));
+        return Ok((problems, None));
+    }
+    if header.format != FORMAT {
+        return Ok((
+            problems,
+            Some(format!(
+                "{} headers do not record --episodes",
+                header.format
+            )),
+        ));
+    }
+    let data = Path::new(&header.data);
+    match envs::files::digest(data) {
+        Ok(d) if d == header.data_digest => {}
+        Ok(_) => {
+            return Ok((
+                problems,
+                Some(format!("{} has changed since the run", data.display())),
+            ))
+        }
+        Err(_) => return Ok((problems, Some(format!("{} cannot be read", data.display())))),
+    }
+    let selection = Selection {
+        first: header.episodes,
+        sample: header.sample.map(|(n, _)| n),
+        seed: header.sample.map_or(0, |(_, s)| s),
+        shard: None,
+    };
+    let wanted = selected_episodes(data, &selection)?;
+    let n = shards.first().copied().unwrap_or(1);
+    for i in 0..n {
+        let want: Vec<&Episode> = wanted
+            .iter()
+            .enumerate()
+            .filter(|(k, _)| k % n == i)
+            .map(|(_, e)| e)
+            .collect();
+        let mine: Vec<&(&Path, Results)> = files
+            .iter()
+            .filter(|(_, r)| n == 1 || r.header.shard == Some((i, n)))
+            .collect();
+        let shard = if n == 1 {
+            "the run".to_string()
+        } else {
+            format!("shard {i}/{n}")
+        };
+        if mine.is_empty() {
+            problems.push(format!(
+                "{shard}: no file (its {} episodes are missing)",
+                want.len()
+            ));
+            continue;
+        }
+        let have: HashSet<(&str, usize)> = mine
+            .iter()
+            .flat_map(|(_, r)| r.episodes.iter().map(|e| (e.task.as_str(), e.repeat_idx)))
+            .collect();
+        let missing: Vec<String> = want
+            .iter()
+            .filter(|e| !have.contains(&(e.trajectory.task.as_str(), e.repeat_idx)))
+            .map(|e| name(&e.trajectory.task, e.repeat_idx))
+            .collect();
+        if !missing.is_empty() {
+            let paths: Vec<String> = mine.iter().map(|(p, _)| p.display().to_string()).collect();
+            problems.push(format!(
+                "{shard} ({}) holds {} of its {} episodes; missing: {}",
+                paths.join(", "),
+                want.len() - missing.len(),
+                want.len(),
+                few(&missing)
+            ));
+        }
+    }
+    Ok((problems, None))
 }

@@ -123,6 +123,10 @@ enum Command {
         /// planning prompt (` Goal: put a hot apple in the fridge.`); needs --goal-tokens.
         #[arg(long, requires = "goal_tokens")]
         goal_parse: bool,
+        /// How the goal parser pools the goal's tokens: each head's own attention (beside their
+        /// mean and max), or only the mean and max, shared by the heads (the parser of phase 6).
+        #[arg(long, value_enum, default_value = "attention", requires = "goal_parse")]
+        parser_pooling: PoolingArg,
     },
     /// Static high-level planning: each episode's whole plan from the initial state, scored by
     /// exact match (HLP) against the ground truth.
@@ -261,6 +265,10 @@ enum Command {
         /// Write the merged summary as JSON here.
         #[arg(long)]
         json: Option<PathBuf>,
+        /// Merge although shards are missing, short of episodes or overlap (each is named,
+        /// and listed in the summary as merge_problems); without it such a merge is refused.
+        #[arg(long)]
+        force: bool,
     },
     /// Write PNGs (RGB, depth, instance segmentation) of what the agent sees at a step of a
     /// trajectory's expert replay.
@@ -328,6 +336,13 @@ enum TokensArg {
     Paper,
     /// A 0.5 m grid, the voxels with most points (the earlier bundled checkpoints).
     Coarse,
+}
+
+/// How `train --goal-parse` pools the goal's tokens.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum PoolingArg {
+    Attention,
+    MeanMax,
 }
 
 /// The "I saw" formats `train` offers.
@@ -419,6 +434,7 @@ fn run(cli: Cli) -> Result<()> {
             saw,
             loop_steps,
             goal_parse,
+            parser_pooling,
         } => {
             let data_dir = data_dir()?;
             let statics = StaticData::load(&data_dir)?;
@@ -445,6 +461,10 @@ fn run(cli: Cli) -> Result<()> {
                 },
                 loop_steps,
                 goal_parse,
+                parser_pooling: match parser_pooling {
+                    PoolingArg::Attention => planner::goal_parse::Pooling::Attention,
+                    PoolingArg::MeanMax => planner::goal_parse::Pooling::MeanMax,
+                },
             };
             learning::train(&statics, &args)?;
         }
@@ -603,8 +623,13 @@ fn run(cli: Cli) -> Result<()> {
                 },
             )?;
         }
-        Command::Merge { inputs, out, json } => {
-            eval::merge_cmd(&inputs, &out, json.as_deref())?;
+        Command::Merge {
+            inputs,
+            out,
+            json,
+            force,
+        } => {
+            eval::merge_cmd(&inputs, &out, json.as_deref(), force)?;
         }
         Command::Render {
             data,

@@ -156,6 +156,98 @@ fn a_killed_evaluation_resumes_to_the_same_metrics() {
         String::from_utf8_lossy(&run.stderr)
     );
     assert_eq!(read(&merged_json), a);
+
+    // A missing shard, a shard short of an episode, and a shard given twice are each named,
+    // and the merge is refused unless --force (whose summary lists them).
+    let merge = |inputs: &[&Path], extra: &[&str]| {
+        scene_llm()
+            .arg("merge")
+            .args(inputs)
+            .arg("--out")
+            .arg(dir.path().join("m.jsonl"))
+            .arg("--json")
+            .arg(dir.path().join("m.json"))
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    let run = merge(&[&shards[0]], &[]);
+    assert!(!run.status.success());
+    let err = String::from_utf8_lossy(&run.stderr);
+    // 14 episodes in two shards: shard 1/2 holds the 7 at odd places.
+    assert!(
+        err.contains("shard 1/2: no file (its 7 episodes are missing)"),
+        "{err}"
+    );
+    assert!(
+        !dir.path().join("m.jsonl").exists(),
+        "a refused merge writes nothing"
+    );
+    let short = dir.path().join("short.jsonl");
+    let text = std::fs::read_to_string(&shards[1]).unwrap();
+    let kept: Vec<&str> = text.lines().collect();
+    std::fs::write(&short, kept[..kept.len() - 1].join("\n") + "\n").unwrap();
+    let dropped: serde_json::Value = serde_json::from_str(kept[kept.len() - 1]).unwrap();
+    let dropped = format!(
+        "{}#{}",
+        dropped["task"].as_str().unwrap(),
+        dropped["repeat_idx"]
+    );
+    let run = merge(&[&shards[0], &short], &[]);
+    assert!(!run.status.success());
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(
+        err.contains("shard 1/2 (")
+            && err.contains("holds 6 of its 7 episodes; missing: ")
+            && err.contains(&dropped),
+        "{err}"
+    );
+    let run = merge(&[&shards[0], &shards[1], &shards[1]], &[]);
+    assert!(!run.status.success());
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(err.contains("overlap in 7 episodes"), "{err}");
+    let run = merge(&[&shards[0], &short], &["--force"]);
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let forced = read(&dir.path().join("m.json"));
+    assert_eq!(forced["episodes"], 13);
+    let problems = forced["merge_problems"].as_array().unwrap();
+    assert_eq!(problems.len(), 1, "{problems:?}");
+    assert!(problems[0].as_str().unwrap().contains(&dropped));
+
+    // A results file of the previous format (no --episodes in its header) resumes, and its
+    // header becomes the current one; another --episodes extends the run and is recorded.
+    let old = dir.path().join("old.jsonl");
+    let text = std::fs::read_to_string(&shards[0]).unwrap();
+    let (head, body) = text.split_once('\n').unwrap();
+    let mut header: serde_json::Value = serde_json::from_str(head).unwrap();
+    assert_eq!(header["format"], "scene-llm-eval-3");
+    assert_eq!(header["episodes"], 14);
+    header["format"] = "scene-llm-eval-2".into();
+    header.as_object_mut().unwrap().remove("episodes");
+    std::fs::write(&old, format!("{header}\n{body}")).unwrap();
+    let run = eval(
+        &old,
+        &dir.path().join("o.json"),
+        &["--shard", "0/2", "--resume"],
+    );
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    assert!(String::from_utf8_lossy(&run.stdout).contains("resumed: 7 episodes"));
+    let after = std::fs::read_to_string(&old).unwrap();
+    let (head, rest) = after.split_once('\n').unwrap();
+    let header: serde_json::Value = serde_json::from_str(head).unwrap();
+    assert_eq!(
+        (header["format"].as_str(), header["episodes"].as_u64()),
+        (Some("scene-llm-eval-3"), Some(14))
+    );
+    assert_eq!(rest, body, "the episodes' lines are kept as they were");
 }
 
 #[test]

@@ -100,7 +100,18 @@ fn report(
     header: &agent::eval::Header,
     json: Option<&Path>,
 ) -> Result<()> {
+    report_with(results, header, json, Vec::new())
+}
+
+/// [`report`], with a merge's problems in the summary.
+fn report_with(
+    results: &[agent::episode::EpisodeResult],
+    header: &agent::eval::Header,
+    json: Option<&Path>,
+    merge_problems: Vec<String>,
+) -> Result<()> {
     let mut summary = Summary::of(results);
+    summary.merge_problems = merge_problems;
     summary.command = "eval".into();
     // Format-1 headers name the checkpoint in the planner's name: `scene-llm (…)`.
     let (planner, old_checkpoint) = match header.planner.split_once(" (") {
@@ -222,13 +233,23 @@ pub fn eval(statics: &StaticData, args: &EvalArgs) -> Result<()> {
     report(&results, &header, args.json.as_deref())
 }
 
-pub fn merge_cmd(inputs: &[PathBuf], out: &Path, json: Option<&Path>) -> Result<()> {
+pub fn merge_cmd(inputs: &[PathBuf], out: &Path, json: Option<&Path>, force: bool) -> Result<()> {
     agent::files::check_output_file(out, "--out")?;
     if let Some(json) = json {
         agent::files::check_output_file(json, "--json")?;
     }
     let refs: Vec<&Path> = inputs.iter().map(PathBuf::as_path).collect();
-    let (header, all) = merge(&refs, out)?;
-    println!("merged {} episodes into {}", all.len(), out.display());
-    report(&all, &header, json)
+    let merged = merge(&refs, out, force)?;
+    for p in &merged.problems {
+        eprintln!("warning: {p}");
+    }
+    if let Some(why) = &merged.unchecked {
+        eprintln!("note: not checked for missing episodes: {why}");
+    }
+    println!(
+        "merged {} episodes into {}",
+        merged.episodes.len(),
+        out.display()
+    );
+    report_with(&merged.episodes, &merged.header, json, merged.problems)
 }
