@@ -123,10 +123,6 @@ enum Command {
         /// planning prompt (` Goal: put a hot apple in the fridge.`); needs --goal-tokens.
         #[arg(long, requires = "goal_tokens")]
         goal_parse: bool,
-        /// How the goal parser pools the goal's tokens: each head's own attention (beside their
-        /// mean and max), or only the mean and max, shared by the heads (the parser of phase 6).
-        #[arg(long, value_enum, default_value = "attention", requires = "goal_parse")]
-        parser_pooling: PoolingArg,
     },
     /// Static high-level planning: each episode's whole plan from the initial state, scored by
     /// exact match (HLP) against the ground truth.
@@ -338,13 +334,6 @@ enum TokensArg {
     Coarse,
 }
 
-/// How `train --goal-parse` pools the goal's tokens.
-#[derive(Clone, Copy, Debug, clap::ValueEnum)]
-enum PoolingArg {
-    Attention,
-    MeanMax,
-}
-
 /// The "I saw" formats `train` offers.
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
 enum SawArg {
@@ -434,7 +423,6 @@ fn run(cli: Cli) -> Result<()> {
             saw,
             loop_steps,
             goal_parse,
-            parser_pooling,
         } => {
             let data_dir = data_dir()?;
             let statics = StaticData::load(&data_dir)?;
@@ -461,10 +449,6 @@ fn run(cli: Cli) -> Result<()> {
                 },
                 loop_steps,
                 goal_parse,
-                parser_pooling: match parser_pooling {
-                    PoolingArg::Attention => planner::goal_parse::Pooling::Attention,
-                    PoolingArg::MeanMax => planner::goal_parse::Pooling::MeanMax,
-                },
             };
             learning::train(&statics, &args)?;
         }

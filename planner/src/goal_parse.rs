@@ -99,30 +99,12 @@ pub struct FitReport {
     pub per_head: Vec<(String, f64)>,
 }
 
-/// How a head sums a goal's token states into one vector.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Pooling {
-    /// Mean and max over the tokens, shared by every head (the first bundled parser; files
-    /// without a `pooling` field).
-    #[default]
-    MeanMax,
-    /// Each head's own additive attention over the tokens, beside their mean: the destination
-    /// head can weigh the words after "in" or "to" and the object head the words before them.
-    Attention,
-}
-
 #[derive(Clone, Debug, Serialize, Deserialize)]
 struct Labels {
     dim: usize,
     hidden: usize,
     heads: Vec<(String, Vec<String>)>,
-    #[serde(default)]
-    pooling: Pooling,
 }
-
-/// Width of an attention head's key layer.
-const KEY: usize = 128;
 
 /// Mean and max of a goal's token states (T × dim, row-major), so the parse sees every word.
 fn pool(states: &[f32], dim: usize) -> Vec<f32> {
@@ -144,139 +126,38 @@ fn pool(states: &[f32], dim: usize) -> Vec<f32> {
     mean
 }
 
-/// Goals' token states as the heads read them: padded to the longest (B × T × dim) with an
-/// additive mask (0 for a token, a large negative for padding), and the pooled mean and max.
-struct Batch {
-    states: Tensor,
-    mask: Tensor,
-    pooled: Tensor,
-}
-
-impl Batch {
-    fn new(blocks: &[&[f32]], dim: usize, device: &Device) -> Result<Batch> {
-        let t = blocks
-            .iter()
-            .map(|b| b.len() / dim)
-            .max()
-            .unwrap_or(1)
-            .max(1);
-        let mut states = vec![0.0f32; blocks.len() * t * dim];
-        let mut mask = vec![-1e9f32; blocks.len() * t];
-        let mut pooled = Vec::with_capacity(blocks.len() * 2 * dim);
-        for (i, b) in blocks.iter().enumerate() {
-            let rows = b.len() / dim;
-            states[i * t * dim..i * t * dim + rows * dim].copy_from_slice(&b[..rows * dim]);
-            mask[i * t..i * t + rows].fill(0.0);
-            pooled.extend(pool(b, dim));
-        }
-        let n = blocks.len();
-        Ok(Batch {
-            states: Tensor::from_vec(states, (n, t, dim), device)?,
-            mask: Tensor::from_vec(mask, (n, t), device)?,
-            pooled: Tensor::from_vec(pooled, (n, 2 * dim), device)?,
-        })
-    }
-}
-
-/// One head's own attention over the tokens, then a hidden layer over [attended; mean; max].
-struct AttentionHead {
-    key: Linear,
-    score: Linear,
-    hidden: Linear,
-    out: Linear,
-}
-
-impl AttentionHead {
-    fn forward(&self, b: &Batch) -> Result<Tensor> {
-        let scores = self
-            .score
-            .forward(&self.key.forward(&b.states)?.tanh()?)?
-            .squeeze(D::Minus1)?;
-        let weights = candle_nn::ops::softmax_last_dim(&(scores + &b.mask)?)?;
-        let attended = weights.unsqueeze(1)?.matmul(&b.states)?.squeeze(1)?;
-        let x = Tensor::cat(&[&attended, &b.pooled], 1)?;
-        Ok(self.out.forward(&self.hidden.forward(&x)?.relu()?)?)
-    }
-
-    fn tensors(&self, name: &str, into: &mut HashMap<String, Tensor>) {
-        for (part, l) in [
-            ("key", &self.key),
-            ("score", &self.score),
-            ("hidden", &self.hidden),
-            ("out", &self.out),
-        ] {
-            into.insert(format!("{name}.{part}.weight"), l.weight().clone());
-            if let Some(b) = l.bias() {
-                into.insert(format!("{name}.{part}.bias"), b.clone());
-            }
-        }
-    }
-}
-
-enum Layers {
-    MeanMax { hidden: Linear, heads: Vec<Linear> },
-    Attention(Vec<AttentionHead>),
-}
-
-/// Heads over a goal's token states, one per parameter.
+/// Two-layer heads over the pooled states.
 pub struct GoalParser {
     labels: Labels,
-    layers: Layers,
+    hidden: Linear,
+    heads: Vec<Linear>,
     device: Device,
 }
 
 impl GoalParser {
     fn build(labels: Labels, varmap: &VarMap, device: &Device) -> Result<GoalParser> {
         let vb = VarBuilder::from_varmap(varmap, DType::F32, device);
-        let (dim, hidden) = (labels.dim, labels.hidden);
-        let layers = match labels.pooling {
-            Pooling::MeanMax => Layers::MeanMax {
-                hidden: linear(2 * dim, hidden, vb.pp("hidden"))?,
-                heads: labels
-                    .heads
-                    .iter()
-                    .map(|(name, names)| linear(hidden, names.len(), vb.pp(name)))
-                    .collect::<candle_core::Result<Vec<_>>>()?,
-            },
-            Pooling::Attention => Layers::Attention(
-                labels
-                    .heads
-                    .iter()
-                    .map(|(name, names)| {
-                        let vb = vb.pp(name);
-                        Ok(AttentionHead {
-                            key: linear(dim, KEY, vb.pp("key"))?,
-                            score: candle_nn::linear_no_bias(KEY, 1, vb.pp("score"))?,
-                            hidden: linear(3 * dim, hidden, vb.pp("hidden"))?,
-                            out: linear(hidden, names.len(), vb.pp("out"))?,
-                        })
-                    })
-                    .collect::<candle_core::Result<Vec<_>>>()?,
-            ),
-        };
+        let hidden = linear(2 * labels.dim, labels.hidden, vb.pp("hidden"))?;
+        let heads = labels
+            .heads
+            .iter()
+            .map(|(name, names)| linear(labels.hidden, names.len(), vb.pp(name)))
+            .collect::<candle_core::Result<Vec<_>>>()?;
         Ok(GoalParser {
             labels,
-            layers,
+            hidden,
+            heads,
             device: device.clone(),
         })
     }
 
-    /// How this parser pools the tokens.
-    pub fn pooling(&self) -> Pooling {
-        self.labels.pooling
-    }
-
-    fn logits(&self, batch: &Batch) -> Result<Vec<Tensor>> {
-        match &self.layers {
-            Layers::MeanMax { hidden, heads } => {
-                let h = hidden.forward(&batch.pooled)?.relu()?;
-                Ok(heads
-                    .iter()
-                    .map(|head| head.forward(&h))
-                    .collect::<candle_core::Result<Vec<_>>>()?)
-            }
-            Layers::Attention(heads) => heads.iter().map(|h| h.forward(batch)).collect(),
-        }
+    fn logits(&self, pooled: &Tensor) -> Result<Vec<Tensor>> {
+        let h = self.hidden.forward(pooled)?.relu()?;
+        Ok(self
+            .heads
+            .iter()
+            .map(|head| head.forward(&h))
+            .collect::<candle_core::Result<Vec<_>>>()?)
     }
 
     /// Fits the heads on goals' token states (`blocks[i]`: T × `dim`) and their parameters.
@@ -285,18 +166,12 @@ impl GoalParser {
         blocks: &[Vec<f32>],
         dim: usize,
         targets: &[GoalParse],
-        pooling: Pooling,
     ) -> Result<(Self, FitReport)> {
-        if blocks.len() != targets.len()
-            || blocks.is_empty()
-            || dim == 0
-            || blocks.iter().any(|b| b.is_empty() || b.len() % dim != 0)
-        {
+        if blocks.len() != targets.len() || blocks.is_empty() || dim == 0 {
             return Err(PlannerError::Table {
                 path: PathBuf::from(WEIGHTS_FILE),
                 message: format!(
-                    "cannot fit a goal parser on {} goals with {} targets of width {dim} \
-                     (each goal needs whole rows of {dim})",
+                    "cannot fit a goal parser on {} goals with {} targets of width {dim}",
                     blocks.len(),
                     targets.len()
                 ),
@@ -317,18 +192,12 @@ impl GoalParser {
             }
         }
         let device = Device::Cpu;
+        let pooled: Vec<f32> = blocks.iter().flat_map(|b| pool(b, dim)).collect();
+        let x = Tensor::from_vec(pooled, (blocks.len(), 2 * dim), &device)?;
         let labels = Labels {
             dim,
             hidden: HIDDEN,
             heads,
-            pooling,
-        };
-        let batch_of = |rows: &[u32]| -> Result<Batch> {
-            let picked: Vec<&[f32]> = rows
-                .iter()
-                .map(|&i| blocks[i as usize].as_slice())
-                .collect();
-            Batch::new(&picked, dim, &device)
         };
         let held: Vec<u32> = (0..blocks.len() as u32).filter(|i| i % 10 == 9).collect();
         let kept: Vec<u32> = (0..blocks.len() as u32).filter(|i| i % 10 != 9).collect();
@@ -349,7 +218,8 @@ impl GoalParser {
                 let stride = [7919usize, 104729, 1299709][epoch % 3];
                 let order: Vec<u32> = (0..n).map(|i| rows[(i * stride + epoch) % n]).collect();
                 for chunk in order.chunks(BATCH) {
-                    let xb = batch_of(chunk)?;
+                    let ids = Tensor::new(chunk, &device)?;
+                    let xb = x.index_select(&ids, 0)?;
                     let mut loss: Option<Tensor> = None;
                     for (k, logits) in parser.logits(&xb)?.into_iter().enumerate() {
                         let yk: Vec<u32> = chunk.iter().map(|&i| y[k][i as usize]).collect();
@@ -373,12 +243,12 @@ impl GoalParser {
             if rows.is_empty() {
                 return Ok((f64::NAN, vec![f64::NAN; HEADS.len()]));
             }
-            let mut preds: Vec<Vec<u32>> = vec![Vec::new(); HEADS.len()];
-            for chunk in rows.chunks(512) {
-                for (k, l) in parser.logits(&batch_of(chunk)?)?.iter().enumerate() {
-                    preds[k].extend(l.argmax(D::Minus1)?.to_vec1::<u32>()?);
-                }
-            }
+            let ids = Tensor::new(rows, &device)?;
+            let preds: Vec<Vec<u32>> = parser
+                .logits(&x.index_select(&ids, 0)?)?
+                .iter()
+                .map(|l| l.argmax(D::Minus1)?.to_vec1::<u32>())
+                .collect::<candle_core::Result<_>>()?;
             let n = rows.len().max(1) as f64;
             let per: Vec<f64> = (0..HEADS.len())
                 .map(|k| {
@@ -424,9 +294,9 @@ impl GoalParser {
                 ),
             });
         }
-        let batch = Batch::new(&[states], dim, &self.device)?;
+        let x = Tensor::from_vec(pool(states, dim), (1, 2 * dim), &self.device)?;
         let mut out: Vec<String> = Vec::new();
-        for (k, logits) in self.logits(&batch)?.iter().enumerate() {
+        for (k, logits) in self.logits(&x)?.iter().enumerate() {
             let best = logits.argmax(D::Minus1)?.to_vec1::<u32>()?[0] as usize;
             out.push(
                 self.labels.heads[k]
@@ -448,23 +318,14 @@ impl GoalParser {
     /// Writes [`WEIGHTS_FILE`] and [`LABELS_FILE`] into `dir`.
     pub fn save(&self, dir: &Path) -> Result<()> {
         let mut tensors: HashMap<String, Tensor> = HashMap::new();
-        match &self.layers {
-            Layers::MeanMax { hidden, heads } => {
-                tensors.insert("hidden.weight".into(), hidden.weight().clone());
-                if let Some(b) = hidden.bias() {
-                    tensors.insert("hidden.bias".into(), b.clone());
-                }
-                for ((name, _), head) in self.labels.heads.iter().zip(heads) {
-                    tensors.insert(format!("{name}.weight"), head.weight().clone());
-                    if let Some(b) = head.bias() {
-                        tensors.insert(format!("{name}.bias"), b.clone());
-                    }
-                }
-            }
-            Layers::Attention(heads) => {
-                for ((name, _), head) in self.labels.heads.iter().zip(heads) {
-                    head.tensors(name, &mut tensors);
-                }
+        tensors.insert("hidden.weight".into(), self.hidden.weight().clone());
+        if let Some(b) = self.hidden.bias() {
+            tensors.insert("hidden.bias".into(), b.clone());
+        }
+        for ((name, _), head) in self.labels.heads.iter().zip(&self.heads) {
+            tensors.insert(format!("{name}.weight"), head.weight().clone());
+            if let Some(b) = head.bias() {
+                tensors.insert(format!("{name}.bias"), b.clone());
             }
         }
         let weights = dir.join(WEIGHTS_FILE);
@@ -522,43 +383,24 @@ impl GoalParser {
             }
             Ok(t.to_dtype(DType::F32)?)
         };
-        let layer = |name: &str, rows: usize, cols: usize| -> Result<Linear> {
-            Ok(Linear::new(
-                get(&format!("{name}.weight"), &[rows, cols])?,
-                Some(get(&format!("{name}.bias"), &[rows])?),
-            ))
-        };
-        let (dim, hidden) = (labels.dim, labels.hidden);
-        let layers = match labels.pooling {
-            Pooling::MeanMax => Layers::MeanMax {
-                hidden: layer("hidden", hidden, 2 * dim)?,
-                heads: labels
-                    .heads
-                    .iter()
-                    .map(|(name, l)| layer(name, l.len(), hidden))
-                    .collect::<Result<Vec<_>>>()?,
-            },
-            Pooling::Attention => Layers::Attention(
-                labels
-                    .heads
-                    .iter()
-                    .map(|(name, l)| {
-                        Ok(AttentionHead {
-                            key: layer(&format!("{name}.key"), KEY, dim)?,
-                            score: Linear::new(
-                                get(&format!("{name}.score.weight"), &[1, KEY])?,
-                                None,
-                            ),
-                            hidden: layer(&format!("{name}.hidden"), hidden, 3 * dim)?,
-                            out: layer(&format!("{name}.out"), l.len(), hidden)?,
-                        })
-                    })
-                    .collect::<Result<Vec<_>>>()?,
-            ),
-        };
+        let hidden = Linear::new(
+            get("hidden.weight", &[labels.hidden, 2 * labels.dim])?,
+            Some(get("hidden.bias", &[labels.hidden])?),
+        );
+        let heads = labels
+            .heads
+            .iter()
+            .map(|(name, l)| {
+                Ok(Linear::new(
+                    get(&format!("{name}.weight"), &[l.len(), labels.hidden])?,
+                    Some(get(&format!("{name}.bias"), &[l.len()])?),
+                ))
+            })
+            .collect::<Result<Vec<_>>>()?;
         Ok(GoalParser {
             labels,
-            layers,
+            hidden,
+            heads,
             device: Device::Cpu,
         })
     }
@@ -626,82 +468,19 @@ mod tests {
                 &params(objects[o], dests[d], "", "", sliced),
             ));
         }
-        for pooling in [Pooling::MeanMax, Pooling::Attention] {
-            let (parser, report) = GoalParser::fit(&blocks, dim, &targets, pooling).unwrap();
-            assert_eq!(report.held_out, 24);
-            assert!(report.all_right > 0.95, "{pooling:?}: {report:?}");
-            let dir = tempfile::tempdir().unwrap();
-            parser.save(dir.path()).unwrap();
-            let back = GoalParser::load(dir.path()).unwrap();
-            assert_eq!(back.pooling(), pooling);
-            for (b, t) in blocks.iter().zip(&targets).take(30) {
-                assert_eq!(&back.parse(b).unwrap(), t);
-                assert_eq!(parser.parse(b).unwrap(), back.parse(b).unwrap());
-            }
-            assert!(back.parse(&[0.0; 5]).is_err(), "5 values are not rows of 8");
-            std::fs::write(dir.path().join(LABELS_FILE), "{\"dim\":0}").unwrap();
-            let err = GoalParser::load(dir.path()).err().unwrap().to_string();
-            assert!(err.contains(LABELS_FILE), "{err}");
-        }
-    }
-
-    /// Goals of different lengths in one batch: the padding must not change a goal's parse,
-    /// and the attention must find a parameter wherever its word stands (here the destination
-    /// word moves, and a distractor row that looks like it stands before "in").
-    #[test]
-    fn attention_reads_a_word_wherever_it_stands_and_ignores_padding() {
-        let dim = 8;
-        let dests = ["Fridge", "Sink", "Desk"];
-        let mut blocks = Vec::new();
-        let mut targets = Vec::new();
-        for i in 0..300usize {
-            let (o, d) = (i % 3, (i / 3) % 3);
-            let filler = 1 + i % 4;
-            let mut states = Vec::new();
-            // The object word, `filler` noise words, a marker ("in"), the destination word.
-            let mut row = vec![0.0f32; dim];
-            row[o] = 2.0;
-            states.extend(row);
-            for f in 0..filler {
-                states.extend(vec![0.1 * ((i + f) % 5) as f32; dim]);
-            }
-            let mut marker = vec![0.0f32; dim];
-            marker[6] = 2.0;
-            states.extend(marker);
-            let mut dest = vec![0.0f32; dim];
-            dest[3 + d] = 2.0;
-            dest[7] = 1.0;
-            states.extend(dest);
-            blocks.push(states);
-            targets.push(GoalParse::from_params(
-                "pick_and_place_simple",
-                &params(["Apple", "Mug", "Book"][o], dests[d], "", "", false),
-            ));
-        }
-        let (parser, report) = GoalParser::fit(&blocks, dim, &targets, Pooling::Attention).unwrap();
+        let (parser, report) = GoalParser::fit(&blocks, dim, &targets).unwrap();
+        assert_eq!(report.held_out, 24);
         assert!(report.all_right > 0.95, "{report:?}");
-        // A short goal parses the same alone as beside a long one (padding is masked).
-        let alone = parser.parse(&blocks[0]).unwrap();
-        assert_eq!(alone, targets[0]);
-        let refs: Vec<&[f32]> = vec![&blocks[0], &blocks[3]];
-        let batch = Batch::new(&refs, dim, &Device::Cpu).unwrap();
-        assert_eq!(batch.states.dims(), &[2, blocks[3].len() / dim, dim]);
-        let single = Batch::new(&refs[..1], dim, &Device::Cpu).unwrap();
-        for (a, b) in parser
-            .logits(&batch)
-            .unwrap()
-            .iter()
-            .zip(parser.logits(&single).unwrap())
-        {
-            let a: Vec<f32> = a.get(0).unwrap().to_vec1().unwrap();
-            let b: Vec<f32> = b.get(0).unwrap().to_vec1().unwrap();
-            for (x, y) in a.iter().zip(&b) {
-                assert!((x - y).abs() < 1e-4, "{a:?} vs {b:?}");
-            }
+        let dir = tempfile::tempdir().unwrap();
+        parser.save(dir.path()).unwrap();
+        let back = GoalParser::load(dir.path()).unwrap();
+        for (b, t) in blocks.iter().zip(&targets).take(30) {
+            assert_eq!(&back.parse(b).unwrap(), t);
+            assert_eq!(parser.parse(b).unwrap(), back.parse(b).unwrap());
         }
-        assert!(
-            GoalParser::fit(&[vec![0.0; 5]], dim, &targets[..1], Pooling::Attention).is_err(),
-            "5 values are not rows of 8"
-        );
+        assert!(back.parse(&[0.0; 5]).is_err(), "5 values are not rows of 8");
+        std::fs::write(dir.path().join(LABELS_FILE), "{\"dim\":0}").unwrap();
+        let err = GoalParser::load(dir.path()).err().unwrap().to_string();
+        assert!(err.contains(LABELS_FILE), "{err}");
     }
 }

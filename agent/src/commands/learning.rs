@@ -237,8 +237,6 @@ pub struct TrainArgs {
     pub loop_steps: usize,
     /// Write the goal parser's sentence into the planning prompts (needs `goal_tokens`).
     pub goal_parse: bool,
-    /// How a newly fitted goal parser pools the goal's tokens.
-    pub parser_pooling: planner::goal_parse::Pooling,
 }
 
 /// Move each planning sequence's goal out of its prompt words into a goal-token block:
@@ -332,14 +330,12 @@ fn add_goal_lines(
     targets: &[GoalParse],
     out: &Path,
     resumed: bool,
-    pooling: planner::goal_parse::Pooling,
 ) -> Result<()> {
     let parser = if resumed && GoalParser::exists(out) {
         GoalParser::load(out)?
     } else {
-        let (parser, report) =
-            GoalParser::fit(blocks, planner::text_encoder::GOAL_DIM, targets, pooling)
-                .context("fitting the goal parser")?;
+        let (parser, report) = GoalParser::fit(blocks, planner::text_encoder::GOAL_DIM, targets)
+            .context("fitting the goal parser")?;
         let heads: Vec<String> = report
             .per_head
             .iter()
@@ -347,8 +343,7 @@ fn add_goal_lines(
             .collect();
         if report.held_out > 0 {
             eprintln!(
-                "goal parser ({:?} pooling): {:.2}% of {} held-out goals parsed whole ({})",
-                pooling,
+                "goal parser: {:.2}% of {} held-out goals parsed whole ({})",
                 100.0 * report.all_right,
                 report.held_out,
                 heads.join(", ")
@@ -508,14 +503,7 @@ pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
     let goals = if args.goal_tokens {
         let (blocks, targets) = goal_blocks(&mut pairs, &args.data, &args.out)?;
         if args.goal_parse {
-            add_goal_lines(
-                &mut pairs,
-                &blocks,
-                &targets,
-                &args.out,
-                resumed,
-                args.parser_pooling,
-            )?;
+            add_goal_lines(&mut pairs, &blocks, &targets, &args.out, resumed)?;
         }
         blocks
     } else {
