@@ -206,6 +206,27 @@ fn a_killed_evaluation_resumes_to_the_same_metrics() {
     assert!(!run.status.success());
     let err = String::from_utf8_lossy(&run.stderr);
     assert!(err.contains("overlap in 7 episodes"), "{err}");
+    // A shard of another run (other loop options) is refused, whatever --force says.
+    let other = dir.path().join("other.jsonl");
+    let run = eval(
+        &other,
+        &dir.path().join("x.json"),
+        &["--shard", "1/2", "--no-scene-update"],
+    );
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let run = merge(&[&shards[0], &other], &["--force"]);
+    assert!(!run.status.success());
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(
+        err.contains("other.jsonl comes from another run")
+            && err
+                .contains("the scene update (--no-scene-update turns it off): off here, on there"),
+        "{err}"
+    );
     let run = merge(&[&shards[0], &short], &["--force"]);
     assert!(
         run.status.success(),
