@@ -12,3 +12,4 @@ pub mod interrupt;
 pub mod pictures;
 pub mod planning;
 pub mod replay;
+pub mod viewer;

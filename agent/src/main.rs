@@ -9,7 +9,7 @@ use agent::data::{self, StaticData};
 
 mod commands;
 
-use commands::{demo, eval, learning, paths, render, replay_cmd, tasks};
+use commands::{demo, eval, learning, paths, render, replay_cmd, tasks, view};
 
 #[derive(Parser)]
 #[command(
@@ -38,6 +38,20 @@ enum Command {
         /// Episodes (default: the bundled valid_seen).
         #[arg(long)]
         data: Option<PathBuf>,
+    },
+    /// Write a static viewer (open its index.html from disk) of episode logs: every step's RGB,
+    /// depth and instance frames re-rendered from the log, the top-down map, the plan and the
+    /// "I saw"; with --results, an index of the whole run, sortable and filterable.
+    View {
+        /// An `eval --logs` folder, or one episode log.
+        #[arg(long)]
+        logs: Option<PathBuf>,
+        /// A results file: the run's index; its episodes with a log link to their steps.
+        #[arg(long)]
+        results: Option<PathBuf>,
+        /// The viewer's folder (created; existing viewer files in it are replaced).
+        #[arg(long)]
+        out: PathBuf,
     },
     /// Replay the expert's low-level actions of every trajectory in the built-in simulator and
     /// check ALFRED's goal conditions at the end.
@@ -604,6 +618,17 @@ fn run(cli: Cli) -> Result<()> {
                     goal,
                     planner,
                     checkpoint,
+                },
+            )?;
+        }
+        Command::View { logs, results, out } => {
+            let statics = StaticData::load(&data_dir()?)?;
+            view::view(
+                &statics,
+                &view::ViewArgs {
+                    logs: logs.as_deref(),
+                    results: results.as_deref(),
+                    out: &out,
                 },
             )?;
         }

@@ -21,6 +21,23 @@ pub fn write_rgb(path: &Path, width: usize, height: usize, rgb: &[u8]) -> Result
     Ok(())
 }
 
+/// An overlay that marks `hit` pixels in amber and leaves the rest transparent (RGBA8).
+pub fn write_mask(path: &Path, width: usize, height: usize, hit: &[bool]) -> Result<()> {
+    let file = File::create(path).with_context(|| format!("creating {}", path.display()))?;
+    let mut encoder = png::Encoder::new(BufWriter::new(file), width as u32, height as u32);
+    encoder.set_color(png::ColorType::Rgba);
+    encoder.set_depth(png::BitDepth::Eight);
+    let mut writer = encoder.write_header()?;
+    let rgba: Vec<u8> = hit
+        .iter()
+        .flat_map(|&h| if h { [255, 176, 0, 170] } else { [0, 0, 0, 0] })
+        .collect();
+    writer
+        .write_image_data(&rgba)
+        .with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
+}
+
 /// Depth as grey levels: near is light, 5 m (AI2-THOR's far limit) and beyond is black.
 pub fn depth_rgb(frame: &Frame) -> Vec<u8> {
     frame

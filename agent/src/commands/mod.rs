@@ -7,3 +7,4 @@ pub mod paths;
 pub mod render;
 pub mod replay_cmd;
 pub mod tasks;
+pub mod view;

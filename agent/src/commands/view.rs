@@ -1,0 +1,122 @@
+//! `scene-llm view`: the static viewer of episode logs and of a run's results (`agent::viewer`).
+
+use std::collections::BTreeSet;
+use std::path::Path;
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use rayon::prelude::*;
+
+use agent::data::StaticData;
+use agent::viewer::{self, IndexRow};
+
+pub struct ViewArgs<'a> {
+    /// An `eval --logs` folder, or one log.
+    pub logs: Option<&'a Path>,
+    /// A results file: the run's index (its episodes with logs link to their steps).
+    pub results: Option<&'a Path>,
+    pub out: &'a Path,
+}
+
+pub fn view(statics: &StaticData, args: &ViewArgs<'_>) -> Result<()> {
+    anyhow::ensure!(
+        args.logs.is_some() || args.results.is_some(),
+        "nothing to view: give --logs DIR (or one log) and/or --results FILE"
+    );
+    agent::files::check_output_dir(args.out, "--out")?;
+    let start = Instant::now();
+    let logs = match args.logs {
+        Some(l) => viewer::logs_in(l)?,
+        None => Vec::new(),
+    };
+    if let Some(l) = args.logs {
+        anyhow::ensure!(
+            !logs.is_empty(),
+            "--logs {}: no episode logs (*.jsonl) there; `eval --logs DIR` writes them",
+            l.display()
+        );
+    }
+    let table_path = envs::bundled::SEMANTIC.require()?;
+    let table = planner::SemanticTable::load(&table_path)
+        .with_context(|| format!("loading {}", table_path.display()))?;
+    let bar = indicatif::ProgressBar::new(logs.len() as u64).with_style(
+        indicatif::ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:40}] {pos}/{len} episodes re-rendered (eta {eta})",
+        )?
+        .progress_chars("=> "),
+    );
+    let views = logs
+        .par_iter()
+        .map(|log| {
+            let v = viewer::write_episode(
+                log,
+                args.out,
+                statics.layouts.clone(),
+                statics.constants.clone(),
+                &table,
+            )
+            .with_context(|| format!("viewing {}", log.display()));
+            bar.inc(1);
+            v
+        })
+        .collect::<Result<Vec<_>>>()?;
+    bar.finish_and_clear();
+    let logged: BTreeSet<&str> = views.iter().map(|v| v.id.as_str()).collect();
+    let (title, rows) = match args.results {
+        Some(path) => {
+            let results = agent::eval::read_results(path)?;
+            let rows: Vec<IndexRow> = results
+                .episodes
+                .iter()
+                .map(|r| {
+                    let id = viewer::episode_id(&r.task, r.repeat_idx);
+                    IndexRow::of(r, logged.contains(id.as_str()))
+                })
+                .collect();
+            (format!("run {}", path.display()), rows)
+        }
+        None => (
+            format!(
+                "episodes of {}",
+                args.logs.map_or(String::new(), |l| l.display().to_string())
+            ),
+            views
+                .iter()
+                .map(|v| IndexRow::of(&v.result, true))
+                .collect(),
+        ),
+    };
+    viewer::write_shell(args.out, &title, &rows)?;
+    let bytes = dir_bytes(args.out)?;
+    println!(
+        "wrote a viewer of {} episodes ({} with their steps) to {} in {:.1} s, {:.1} MB; open {}",
+        rows.len(),
+        views.len(),
+        args.out.display(),
+        start.elapsed().as_secs_f64(),
+        bytes as f64 / 1e6,
+        args.out.join("index.html").display()
+    );
+    for v in views.iter().filter(|v| !v.mismatches.is_empty()) {
+        eprintln!(
+            "warning: {} re-executed differently from its log: {}",
+            v.id,
+            v.mismatches.join("; ")
+        );
+    }
+    Ok(())
+}
+
+fn dir_bytes(dir: &Path) -> Result<u64> {
+    let mut total = 0;
+    for entry in std::fs::read_dir(dir).with_context(|| format!("reading {}", dir.display()))? {
+        let entry = entry?;
+        let meta = entry.metadata()?;
+        total += if meta.is_dir() {
+            dir_bytes(&entry.path())?
+        } else {
+            meta.len()
+        };
+    }
+    Ok(total)
+}

@@ -1,0 +1,385 @@
+//! `scene-llm view`: the files it writes checked against the logs and results they come from,
+//! and the page itself in a real browser (Debian's headless Chromium), with a deep link.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn scene_llm() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_scene-llm"))
+}
+
+fn ok(o: Output) -> String {
+    let t = format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(o.status.success(), "{t}");
+    t
+}
+
+/// The JSON a data script hands to the page: `(…)["key"] = JSON;`.
+fn data_of(path: &Path, key: &str) -> serde_json::Value {
+    let text = std::fs::read_to_string(path).unwrap();
+    let prefix = format!(
+        "(window.SCENE_LLM_DATA = window.SCENE_LLM_DATA || {{}})[{}] = ",
+        serde_json::to_string(key).unwrap()
+    );
+    let json = text
+        .strip_prefix(&prefix)
+        .and_then(|t| t.trim_end().strip_suffix(';'))
+        .unwrap_or_else(|| panic!("{} is not a data script for {key}", path.display()));
+    serde_json::from_str(json).unwrap()
+}
+
+fn jsonl(path: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(path)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
+/// Three oracle episodes with logs, and their viewer.
+fn viewer(dir: &Path) -> (PathBuf, PathBuf, PathBuf) {
+    let (logs, results, out) = (dir.join("L"), dir.join("r.jsonl"), dir.join("V"));
+    ok(scene_llm()
+        .args([
+            "eval",
+            "--planner",
+            "oracle",
+            "--sample",
+            "3",
+            "--seed",
+            "4",
+        ])
+        .args(["--workers", "1", "--logs"])
+        .arg(&logs)
+        .arg("--results")
+        .arg(&results)
+        .output()
+        .unwrap());
+    let said = ok(scene_llm()
+        .args(["view", "--logs"])
+        .arg(&logs)
+        .arg("--results")
+        .arg(&results)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap());
+    assert!(said.contains("3 episodes (3 with their steps)"), "{said}");
+    (logs, results, out)
+}
+
+#[test]
+fn the_viewer_holds_each_logged_episode_as_its_log_has_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let (logs, results, out) = viewer(dir.path());
+    for f in ["index.html", "viewer.js", "viewer.css", "index.js"] {
+        assert!(out.join(f).is_file(), "no {f}");
+    }
+    let html = std::fs::read_to_string(out.join("index.html")).unwrap();
+    // Loaded by <script src>, which file:// allows; nothing from the network.
+    assert!(html.contains("<script src=\"index.js\">") && !html.contains("http"));
+    let index = data_of(&out.join("index.js"), "index");
+    let rows = index["episodes"].as_array().unwrap();
+    let results = jsonl(&results);
+    assert_eq!(rows.len(), results.len() - 1);
+    let mut interactions = 0;
+    for log in std::fs::read_dir(&logs).unwrap() {
+        let log = log.unwrap().path();
+        if log.file_name().unwrap() == "run.json" {
+            continue;
+        }
+        let lines = jsonl(&log);
+        let result = &lines.last().unwrap()["result"];
+        let id = log
+            .file_name()
+            .unwrap()
+            .to_str()
+            .unwrap()
+            .trim_end_matches(".jsonl")
+            .replace('%', "~");
+        let row = rows.iter().find(|r| r["id"] == id.as_str()).unwrap();
+        assert_eq!(row["success"], result["success"]);
+        assert_eq!(row["logged"], true);
+        let ep = data_of(
+            &out.join("episodes").join(format!("{id}.js")),
+            &format!("episode:{id}"),
+        );
+        assert_eq!(ep["goal"], lines[0]["goal_instruction"]);
+        assert_eq!(ep["result"], *result);
+        assert_eq!(ep["mismatches"].as_array().unwrap().len(), 0);
+        let steps: Vec<&serde_json::Value> = lines.iter().filter(|l| l["kind"] == "step").collect();
+        let ep_steps = ep["steps"].as_array().unwrap();
+        assert_eq!(ep_steps.len(), steps.len());
+        for (s, l) in ep_steps.iter().zip(&steps) {
+            assert_eq!(s["saw"], l["saw"]);
+            let plan = &ep["plan"][s["plan"].as_u64().unwrap() as usize];
+            assert_eq!(plan["step"], l["high_level_step"]);
+        }
+        // The plan is the log's high-level steps, in order, each with its failure.
+        let high: Vec<(&serde_json::Value, &serde_json::Value)> = lines
+            .iter()
+            .filter(|l| l["kind"] == "high_level")
+            .map(|l| (&l["step"], &l["failure"]))
+            .collect();
+        let plan: Vec<(&serde_json::Value, &serde_json::Value)> = ep["plan"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|p| (&p["step"], &p["failure"]))
+            .collect();
+        assert_eq!(plan, high);
+        // One frame of each kind per step and one at the end; a mask at each interaction
+        // whose object is in view.
+        let frames = out.join("frames").join(&id);
+        for k in 0..=steps.len() {
+            for kind in ["rgb", "depth", "seg"] {
+                assert!(
+                    frames.join(format!("{kind}_{k:04}.png")).is_file(),
+                    "{kind} {k}"
+                );
+            }
+        }
+        assert!(!frames
+            .join(format!("rgb_{:04}.png", steps.len() + 1))
+            .exists());
+        for (k, s) in ep_steps.iter().enumerate() {
+            let mask = frames.join(format!("mask_{k:04}.png"));
+            assert_eq!(s["mask"].as_bool().unwrap(), mask.exists(), "step {k}");
+            if s["object"].is_string() && s["failure"].is_null() {
+                // A successful interaction had its object in view: the mask marks it.
+                assert!(mask.exists(), "no mask at the interaction of step {k}");
+                interactions += 1;
+            }
+        }
+    }
+    assert!(interactions > 0, "the oracle interacted with nothing");
+}
+
+/// Decoded RGB(A) pixels of a PNG, as RGB.
+fn pixels(path: &Path) -> (usize, usize, Vec<[u8; 3]>) {
+    let decoder = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(path).unwrap()));
+    let mut reader = decoder.read_info().unwrap();
+    let mut buf = vec![0; reader.output_buffer_size()];
+    let info = reader.next_frame(&mut buf).unwrap();
+    let step = info.color_type.samples();
+    let px = buf[..info.buffer_size()]
+        .chunks(step)
+        .map(|c| [c[0], c[1], c[2]])
+        .collect();
+    (info.width as usize, info.height as usize, px)
+}
+
+/// Where the frame `small` appears whole in `big`, pixel for pixel (within a few levels of
+/// colour management) except where `tinted` (an overlay's pixels: at least half of them must
+/// differ from the frame there), if anywhere.
+fn find(
+    big: &(usize, usize, Vec<[u8; 3]>),
+    small: &(usize, usize, Vec<[u8; 3]>),
+    tinted: &[bool],
+) -> Option<(usize, usize)> {
+    let (bw, bh, b) = big;
+    let (sw, sh, s) = small;
+    let close = |p: [u8; 3], q: [u8; 3]| p.iter().zip(q).all(|(a, b)| a.abs_diff(b) <= 6);
+    let skip = |px: usize, py: usize| tinted.get(py * sw + px).copied().unwrap_or(false);
+    // Probes below the panel's label, off the overlay.
+    let probes: Vec<(usize, usize)> = (0..400)
+        .map(|i| ((i * 37) % sw, 24 + (i * 53) % (sh - 24)))
+        .filter(|&(px, py)| !skip(px, py))
+        .take(24)
+        .collect();
+    let plain = (0..sw * sh).filter(|&i| !skip(i % sw, i / sw)).count();
+    let overlay = sw * sh - plain;
+    for y in 0..=bh.saturating_sub(*sh) {
+        for x in 0..=bw.saturating_sub(*sw) {
+            let at = |px: usize, py: usize| close(b[(y + py) * bw + x + px], s[py * sw + px]);
+            if probes.iter().all(|&(px, py)| at(px, py)) {
+                let (mut same, mut changed) = (0, 0);
+                for py in 0..*sh {
+                    for px in 0..*sw {
+                        match (skip(px, py), at(px, py)) {
+                            (false, true) => same += 1,
+                            (true, false) => changed += 1,
+                            _ => {}
+                        }
+                    }
+                }
+                if same * 100 >= plain * 98 && changed * 2 >= overlay {
+                    return Some((x, y));
+                }
+            }
+        }
+    }
+    None
+}
+
+/// The pixels an RGBA overlay covers (alpha > 0).
+fn covered(path: &Path) -> Vec<bool> {
+    let decoder = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(path).unwrap()));
+    let mut reader = decoder.read_info().unwrap();
+    let mut buf = vec![0; reader.output_buffer_size()];
+    let info = reader.next_frame(&mut buf).unwrap();
+    assert_eq!(info.color_type, png::ColorType::Rgba);
+    buf[..info.buffer_size()]
+        .chunks(4)
+        .map(|c| c[3] > 0)
+        .collect()
+}
+
+/// Debian's Chromium, if installed. CI installs it and sets SCENE_LLM_REQUIRE_CHROMIUM, so that
+/// there its absence fails the test.
+fn chromium() -> Option<PathBuf> {
+    let found = ["chromium", "chromium-browser"].iter().find_map(|name| {
+        std::env::var_os("PATH").and_then(|paths| {
+            std::env::split_paths(&paths)
+                .map(|d| d.join(name))
+                .find(|p| p.is_file())
+        })
+    });
+    if found.is_none() {
+        assert!(
+            std::env::var_os("SCENE_LLM_REQUIRE_CHROMIUM").is_none(),
+            "SCENE_LLM_REQUIRE_CHROMIUM is set but no chromium is on PATH (apt-get install chromium)"
+        );
+        eprintln!("no chromium on PATH: the browser test is skipped (apt-get install chromium)");
+    }
+    found
+}
+
+fn browse(chromium: &Path, profile: &Path, url: &str, what: &[&str]) -> Output {
+    Command::new(chromium)
+        .args([
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--disable-background-networking",
+            "--hide-scrollbars",
+            "--window-size=1280,900",
+            "--virtual-time-budget=5000",
+        ])
+        .arg(format!("--user-data-dir={}", profile.display()))
+        .args(what)
+        .arg(url)
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn the_viewer_opens_in_a_real_browser_at_a_deep_link() {
+    let Some(chromium) = chromium() else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let (_, _, out) = viewer(dir.path());
+    let index = data_of(&out.join("index.js"), "index");
+    // The episode with the most steps, at a step past its first high-level step.
+    let (id, ep) = index["episodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| {
+            let id = r["id"].as_str().unwrap().to_string();
+            let ep = data_of(
+                &out.join("episodes").join(format!("{id}.js")),
+                &format!("episode:{id}"),
+            );
+            (id, ep)
+        })
+        .max_by_key(|(_, ep)| ep["steps"].as_array().unwrap().len())
+        .unwrap();
+    let n = ep["steps"].as_array().unwrap().len();
+    let step = n / 2;
+    let url = format!(
+        "file://{}#episode={id}&step={step}",
+        out.join("index.html").display()
+    );
+    let profile = dir.path().join("profile");
+    let dom = browse(&chromium, &profile, &url, &["--dump-dom"]);
+    let dom = String::from_utf8_lossy(&dom.stdout).to_string();
+    let escape = |s: &str| {
+        s.replace('&', "&amp;")
+            .replace('<', "&lt;")
+            .replace('>', "&gt;")
+    };
+    let goal = escape(ep["goal"].as_str().unwrap());
+    assert!(
+        dom.contains(&format!("id=\"goal\">{goal}<")),
+        "no goal in {dom}"
+    );
+    assert!(
+        dom.contains(&format!("id=\"step-counter\">step {step} / {n}<")),
+        "{dom}"
+    );
+    for p in ep["plan"].as_array().unwrap() {
+        let s = escape(p["step"].as_str().unwrap());
+        assert!(
+            dom.contains(&format!(">{s}</span>")),
+            "plan step {s} missing"
+        );
+    }
+    // The current plan step is the one the deep-linked step serves.
+    let current = ep["plan"][ep["steps"][step]["plan"].as_u64().unwrap() as usize]["step"]
+        .as_str()
+        .unwrap();
+    assert!(
+        dom.contains(&format!(
+            "class=\"current\"><span class=\"hl\" data-reason=\"\">{}</span>",
+            escape(current)
+        )) || dom.contains(&format!("class=\"failed current\"><span class=\"hl\"")),
+        "the plan step of step {step} is not highlighted"
+    );
+
+    // Screenshots: the three frame panels show the step's frames, pixel for pixel; at an
+    // interaction the RGB panel is tinted where the mask marks the object, and only there.
+    let masked = ep["steps"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .position(|s| s["mask"] == true)
+        .expect("the oracle's longest episode interacts");
+    let frames = out.join("frames").join(&id);
+    for (k, at) in [
+        (step, url.clone()),
+        (
+            masked,
+            url.replace(&format!("step={step}"), &format!("step={masked}")),
+        ),
+    ] {
+        let shot = dir.path().join(format!("shot{k}.png"));
+        let run = browse(
+            &chromium,
+            &profile,
+            &at,
+            &[&format!("--screenshot={}", shot.display())],
+        );
+        assert!(shot.is_file(), "{}", String::from_utf8_lossy(&run.stderr));
+        if let Ok(keep) = std::env::var("SCENE_LLM_VIEWER_SCREENSHOT") {
+            std::fs::copy(&shot, format!("{keep}.{k}.png")).unwrap();
+        }
+        let big = pixels(&shot);
+        for kind in ["rgb", "depth", "seg"] {
+            let frame = pixels(&frames.join(format!("{kind}_{k:04}.png")));
+            let distinct: std::collections::BTreeSet<[u8; 3]> = frame.2.iter().copied().collect();
+            assert!(
+                distinct.len() > 2,
+                "{kind} frame {k} is nearly blank itself"
+            );
+            let mask = frames.join(format!("mask_{k:04}.png"));
+            let tinted = if kind == "rgb" && mask.exists() {
+                covered(&mask)
+            } else {
+                Vec::new()
+            };
+            if k == masked && kind == "rgb" {
+                assert!(!tinted.is_empty(), "no mask at step {k}");
+            }
+            assert!(
+                find(&big, &frame, &tinted).is_some(),
+                "the {kind} panel does not show frame {k} as it should"
+            );
+        }
+    }
+}
