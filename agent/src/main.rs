@@ -52,6 +52,13 @@ enum Command {
         /// The viewer's folder (created; existing viewer files in it are replaced).
         #[arg(long)]
         out: PathBuf,
+        /// Also write each logged episode as an animated GIF (gifs/ID.gif).
+        #[arg(long)]
+        gif: bool,
+        /// Then serve the viewer over HTTP (default 127.0.0.1:8000; port 0 picks a free one);
+        /// without --logs or --results, serve a viewer written before.
+        #[arg(long, num_args = 0..=1, default_missing_value = "127.0.0.1:8000", value_name = "ADDR")]
+        serve: Option<String>,
     },
     /// Replay the expert's low-level actions of every trajectory in the built-in simulator and
     /// check ALFRED's goal conditions at the end.
@@ -263,6 +270,9 @@ enum Command {
         /// Checkpoint folder (default: the bundled data/model).
         #[arg(long)]
         checkpoint: Option<PathBuf>,
+        /// Also write the episode's viewer here (`scene-llm view`; its log is DIR/log.jsonl).
+        #[arg(long, value_name = "DIR")]
+        view: Option<PathBuf>,
     },
     /// Merge the results files of shards of one evaluation and print the summary.
     Merge {
@@ -606,6 +616,7 @@ fn run(cli: Cli) -> Result<()> {
             goal,
             planner,
             checkpoint,
+            view,
         } => {
             let data_dir = data_dir()?;
             let statics = StaticData::load(&data_dir)?;
@@ -618,10 +629,17 @@ fn run(cli: Cli) -> Result<()> {
                     goal,
                     planner,
                     checkpoint,
+                    view,
                 },
             )?;
         }
-        Command::View { logs, results, out } => {
+        Command::View {
+            logs,
+            results,
+            out,
+            gif,
+            serve,
+        } => {
             let statics = StaticData::load(&data_dir()?)?;
             view::view(
                 &statics,
@@ -629,6 +647,8 @@ fn run(cli: Cli) -> Result<()> {
                     logs: logs.as_deref(),
                     results: results.as_deref(),
                     out: &out,
+                    gif,
+                    serve: serve.as_deref(),
                 },
             )?;
         }

@@ -383,3 +383,145 @@ fn the_viewer_opens_in_a_real_browser_at_a_deep_link() {
         }
     }
 }
+
+/// One request to a server on loopback; the status code and the body.
+fn http(addr: &str, request: &str) -> (u16, Vec<u8>) {
+    use std::io::{Read, Write};
+    let mut s = std::net::TcpStream::connect(addr).unwrap();
+    s.write_all(request.as_bytes()).unwrap();
+    let mut answer = Vec::new();
+    s.read_to_end(&mut answer).unwrap();
+    let split = answer.windows(4).position(|w| w == b"\r\n\r\n").unwrap();
+    let head = String::from_utf8_lossy(&answer[..split]).to_string();
+    let status = head.split(' ').nth(1).unwrap().parse().unwrap();
+    (status, answer[split + 4..].to_vec())
+}
+
+#[test]
+fn the_server_serves_the_folder_s_bytes_on_loopback_and_nothing_else() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_, _, out) = viewer(dir.path());
+    std::fs::write(dir.path().join("secret.txt"), "not yours").unwrap();
+    let mut child = scene_llm()
+        .args(["view", "--out"])
+        .arg(&out)
+        .args(["--serve", "127.0.0.1:0"])
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    std::io::BufRead::read_line(
+        &mut std::io::BufReader::new(child.stdout.take().unwrap()),
+        &mut line,
+    )
+    .unwrap();
+    let addr = line
+        .split("http://")
+        .nth(1)
+        .and_then(|r| r.split('/').next())
+        .unwrap_or_else(|| panic!("no URL in {line:?}"))
+        .to_string();
+    assert!(addr.starts_with("127.0.0.1:"), "{line}");
+    let get = |path: &str| http(&addr, &format!("GET {path} HTTP/1.1\r\nHost: x\r\n\r\n"));
+    for (path, file) in [
+        ("/", "index.html"),
+        ("/viewer.js", "viewer.js"),
+        ("/index.js", "index.js"),
+    ] {
+        let (status, body) = get(path);
+        assert_eq!(status, 200, "{path}");
+        assert_eq!(body, std::fs::read(out.join(file)).unwrap(), "{path}");
+    }
+    // A frame by the URL the page uses (the episode's name percent-encoded).
+    let episode = std::fs::read_dir(out.join("frames"))
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap();
+    let name = episode.file_name().to_str().unwrap().replace('~', "%7E");
+    let (status, body) = get(&format!("/frames/{name}/rgb_0000.png"));
+    assert_eq!(status, 200);
+    assert_eq!(
+        body,
+        std::fs::read(episode.path().join("rgb_0000.png")).unwrap()
+    );
+    let (status, body) = http(&addr, "HEAD /index.html HTTP/1.1\r\n\r\n");
+    assert_eq!((status, body.len()), (200, 0));
+    assert_eq!(get("/../secret.txt").0, 403);
+    assert_eq!(get("/frames/%2E%2E/%2E%2E/secret.txt").0, 403);
+    assert_eq!(get("/no-such.png").0, 404);
+    assert_eq!(
+        http(
+            &addr,
+            "POST /index.html HTTP/1.1\r\nContent-Length: 0\r\n\r\n"
+        )
+        .0,
+        405
+    );
+    assert_eq!(http(&addr, "DELETE / HTTP/1.1\r\n\r\n").0, 405);
+    child.kill().unwrap();
+    child.wait().unwrap();
+}
+
+#[test]
+fn an_episode_becomes_a_gif_and_a_demo_writes_its_own_viewer() {
+    let dir = tempfile::tempdir().unwrap();
+    let (logs, _, _) = viewer(dir.path());
+    let out = dir.path().join("G");
+    ok(scene_llm()
+        .args(["view", "--gif", "--logs"])
+        .arg(&logs)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap());
+    let index = data_of(&out.join("index.js"), "index");
+    for row in index["episodes"].as_array().unwrap() {
+        let id = row["id"].as_str().unwrap();
+        let ep = data_of(
+            &out.join("episodes").join(format!("{id}.js")),
+            &format!("episode:{id}"),
+        );
+        assert_eq!(ep["gif"], true);
+        let file = std::fs::File::open(out.join("gifs").join(format!("{id}.gif"))).unwrap();
+        let mut decoder = gif::DecodeOptions::new().read_info(file).unwrap();
+        assert_eq!((decoder.width(), decoder.height()), (900, 310));
+        let mut frames = 0;
+        while decoder.read_next_frame().unwrap().is_some() {
+            frames += 1;
+        }
+        // One frame per step and one at the end.
+        assert_eq!(frames, ep["steps"].as_array().unwrap().len() + 1, "{id}");
+    }
+
+    let demo = dir.path().join("D");
+    let said = ok(scene_llm()
+        .args([
+            "demo",
+            "--planner",
+            "oracle",
+            "--task",
+            "pick_heat_then_place_in_recep-Apple-None-DiningTable-26",
+            "--goal",
+            "warm an apple & leave it <on> the table",
+            "--view",
+        ])
+        .arg(&demo)
+        .output()
+        .unwrap());
+    assert!(said.contains("viewer: "), "{said}");
+    let index = data_of(&demo.join("index.js"), "index");
+    let rows = index["episodes"].as_array().unwrap();
+    assert_eq!(rows.len(), 1);
+    assert_eq!(rows[0]["goal"], "warm an apple & leave it <on> the table");
+    let id = rows[0]["id"].as_str().unwrap();
+    let ep = data_of(
+        &demo.join("episodes").join(format!("{id}.js")),
+        &format!("episode:{id}"),
+    );
+    assert_eq!(
+        ep["result"]["success"], true,
+        "the oracle solves the README's demo task"
+    );
+    assert!(demo.join("frames").join(id).join("rgb_0000.png").is_file());
+}

@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 
 use agent::data::{self, StaticData};
 use agent::episode::{LoopOptions, Planner};
@@ -16,6 +16,8 @@ pub struct DemoArgs {
     pub goal: Option<String>,
     pub planner: LoopPlanner,
     pub checkpoint: Option<PathBuf>,
+    /// Write the episode's viewer into this folder.
+    pub view: Option<PathBuf>,
 }
 
 /// A step-by-step planning demo of one episode on the terminal.
@@ -38,6 +40,9 @@ pub fn demo(statics: &StaticData, args: &DemoArgs) -> Result<()> {
         trajectory,
         repeat_idx: args.repeat_idx,
     };
+    if let Some(dir) = &args.view {
+        agent::files::check_output_dir(dir, "--view")?;
+    }
     let (model, _) = load_model(statics, args.planner, args.checkpoint.as_deref())?;
     let planner = model.as_ref().map_or(Planner::Oracle, Planner::SceneLlm);
     let goal = args
@@ -88,7 +93,7 @@ pub fn demo(statics: &StaticData, args: &DemoArgs) -> Result<()> {
         )),
     };
     let mut sim = envs::Simulator::new(statics.layouts.clone(), statics.constants.clone());
-    let (result, _) = agent::episode::run_episode_with(
+    let (result, records) = agent::episode::run_episode_with(
         &mut sim,
         &episode,
         &statics.constants,
@@ -105,5 +110,38 @@ pub fn demo(statics: &StaticData, args: &DemoArgs) -> Result<()> {
         result.fails,
         result.ended_because
     );
+    if let Some(dir) = &args.view {
+        // The viewer re-executes a log; the demo's is kept beside it.
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        let log = dir.join("log.jsonl");
+        let data = std::fs::canonicalize(&args.data)
+            .with_context(|| format!("reading {}", args.data.display()))?;
+        let name = match args.planner {
+            LoopPlanner::SceneLlm => "scene-llm",
+            LoopPlanner::Oracle => "oracle",
+        };
+        agent::episode_log::write_log(&log, &data, name, &records, &result)?;
+        let table_path = envs::bundled::SEMANTIC.require()?;
+        let table = planner::SemanticTable::load(&table_path)
+            .with_context(|| format!("loading {}", table_path.display()))?;
+        let view = agent::viewer::write_episode(
+            &log,
+            dir,
+            statics.layouts.clone(),
+            statics.constants.clone(),
+            &table,
+            false,
+        )?;
+        agent::viewer::write_shell(
+            dir,
+            &format!("demo of {}", episode.trajectory.task),
+            &[agent::viewer::IndexRow::of(&view.result, true)],
+        )?;
+        println!(
+            "viewer: {}#episode={}",
+            dir.join("index.html").display(),
+            view.id
+        );
+    }
     Ok(())
 }

@@ -16,13 +16,20 @@ pub struct ViewArgs<'a> {
     /// A results file: the run's index (its episodes with logs link to their steps).
     pub results: Option<&'a Path>,
     pub out: &'a Path,
+    /// Also write each logged episode as an animated GIF.
+    pub gif: bool,
+    /// Serve the viewer on this address once written.
+    pub serve: Option<&'a str>,
 }
 
 pub fn view(statics: &StaticData, args: &ViewArgs<'_>) -> Result<()> {
-    anyhow::ensure!(
-        args.logs.is_some() || args.results.is_some(),
-        "nothing to view: give --logs DIR (or one log) and/or --results FILE"
-    );
+    if args.logs.is_none() && args.results.is_none() {
+        // Only serve a viewer written before.
+        let Some(addr) = args.serve else {
+            anyhow::bail!("nothing to view: give --logs DIR (or one log) and/or --results FILE");
+        };
+        return serve(args.out, addr);
+    }
     agent::files::check_output_dir(args.out, "--out")?;
     let start = Instant::now();
     let logs = match args.logs {
@@ -54,6 +61,7 @@ pub fn view(statics: &StaticData, args: &ViewArgs<'_>) -> Result<()> {
                 statics.layouts.clone(),
                 statics.constants.clone(),
                 &table,
+                args.gif,
             )
             .with_context(|| format!("viewing {}", log.display()));
             bar.inc(1);
@@ -104,7 +112,17 @@ pub fn view(statics: &StaticData, args: &ViewArgs<'_>) -> Result<()> {
             v.mismatches.join("; ")
         );
     }
-    Ok(())
+    match args.serve {
+        Some(addr) => serve(args.out, addr),
+        None => Ok(()),
+    }
+}
+
+/// Serve `dir` until interrupted, printing its URL first.
+pub fn serve(dir: &Path, addr: &str) -> Result<()> {
+    viewer::serve(dir, addr, |at| {
+        println!("serving {} at http://{at}/ (Ctrl-C stops)", dir.display());
+    })
 }
 
 fn dir_bytes(dir: &Path) -> Result<u64> {

@@ -74,6 +74,74 @@ pub struct EpisodeView {
     pub seen_voxel_m: f32,
     /// Steps whose re-execution differed from the log (pose or result), first few.
     pub mismatches: Vec<String>,
+    /// `gifs/ID.gif`, the episode as an animated GIF, was written.
+    pub gif: bool,
+}
+
+/// The episode as an animated GIF: RGB, depth and instances side by side at each step, over a
+/// strip that shows how far the episode is (interactions amber, failed actions red).
+struct Gif {
+    encoder: gif::Encoder<std::io::BufWriter<std::fs::File>>,
+    path: std::path::PathBuf,
+}
+
+/// Height of the progress strip under the frames.
+const STRIP: usize = 10;
+
+impl Gif {
+    fn create(path: std::path::PathBuf, frame_w: usize, frame_h: usize) -> Result<Gif> {
+        let file =
+            std::fs::File::create(&path).with_context(|| format!("creating {}", path.display()))?;
+        let (w, h) = (
+            u16::try_from(3 * frame_w).context("frames too wide for a GIF")?,
+            u16::try_from(frame_h + STRIP).context("frames too tall for a GIF")?,
+        );
+        let mut encoder = gif::Encoder::new(std::io::BufWriter::new(file), w, h, &[])
+            .with_context(|| format!("writing {}", path.display()))?;
+        encoder
+            .set_repeat(gif::Repeat::Infinite)
+            .with_context(|| format!("writing {}", path.display()))?;
+        Ok(Gif { encoder, path })
+    }
+
+    /// One step: the three pictures (each `w × h` RGB) and the strip's marks (`marks[i]` the
+    /// colour of step i, `at` the current one).
+    fn frame(
+        &mut self,
+        pictures: [&[u8]; 3],
+        w: usize,
+        h: usize,
+        marks: &[[u8; 3]],
+        at: usize,
+    ) -> Result<()> {
+        let width = 3 * w;
+        let mut rgb = vec![235u8; width * (h + STRIP) * 3];
+        for (p, pic) in pictures.iter().enumerate() {
+            for y in 0..h {
+                let from = &pic[y * w * 3..(y + 1) * w * 3];
+                let to = (y * width + p * w) * 3;
+                rgb[to..to + w * 3].copy_from_slice(from);
+            }
+        }
+        let n = marks.len().max(1);
+        for x in 0..width {
+            let i = (x * n / width).min(n - 1);
+            let colour = if i <= at {
+                marks[i.min(marks.len().saturating_sub(1))]
+            } else {
+                [200, 200, 200]
+            };
+            for y in h + 2..h + STRIP - 2 {
+                let k = (y * width + x) * 3;
+                rgb[k..k + 3].copy_from_slice(&colour);
+            }
+        }
+        let mut frame = gif::Frame::from_rgb_speed(width as u16, (h + STRIP) as u16, &rgb, 10);
+        frame.delay = 25; // hundredths of a second
+        self.encoder
+            .write_frame(&frame)
+            .with_context(|| format!("writing {}", self.path.display()))
+    }
 }
 
 fn object_of(action: &Action) -> Option<&envs::ObjectId> {
@@ -97,6 +165,7 @@ pub fn write_episode(
     layouts: Arc<Layouts>,
     constants: Arc<Constants>,
     table: &planner::SemanticTable,
+    gif: bool,
 ) -> Result<EpisodeView> {
     let lines = read_log(log)?;
     let Some(LogLine::Episode {
@@ -149,25 +218,51 @@ pub fn write_episode(
         }
     }
 
+    // The strip's colour per step, known from the log before the replay.
+    let marks: Vec<[u8; 3]> = lines
+        .iter()
+        .filter_map(|l| match l {
+            LogLine::Step {
+                action, failure, ..
+            } => Some(if failure.is_some() {
+                [200, 40, 40]
+            } else if object_of(action).is_some() {
+                [255, 176, 0]
+            } else {
+                [90, 90, 90]
+            }),
+            _ => None,
+        })
+        .chain([[40, 160, 40]])
+        .collect();
+    let mut animation = if gif {
+        let dir = out.join("gifs");
+        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+        let first = sim.observe()?;
+        Some(Gif::create(
+            dir.join(format!("{id}.gif")),
+            first.frame.width,
+            first.frame.height,
+        )?)
+    } else {
+        None
+    };
     let mut voxelizer = planner::Voxelizer::new(SEEN_VOXEL_M)?;
     let mut seen: BTreeMap<(i32, i32), usize> = BTreeMap::new();
     let mut frame = |sim: &Simulator, k: usize, object: Option<&envs::ObjectId>| -> Result<bool> {
         let obs = sim.observe()?;
         let f = &obs.frame;
         let name = |kind: &str| frames.join(format!("{kind}_{k:04}.png"));
+        let (depth, seg) = (
+            crate::pictures::depth_rgb(f),
+            crate::pictures::segmentation_rgb(&obs),
+        );
         crate::pictures::write_rgb(&name("rgb"), f.width, f.height, &f.rgb)?;
-        crate::pictures::write_rgb(
-            &name("depth"),
-            f.width,
-            f.height,
-            &crate::pictures::depth_rgb(f),
-        )?;
-        crate::pictures::write_rgb(
-            &name("seg"),
-            f.width,
-            f.height,
-            &crate::pictures::segmentation_rgb(&obs),
-        )?;
+        crate::pictures::write_rgb(&name("depth"), f.width, f.height, &depth)?;
+        crate::pictures::write_rgb(&name("seg"), f.width, f.height, &seg)?;
+        if let Some(a) = animation.as_mut() {
+            a.frame([&f.rgb, &depth, &seg], f.width, f.height, &marks, k)?;
+        }
         let points = planner::FramePoints::from_observation(&obs, table)?;
         for key in voxelizer.voxelize(&points).keys {
             seen.entry((key[0], key[2])).or_insert(k);
@@ -264,6 +359,9 @@ pub fn write_episode(
         }
     }
     frame(&sim, steps.len(), None)?;
+    drop(frame);
+    let gif = animation.is_some();
+    drop(animation); // the encoder writes the GIF's trailer when dropped
     let grid = envs::geometry::GRID_M;
     let view = EpisodeView {
         id: id.clone(),
@@ -284,6 +382,7 @@ pub fn write_episode(
         seen: seen.into_iter().map(|((x, z), k)| (x, z, k)).collect(),
         seen_voxel_m: SEEN_VOXEL_M,
         mismatches,
+        gif,
     };
     let episodes = out.join("episodes");
     std::fs::create_dir_all(&episodes)

@@ -5,9 +5,11 @@
 //! Layout of a viewer folder: `index.html`, `viewer.js`, `viewer.css`, `index.js` (the run's
 //! episodes), `episodes/ID.js` (one logged episode: header, plan, steps, map) and
 //! `frames/ID/{rgb,depth,seg}_NNNN.png` (+ `mask_NNNN.png` at interaction steps), re-rendered
-//! from the log by the built-in simulator so that logs stay small.
+//! from the log by the built-in simulator so that logs stay small; with `--gif`, also
+//! `gifs/ID.gif`. `--serve` serves the folder on loopback.
 
 mod episode;
+mod serve;
 
 use std::path::{Path, PathBuf};
 
@@ -16,6 +18,7 @@ use serde::Serialize;
 
 use crate::episode::EpisodeResult;
 pub use episode::{write_episode, EpisodeView};
+pub use serve::serve;
 
 const INDEX_HTML: &str = include_str!("index.html");
 const VIEWER_JS: &str = include_str!("viewer.js");

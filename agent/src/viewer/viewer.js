@@ -131,7 +131,8 @@
         el("span", { id: "gc" }, "goal conditions " + r.goal_conditions_met + "/" + r.goal_conditions_total),
         el("span", { id: "path" }, "path " + r.path_len_agent + " steps (expert " + r.path_len_expert + ")"),
         el("span", { id: "ended" }, "ended: " + r.ended_because),
-        el("span", {}, "planner: " + ep.planner)),
+        el("span", {}, "planner: " + ep.planner),
+        ep.gif ? el("a", { id: "gif", href: "gifs/" + encodeURIComponent(ep.id) + ".gif", download: ep.id + ".gif" }, "GIF") : ""),
       ep.mismatches.length ? el("p", { class: "bad" }, "re-execution differed from the log: " + ep.mismatches.join("; ")) : "");
     const slider = el("input", { id: "slider", type: "range", min: 0, max: n, value: 0 });
     const counter = el("span", { id: "step-counter" });
