@@ -320,16 +320,27 @@ fn the_viewer_opens_in_a_real_browser_at_a_deep_link() {
             "plan step {s} missing"
         );
     }
-    // The current plan step is the one the deep-linked step serves.
-    let current = ep["plan"][ep["steps"][step]["plan"].as_u64().unwrap() as usize]["step"]
-        .as_str()
-        .unwrap();
+    // The current plan step is the one the deep-linked step serves: exactly one plan item is
+    // highlighted, and it names that step.
+    let p = ep["steps"][step]["plan"].as_u64().unwrap() as usize;
+    let current = escape(ep["plan"][p]["step"].as_str().unwrap());
+    let items: Vec<&str> = dom.split("<li class=\"").skip(1).collect();
+    let highlighted: Vec<&&str> = items
+        .iter()
+        .filter(|i| {
+            i.split('"')
+                .next()
+                .unwrap()
+                .split(' ')
+                .any(|c| c == "current")
+        })
+        .filter(|i| i.contains("<span class=\"hl\""))
+        .collect();
+    assert_eq!(highlighted.len(), 1, "{highlighted:?}");
     assert!(
-        dom.contains(&format!(
-            "class=\"current\"><span class=\"hl\" data-reason=\"\">{}</span>",
-            escape(current)
-        )) || dom.contains(&format!("class=\"failed current\"><span class=\"hl\"")),
-        "the plan step of step {step} is not highlighted"
+        highlighted[0].contains(&format!("\">{current}</span>")),
+        "the plan step of step {step} is not highlighted: {}",
+        highlighted[0]
     );
 
     // Screenshots: the three frame panels show the step's frames, pixel for pixel; at an

@@ -175,7 +175,10 @@
         stepItems[k] = li;
         actions.append(li);
       }
+      // A step after a failed one comes from re-planning.
+      const replanned = i > 0 && !!ep.plan[i - 1].failure;
       const li = el("li", { class: p.failure ? "failed" : "", onclick: () => go(p.first) },
+        replanned ? el("span", { class: "replanned", title: "planned again after the failure above" }, "↻ ") : "",
         el("span", { class: "hl", "data-reason": p.failure || "" }, p.step), actions);
       plan.append(li);
       return li;
