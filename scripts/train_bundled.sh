@@ -9,8 +9,11 @@
 #      schedule was shortened twice while it ran, at steps 100 and 200; replayed as it ran);
 #   6. stage 2 from those weights with the goal parser (heads over the goal tokens' states,
 #      fitted in seconds on the train goals) writing its sentence into every planning prompt,
-#      1,000 steps.
-# Then scripts/bundle_checkpoint.sh "$out/goal-parse" data/model copies what inference needs.
+#      1,000 steps;
+#   7. stage 2 from those weights adding the loop's own queries (every train trajectory replayed
+#      with the scene memory fed each frame, up to 6 queries each, 30% of the planning slots),
+#      the goal parser fitted again, 800 steps.
+# Then scripts/bundle_checkpoint.sh "$out/loop" data/model copies what inference needs.
 # Usage: scripts/train_bundled.sh TRAIN_JSONL_GZ OUT
 set -euo pipefail
 train=${1:?train split, e.g. ../shared/alfred/train.jsonl.gz}
@@ -47,4 +50,8 @@ done
 # The goal parser's sentence in every planning prompt (the goal tokens stay).
 $bin train --data "$train" --out "$out/goal-parse" --stage 2 --init "$out/goal-grounded" \
   --goal-tokens --goal-parse --saw grounded --steps 1000 --batch 16 --lr 5e-4 \
+  --checkpoint-every 100
+# The loop's own queries: what the agent loop asks at each step of an expert replay.
+$bin train --data "$train" --out "$out/loop" --stage 2 --init "$out/goal-parse" \
+  --goal-tokens --goal-parse --saw grounded --loop-steps 6 --steps 800 --batch 16 --lr 5e-4 \
   --checkpoint-every 100
