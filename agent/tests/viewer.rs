@@ -256,6 +256,7 @@ fn browse(chromium: &Path, profile: &Path, url: &str, what: &[&str]) -> Output {
             "--no-sandbox",
             "--disable-gpu",
             "--disable-background-networking",
+            "--disable-dev-shm-usage",
             "--hide-scrollbars",
             "--window-size=1280,900",
             "--virtual-time-budget=5000",
