@@ -149,14 +149,17 @@ impl LogReplay {
     }
 }
 
-/// Re-execute `path` on a fresh simulator; with `frames`, write every frame's RGB and a
-/// top-down map of the path there.
-pub fn replay_log(
-    path: &Path,
-    layouts: std::sync::Arc<Layouts>,
-    constants: std::sync::Arc<Constants>,
-    frames: Option<&Path>,
-) -> Result<LogReplay> {
+/// A complete log and the trajectory it was run on.
+pub struct OpenLog {
+    pub lines: Vec<LogLine>,
+    pub trajectory: envs::alfred::Trajectory,
+    /// Its result line's.
+    pub result: EpisodeResult,
+}
+
+/// Reads a log whose first line is its episode header and last its result, and finds its
+/// trajectory in the data file the header names.
+pub fn open_log(path: &Path) -> Result<OpenLog> {
     let lines = read_log(path)?;
     let Some(LogLine::Episode { data, task, .. }) = lines.first() else {
         bail!(
@@ -167,6 +170,7 @@ pub fn replay_log(
     let Some(LogLine::Result { result }) = lines.last() else {
         bail!("{}: no result line; the log is incomplete", path.display());
     };
+    let result = result.clone();
     let records = read_records(Path::new(data))
         .with_context(|| format!("{}: reading its data file {data}", path.display()))?;
     let trajectory = records
@@ -174,6 +178,27 @@ pub fn replay_log(
         .map(|r| r.parse())
         .find(|t| t.as_ref().is_ok_and(|t| &t.task == task))
         .with_context(|| format!("{}: task {task} is not in {data}", path.display()))??;
+    Ok(OpenLog {
+        lines,
+        trajectory,
+        result,
+    })
+}
+
+/// Re-execute `path` on a fresh simulator; with `frames`, write every frame's RGB and a
+/// top-down map of the path there.
+pub fn replay_log(
+    path: &Path,
+    layouts: std::sync::Arc<Layouts>,
+    constants: std::sync::Arc<Constants>,
+    frames: Option<&Path>,
+) -> Result<LogReplay> {
+    let OpenLog {
+        lines,
+        trajectory,
+        result,
+    } = open_log(path)?;
+    let task = &trajectory.task;
     let mut sim = Simulator::new(layouts, constants);
     sim.reset_trajectory(&trajectory)?;
     if let Some(dir) = frames {

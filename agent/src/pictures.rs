@@ -10,30 +10,32 @@ use envs::Observation;
 
 /// Write an RGB8 image.
 pub fn write_rgb(path: &Path, width: usize, height: usize, rgb: &[u8]) -> Result<()> {
-    let file = File::create(path).with_context(|| format!("creating {}", path.display()))?;
-    let mut encoder = png::Encoder::new(BufWriter::new(file), width as u32, height as u32);
-    encoder.set_color(png::ColorType::Rgb);
-    encoder.set_depth(png::BitDepth::Eight);
-    let mut writer = encoder.write_header()?;
-    writer
-        .write_image_data(rgb)
-        .with_context(|| format!("writing {}", path.display()))?;
-    Ok(())
+    write_png(path, width, height, png::ColorType::Rgb, rgb)
 }
 
 /// An overlay that marks `hit` pixels in amber and leaves the rest transparent (RGBA8).
 pub fn write_mask(path: &Path, width: usize, height: usize, hit: &[bool]) -> Result<()> {
-    let file = File::create(path).with_context(|| format!("creating {}", path.display()))?;
-    let mut encoder = png::Encoder::new(BufWriter::new(file), width as u32, height as u32);
-    encoder.set_color(png::ColorType::Rgba);
-    encoder.set_depth(png::BitDepth::Eight);
-    let mut writer = encoder.write_header()?;
     let rgba: Vec<u8> = hit
         .iter()
         .flat_map(|&h| if h { [255, 176, 0, 170] } else { [0, 0, 0, 0] })
         .collect();
+    write_png(path, width, height, png::ColorType::Rgba, &rgba)
+}
+
+fn write_png(
+    path: &Path,
+    width: usize,
+    height: usize,
+    color: png::ColorType,
+    data: &[u8],
+) -> Result<()> {
+    let file = File::create(path).with_context(|| format!("creating {}", path.display()))?;
+    let mut encoder = png::Encoder::new(BufWriter::new(file), width as u32, height as u32);
+    encoder.set_color(color);
+    encoder.set_depth(png::BitDepth::Eight);
+    let mut writer = encoder.write_header()?;
     writer
-        .write_image_data(&rgba)
+        .write_image_data(data)
         .with_context(|| format!("writing {}", path.display()))?;
     Ok(())
 }

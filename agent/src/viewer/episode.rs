@@ -5,12 +5,12 @@ use std::path::Path;
 use std::sync::Arc;
 
 use anyhow::{bail, Context, Result};
-use envs::alfred::{read_records, Constants, Layouts};
-use envs::{Action, Env, Simulator};
+use envs::alfred::{Constants, Layouts};
+use envs::{Env, Simulator};
 use serde::Serialize;
 
 use crate::episode::EpisodeResult;
-use crate::episode_log::{read_log, LogLine};
+use crate::episode_log::{open_log, LogLine, OpenLog};
 
 /// The scene memory's footprint is drawn on the floor plan's own grid.
 const SEEN_VOXEL_M: f32 = 0.25;
@@ -144,16 +144,25 @@ impl Gif {
     }
 }
 
-fn object_of(action: &Action) -> Option<&envs::ObjectId> {
-    match action {
-        Action::Pickup(o)
-        | Action::Put(o)
-        | Action::Open(o)
-        | Action::Close(o)
-        | Action::ToggleOn(o)
-        | Action::ToggleOff(o)
-        | Action::Slice(o) => Some(o),
-        _ => None,
+/// The plan entry that a line of high-level step `step` belongs to: the open one if it is that
+/// step, else a new entry starting at low-level step `first`.
+fn plan_entry(
+    plan: &mut Vec<ViewPlanStep>,
+    open: Option<usize>,
+    step: &str,
+    first: usize,
+) -> usize {
+    match open {
+        Some(p) if plan[p].step == step => p,
+        _ => {
+            plan.push(ViewPlanStep {
+                step: step.to_string(),
+                failure: None,
+                first,
+                count: 0,
+            });
+            plan.len() - 1
+        }
     }
 }
 
@@ -167,27 +176,21 @@ pub fn write_episode(
     table: &planner::SemanticTable,
     gif: bool,
 ) -> Result<EpisodeView> {
-    let lines = read_log(log)?;
+    let OpenLog {
+        lines,
+        trajectory,
+        result,
+    } = open_log(log)?;
     let Some(LogLine::Episode {
-        data,
         task,
         repeat_idx,
         planner,
         goal_instruction,
+        ..
     }) = lines.first()
     else {
         bail!("{}: the first line is not an episode header", log.display());
     };
-    let Some(LogLine::Result { result }) = lines.last() else {
-        bail!("{}: no result line; the log is incomplete", log.display());
-    };
-    let records = read_records(Path::new(data))
-        .with_context(|| format!("{}: reading its data file {data}", log.display()))?;
-    let trajectory = records
-        .iter()
-        .map(|r| r.parse())
-        .find(|t| t.as_ref().is_ok_and(|t| &t.task == task))
-        .with_context(|| format!("{}: task {task} is not in {data}", log.display()))??;
     let id = super::episode_id(task, *repeat_idx);
     let frames = out.join("frames").join(&id);
     std::fs::create_dir_all(&frames).with_context(|| format!("creating {}", frames.display()))?;
@@ -226,7 +229,7 @@ pub fn write_episode(
                 action, failure, ..
             } => Some(if failure.is_some() {
                 [200, 40, 40]
-            } else if object_of(action).is_some() {
+            } else if action.is_interaction() {
                 [255, 176, 0]
             } else {
                 [90, 90, 90]
@@ -301,24 +304,13 @@ pub fn write_episode(
                 action,
                 failure,
             } => {
-                let p = match open {
-                    Some(p) if plan[p].step == *high_level_step => p,
-                    _ => {
-                        plan.push(ViewPlanStep {
-                            step: high_level_step.clone(),
-                            failure: None,
-                            first: steps.len(),
-                            count: 0,
-                        });
-                        plan.len() - 1
-                    }
-                };
+                let p = plan_entry(&mut plan, open, high_level_step, steps.len());
                 open = Some(p);
                 let now = sim.agent_pose().context("the simulator lost its agent")?;
                 if now != *pose && mismatches.len() < 10 {
                     mismatches.push(format!("step {index}: pose {now:?}, the log has {pose:?}"));
                 }
-                let object = object_of(action);
+                let object = action.target();
                 let mask = frame(&sim, steps.len(), object)?;
                 let outcome = sim.step(action)?;
                 if outcome.failure != *failure && mismatches.len() < 10 {
@@ -340,18 +332,7 @@ pub fn write_episode(
             }
             LogLine::HighLevel { step, failure } => {
                 // A step that ended before any action of its own still appears in the plan.
-                let p = match open {
-                    Some(p) if plan[p].step == *step => p,
-                    _ => {
-                        plan.push(ViewPlanStep {
-                            step: step.clone(),
-                            failure: None,
-                            first: steps.len(),
-                            count: 0,
-                        });
-                        plan.len() - 1
-                    }
-                };
+                let p = plan_entry(&mut plan, open, step, steps.len());
                 plan[p].failure = failure.clone();
                 open = None;
             }
@@ -369,7 +350,7 @@ pub fn write_episode(
         repeat_idx: *repeat_idx,
         planner: planner.clone(),
         goal: goal_instruction.clone(),
-        result: result.clone(),
+        result,
         plan,
         steps,
         cells: sim
