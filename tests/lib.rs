@@ -15,9 +15,14 @@ pub fn valid_seen() -> Vec<Trajectory> {
         .collect()
 }
 
-/// A simulator over the bundled layouts and constants, with render-based visibility.
+/// A simulator over the bundled layouts and constants, with the default (ray-cast) visibility.
 pub fn simulator() -> Simulator {
+    simulator_with(envs::sim::Visibility::default())
+}
+
+/// The same under another visibility rule.
+pub fn simulator_with(visibility: envs::sim::Visibility) -> Simulator {
     let statics = StaticData::load(&data::default_dir()).expect("bundled layouts and constants");
     Simulator::new(Arc::clone(&statics.layouts), Arc::clone(&statics.constants))
-        .with_visibility(envs::sim::Visibility::Rendered)
+        .with_visibility(visibility)
 }

@@ -5,12 +5,14 @@ use std::sync::Arc;
 
 use anyhow::Result;
 use envs::alfred::{Constants, Layouts};
+use envs::sim::Visibility;
 use envs::{Env, Simulator};
 
 /// A backend every worker opens its own environment from.
 #[derive(Clone, Debug)]
 pub enum Backend {
-    Builtin,
+    /// The built-in simulator under a visibility rule.
+    Builtin(Visibility),
     #[cfg(feature = "thor")]
     Thor(python_bridge::thor::ThorConfig),
 }
@@ -19,7 +21,9 @@ impl Backend {
     /// The name results files record (`builtin`, `thor`).
     pub fn name(&self) -> &'static str {
         match self {
-            Backend::Builtin => "builtin",
+            Backend::Builtin(Visibility::Rays) => "builtin",
+            Backend::Builtin(Visibility::Rendered) => "builtin-rendered",
+            Backend::Builtin(Visibility::Geometric) => "builtin-geometric",
             #[cfg(feature = "thor")]
             Backend::Thor(_) => "thor",
         }
@@ -32,9 +36,10 @@ impl Backend {
         constants: &Arc<Constants>,
     ) -> Result<Box<dyn Env + Send>> {
         Ok(match self {
-            Backend::Builtin => {
-                Box::new(Simulator::new(Arc::clone(layouts), Arc::clone(constants)))
-            }
+            Backend::Builtin(visibility) => Box::new(
+                Simulator::new(Arc::clone(layouts), Arc::clone(constants))
+                    .with_visibility(*visibility),
+            ),
             #[cfg(feature = "thor")]
             Backend::Thor(config) => Box::new(python_bridge::thor::ThorEnv::start(config.clone())?),
         })

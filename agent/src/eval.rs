@@ -141,7 +141,7 @@ impl Header {
             limits(&other.options),
         );
         differ(
-            "the environment (--env)",
+            "the environment (--env, --visibility)",
             self.env.clone(),
             other.env.clone(),
         );

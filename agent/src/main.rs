@@ -73,9 +73,10 @@ enum Command {
         /// Write the report as JSON.
         #[arg(long)]
         json: Option<PathBuf>,
-        /// How interaction targets count as visible: `rendered` (occlusion-aware frames) or
-        /// `geometric` (view frustum and reach only; no rendering).
-        #[arg(long, default_value = "rendered")]
+        /// How interaction targets count as visible: `rays` (THOR's ray casts to points on the
+        /// target, the simulator's rule), `rendered` (a pixel of the target in a rendered frame;
+        /// the earlier rule) or `geometric` (view frustum and reach only; no occlusion).
+        #[arg(long, default_value = "rays")]
         visibility: VisibilityArg,
         /// Instead of the expert: re-execute an episode log written by `eval --logs` and check
         /// that it reaches the same outcome.
@@ -248,6 +249,10 @@ enum Command {
         /// The Unity build (or thor-standin) for `--env thor`.
         #[arg(long)]
         thor_executable: Option<PathBuf>,
+        /// The built-in simulator's visibility rule (see `replay --visibility`); the results
+        /// record it, so runs under different rules are never merged or resumed together.
+        #[arg(long, default_value = "rays")]
+        visibility: VisibilityArg,
     },
     /// A step-by-step planning demo of one episode: "I saw", the next step, its low-level
     /// actions and the goal conditions met so far.
@@ -345,8 +350,19 @@ impl ChooseArgs {
 
 #[derive(Clone, Copy, clap::ValueEnum)]
 enum VisibilityArg {
+    Rays,
     Rendered,
     Geometric,
+}
+
+impl VisibilityArg {
+    fn rule(self) -> envs::sim::Visibility {
+        match self {
+            VisibilityArg::Rays => envs::sim::Visibility::Rays,
+            VisibilityArg::Rendered => envs::sim::Visibility::Rendered,
+            VisibilityArg::Geometric => envs::sim::Visibility::Geometric,
+        }
+    }
 }
 
 /// The 3D-token recipes `train` offers.
@@ -556,6 +572,7 @@ fn run(cli: Cli) -> Result<()> {
             env,
             thor_config,
             thor_executable,
+            visibility,
         } => {
             // Each worker runs whole episodes: its model queries (small matrices, one token at a
             // time) go faster on its own thread than split across cores every other worker also
@@ -564,7 +581,12 @@ fn run(cli: Cli) -> Result<()> {
             if workers > 1 && std::env::var_os("RAYON_NUM_THREADS").is_none() {
                 std::env::set_var("RAYON_NUM_THREADS", "1");
             }
-            let backend = eval::backend(env, thor_config.as_deref(), thor_executable.as_deref())?;
+            let backend = eval::backend(
+                env,
+                thor_config.as_deref(),
+                thor_executable.as_deref(),
+                visibility.rule(),
+            )?;
             let data_dir = data_dir()?;
             let statics = StaticData::load(&data_dir)?;
             let results = results.unwrap_or_else(|| {
@@ -681,10 +703,7 @@ fn run(cli: Cli) -> Result<()> {
                 data,
                 limit,
                 json,
-                visibility: match visibility {
-                    VisibilityArg::Rendered => envs::sim::Visibility::Rendered,
-                    VisibilityArg::Geometric => envs::sim::Visibility::Geometric,
-                },
+                visibility: visibility.rule(),
                 log,
                 frames,
             },

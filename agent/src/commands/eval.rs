@@ -24,16 +24,18 @@ pub fn backend(
     kind: EnvKind,
     config: Option<&Path>,
     executable: Option<&Path>,
+    visibility: envs::sim::Visibility,
 ) -> Result<agent::backend::Backend> {
     match kind {
         EnvKind::Builtin => {
             if config.is_some() || executable.is_some() {
                 anyhow::bail!("--thor-config and --thor-executable need --env thor");
             }
-            Ok(agent::backend::Backend::Builtin)
+            Ok(agent::backend::Backend::Builtin(visibility))
         }
         #[cfg(feature = "thor")]
         EnvKind::Thor => {
+            let _ = visibility;
             let mut c = match config {
                 Some(path) => python_bridge::thor::ThorConfig::load(path)?,
                 None => python_bridge::thor::ThorConfig::default(),
@@ -46,7 +48,7 @@ pub fn backend(
         }
         #[cfg(not(feature = "thor"))]
         EnvKind::Thor => {
-            let _ = (config, executable);
+            let _ = (config, executable, visibility);
             anyhow::bail!(
                 "--env thor: this scene-llm was built without AI2-THOR support; rebuild with \
                  `cargo build --release -p agent --features thor` (needs Python 3 and ai2thor)"

@@ -1,6 +1,7 @@
 //! The built-in simulator: ALFRED's action semantics on AI2-THOR 2.1.0, over a scene rebuilt
 //! from the episode's own data. No Unity, no GPU.
 
+pub mod collision;
 pub mod scene;
 #[cfg(test)]
 mod tests;
@@ -31,8 +32,12 @@ const LOOK_STEP_DEG: i32 = 15;
 /// How the simulator decides that an interaction target is visible.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum Visibility {
-    /// A pixel of the object in the rendered frame lies within reach (occlusion included).
+    /// THOR's rule: a ray from the camera reaches a point of the object within reach before
+    /// any other body (parry3d ray casts against the scene's boxes and walls).
     #[default]
+    Rays,
+    /// A pixel of the object in the rendered frame lies within reach (occlusion included);
+    /// the rule before rays, kept to measure them against.
     Rendered,
     /// Part of the object's box lies in the view frustum within reach (no occlusion, no frame).
     Geometric,
@@ -99,8 +104,12 @@ impl Simulator {
                 floor_plan: floor_plan.clone(),
             })?;
         let setup = scene::build(trajectory, layout)?;
+        // Walls are the room's outer edge at the scene's start, so they are built at reset
+        // (objects move later) wherever visibility needs them.
         let room = match self.visibility {
-            Visibility::Rendered => OnceLock::from(view::room(&setup.navigable, &setup.objects)),
+            Visibility::Rendered | Visibility::Rays => {
+                OnceLock::from(view::room(&setup.navigable, &setup.objects))
+            }
             Visibility::Geometric => OnceLock::new(),
         };
         let index = setup
@@ -376,9 +385,14 @@ impl State {
             let mut piece = whole.clone();
             piece.id = whole.id.child(&format!("{piece_type}_{n}"));
             piece.set_class(piece_class);
-            // Lay the pieces side by side along the whole object's long axis.
-            let offset = (n as f64 - (count as f64 + 1.0) / 2.0) * piece_class.size_m[2];
-            piece.position[2] += offset;
+            // Lay the pieces side by side along the whole object's long axis (its local x, the
+            // first class size), spread over its length, turned by its yaw as Unity turns
+            // local x: (cos θ, 0, −sin θ).
+            let spacing = (whole.class.size_m[0] / count as f64).max(piece_class.size_m[2]);
+            let offset = (n as f64 - (count as f64 + 1.0) / 2.0) * spacing;
+            let yaw = whole.yaw_deg.unwrap_or(0.0).to_radians();
+            piece.position[0] += offset * yaw.cos();
+            piece.position[2] -= offset * yaw.sin();
             self.index.insert(piece.id.clone(), self.objects.len());
             self.objects.push(piece);
         }
@@ -395,12 +409,38 @@ impl State {
                 .agent
                 .camera()
                 .sees_within_reach(&self.objects[i].aabb()),
+            Visibility::Rays => {
+                let mut scratch = self.scratch.lock();
+                let version = self.version;
+                if scratch.geometry.as_ref().is_none_or(|(v, _)| *v != version) {
+                    let bodies = view::bodies(self.room(), &self.objects, |j| self.hidden(j));
+                    scratch.geometry = Some((version, collision::Geometry::new(bodies)));
+                }
+                let Some((_, geometry)) = scratch.geometry.as_ref() else {
+                    return false;
+                };
+                let target = self.objects[i].aabb();
+                let camera = self.agent.camera();
+                let around = self.ancestors(i);
+                let support = self.objects[i].parent.map(|r| self.objects[r].aabb());
+                let blocks = |j: usize| {
+                    let b = self.objects[j].aabb();
+                    j != i
+                        && !around.contains(&j)
+                        && !self.ancestors(j).contains(&i)
+                        && b.distance(&target) > NEIGHBOUR_M
+                        && !support.is_some_and(|r| overhangs(&self.objects[j], &b, &r, &target))
+                        && b.horizontal_distance(&camera.position) > AGENT_RADIUS_M
+                };
+                geometry.visible(&camera, &target, blocks)
+            }
             Visibility::Rendered => {
                 let mut scratch = self.scratch.lock();
                 let view::ScratchData {
                     renderer,
                     seen,
                     rendered,
+                    ..
                 } = &mut *scratch;
                 let camera = self.agent.camera();
                 if seen.as_ref().is_none_or(|(v, _)| *v != self.version) {
@@ -630,6 +670,23 @@ impl State {
         }
     }
 }
+
+/// Furniture over the receptacle that holds the target (a counter or a drawer over a cabinet, a
+/// shelf over a shelf, a wall cabinet over a counter): in THOR its front is flush with the opening the agent looks through,
+/// while the class-size boxes here overhang it, so it does not hide what the receptacle holds.
+fn overhangs(o: &SimObject, b: &Aabb, receptacle: &Aabb, target: &Aabb) -> bool {
+    !o.class.flags.pickupable
+        && b.min.y >= target.max.y
+        && b.min.x < receptacle.max.x
+        && receptacle.min.x < b.max.x
+        && b.min.z < receptacle.max.z
+        && receptacle.min.z < b.max.z
+}
+
+/// The agent's body radius: THOR never lets furniture come closer to the camera's vertical
+/// axis, so a box that does (a wall cabinet's class-size depth over the counter, a towel on the
+/// wall beside the agent) is a guess that is too big there, not an occluder.
+const AGENT_RADIUS_M: f64 = 0.2;
 
 #[derive(Clone, Copy)]
 enum Mark {

@@ -373,6 +373,7 @@ fn assign_parents(
             if pa.action == "SliceObject" {
                 // Evidence of the initial place only while the object has not been moved.
                 let evidence = slice_evidence(plan, hp.high_idx, last_goto, objects)
+                    .or_else(|| sliced_in_place(trajectory, hp.high_idx, objects))
                     .filter(|&(target, _)| !moved.contains(&objects[target].id));
                 if let Some((target, parent)) = evidence {
                     objects[target].parent = Some(parent);
@@ -515,6 +516,38 @@ fn slice_evidence(
         .horizontal_distance(&nalgebra::Point3::from(at))
         <= 0.3;
     (under && !objects[parent].is_container()).then_some((target, parent))
+}
+
+/// A task that ends with the slice (pick_and_place_simple of a sliced object whose expert
+/// cuts it where it lies) was generated with the object already on its goal receptacle: the
+/// plan's success is the evidence, so it rests on the nearest receptacle of the goal's class.
+fn sliced_in_place(
+    trajectory: &Trajectory,
+    high_idx: usize,
+    objects: &[SimObject],
+) -> Option<(usize, usize)> {
+    let plan = trajectory.plan.as_ref()?;
+    let params = trajectory.pddl_params.as_ref()?;
+    let next = plan.high_pddl.iter().find(|h| h.high_idx == high_idx + 1)?;
+    if next.planner_action.action != "End" || params.parent_target.is_empty() {
+        return None;
+    }
+    let raw = plan
+        .low_actions
+        .iter()
+        .filter(|l| l.high_idx == high_idx)
+        .find(|l| l.api_action.action == "SliceObject")?
+        .api_action
+        .object_id
+        .as_deref()?;
+    let target = objects.iter().position(|o| o.id.as_str() == raw)?;
+    let parent = nearest_of_type(
+        objects,
+        &params.parent_target,
+        objects[target].position,
+        target,
+    )?;
+    (!objects[parent].is_container()).then_some((target, parent))
 }
 
 fn nearest_of_type(objects: &[SimObject], kind: &str, at: [f64; 3], not: usize) -> Option<usize> {

@@ -6,6 +6,7 @@ use std::sync::{Mutex, MutexGuard, PoisonError};
 
 use nalgebra::Point3;
 
+use super::collision::{Body, Collider, Geometry};
 use super::scene::SimObject;
 use crate::geometry::{Camera, Cell, GRID_M, REACH_M};
 use crate::render::{
@@ -186,6 +187,39 @@ pub fn solids(
         .collect()
 }
 
+/// Furniture that holds things on its top and is open underneath (THOR's colliders are a top
+/// and legs): it blocks rays only with this top slab of its box.
+const SLAB_M: f64 = 0.05;
+const SLAB_CLASSES: [&str; 4] = ["Table", "Desk", "CounterTop", "Shelf"];
+
+/// The bodies that stop rays: the walls, and every object that is drawn (not held, sliced
+/// away or shut in), open containers as shells and tables, desks, counters and shelves by
+/// their tops.
+pub fn bodies(room: &[Quad], objects: &[SimObject], hidden: impl Fn(usize) -> bool) -> Vec<Body> {
+    let mut bodies: Vec<Body> = Geometry::walls(room, INSTANCE_WALL).collect();
+    for (i, o) in objects.iter().enumerate().filter(|&(i, _)| !hidden(i)) {
+        let mut aabb = o.aabb();
+        let f = o.class.flags;
+        let slab = !f.pickupable
+            && f.receptacle
+            && !f.openable
+            && SLAB_CLASSES.iter().any(|c| o.class.name.ends_with(c));
+        if slab {
+            aabb.min.y = aabb.min.y.max(aabb.max.y - SLAB_M);
+        }
+        bodies.push(Body {
+            aabb,
+            collider: if o.is_container() && o.is_open {
+                Collider::Shell
+            } else {
+                Collider::Solid
+            },
+            owner: Some(i),
+        });
+    }
+    bodies
+}
+
 /// Depth slack of the sample-point test: boxes are guesses, so a point counts as seen unless
 /// something lies clearly in front of it.
 const DEPTH_SLACK_M: f32 = 0.15;
@@ -265,6 +299,8 @@ pub struct ScratchData {
     /// The state version whose egocentric view `renderer` holds: visibility and observation
     /// render the same frame, so the second one reuses it.
     pub rendered: Option<u64>,
+    /// The collision geometry of a state version (ray visibility).
+    pub geometry: Option<(u64, Geometry)>,
 }
 
 impl Scratch {
