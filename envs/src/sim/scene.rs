@@ -412,6 +412,10 @@ fn assign_parents(
             objects[i].parent = infer_parent(objects, i);
         }
     }
+    if let Some((object, recep)) = carried_inside(trajectory, objects) {
+        objects[object].parent = Some(recep);
+        known[object] = true;
+    }
     // Geometry may produce a cycle; cut it at its first member (not at objects leading into it).
     for i in 0..objects.len() {
         let mut seen = HashSet::new();
@@ -480,6 +484,40 @@ fn open_containers_the_expert_uses_without_opening(
     }
 }
 
+/// A movable-receptacle task whose expert never picks the object up but carries the movable
+/// receptacle was generated with the object already inside it: the nearest object of the
+/// task's class to the receptacle the expert picks up starts in it. Returns (object, receptacle).
+fn carried_inside(trajectory: &Trajectory, objects: &[SimObject]) -> Option<(usize, usize)> {
+    let plan = trajectory.plan.as_ref()?;
+    let params = trajectory.pddl_params.as_ref()?;
+    if params.mrecep_target.is_empty() || params.object_sliced {
+        return None;
+    }
+    let picked: Vec<&str> = plan
+        .low_actions
+        .iter()
+        .filter(|l| l.api_action.action == "PickupObject")
+        .filter_map(|l| l.api_action.object_id.as_deref())
+        .collect();
+    let of_type = |raw: &str, class: &str| raw.split('|').next() == Some(class);
+    if picked.iter().any(|raw| of_type(raw, &params.object_target)) {
+        return None;
+    }
+    let raw = picked
+        .iter()
+        .find(|raw| of_type(raw, &params.mrecep_target))?;
+    let recep = objects.iter().position(|o| o.id.as_str() == *raw)?;
+    let at = objects[recep].position;
+    let object = objects
+        .iter()
+        .enumerate()
+        .filter(|(_, o)| o.class.name == params.object_target)
+        .map(|(i, o)| (i, distance(o.position, at)))
+        .min_by(|a, b| a.1.total_cmp(&b.1))?
+        .0;
+    Some((object, recep))
+}
+
 /// Where the object a Slice subgoal cuts lies: in the container the expert opens just before
 /// slicing, else on the nearest object of the class the preceding GotoLocation names (the
 /// generator navigates to the subgoal's receptacle, docs/alfred.md §12.1).
@@ -519,7 +557,7 @@ fn slice_evidence(
 }
 
 /// A task that ends with the slice (pick_and_place_simple of a sliced object whose expert
-/// cuts it where it lies) was generated with the object already on its goal receptacle: the
+/// cuts it where it lies, the last subgoal) was generated with the object already on its goal receptacle: the
 /// plan's success is the evidence, so it rests on the nearest receptacle of the goal's class.
 fn sliced_in_place(
     trajectory: &Trajectory,
@@ -528,8 +566,9 @@ fn sliced_in_place(
 ) -> Option<(usize, usize)> {
     let plan = trajectory.plan.as_ref()?;
     let params = trajectory.pddl_params.as_ref()?;
-    let next = plan.high_pddl.iter().find(|h| h.high_idx == high_idx + 1)?;
-    if next.planner_action.action != "End" || params.parent_target.is_empty() {
+    // The last subgoal, or the one before End (some plans omit End).
+    let next = plan.high_pddl.iter().find(|h| h.high_idx == high_idx + 1);
+    if next.is_some_and(|h| h.planner_action.action != "End") || params.parent_target.is_empty() {
         return None;
     }
     let raw = plan
