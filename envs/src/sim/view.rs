@@ -1,5 +1,6 @@
-//! What the agent sees: the room's floor and walls, the scene's solids, and render-based
-//! visibility (an object is visible when one of its pixels lies within reach).
+//! What the agent sees and what stops its rays: the room's floor and walls, the scene's solids
+//! to draw, the bodies for ray-cast visibility, and the earlier render-based rule (an object is
+//! visible when one of its pixels lies within reach).
 
 use std::collections::HashSet;
 use std::sync::{Mutex, MutexGuard, PoisonError};

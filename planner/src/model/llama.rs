@@ -9,6 +9,9 @@ use candle_core::{DType, Device, Module, Tensor, D};
 use candle_nn::{embedding, linear_no_bias, Embedding, Linear, VarBuilder};
 use serde::{Deserialize, Serialize};
 
+use std::path::Path;
+
+use super::lora::{self, Adapter, LoraConfig, Proj};
 use crate::error::Result;
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -137,14 +140,29 @@ impl Cache {
 
 struct Block {
     attn_norm: Tensor,
-    q: Linear,
-    k: Linear,
-    v: Linear,
-    o: Linear,
+    q: Proj,
+    k: Proj,
+    v: Proj,
+    o: Proj,
     ffn_norm: Tensor,
-    gate: Linear,
-    up: Linear,
-    down: Linear,
+    gate: Proj,
+    up: Proj,
+    down: Proj,
+}
+
+impl Block {
+    /// The projections by their Hugging Face names, in [`lora::TARGETS`] order.
+    fn projections_mut(&mut self) -> [(&'static str, &mut Proj); 7] {
+        [
+            ("q_proj", &mut self.q),
+            ("k_proj", &mut self.k),
+            ("v_proj", &mut self.v),
+            ("o_proj", &mut self.o),
+            ("gate_proj", &mut self.gate),
+            ("up_proj", &mut self.up),
+            ("down_proj", &mut self.down),
+        ]
+    }
 }
 
 pub struct Llama {
@@ -172,18 +190,18 @@ impl Llama {
                     "weight",
                     candle_nn::Init::Const(1.0),
                 )?,
-                q: linear_no_bias(h, h, a.pp("q_proj"))?,
-                k: linear_no_bias(h, kv, a.pp("k_proj"))?,
-                v: linear_no_bias(h, kv, a.pp("v_proj"))?,
-                o: linear_no_bias(h, h, a.pp("o_proj"))?,
+                q: Proj::plain(linear_no_bias(h, h, a.pp("q_proj"))?),
+                k: Proj::plain(linear_no_bias(h, kv, a.pp("k_proj"))?),
+                v: Proj::plain(linear_no_bias(h, kv, a.pp("v_proj"))?),
+                o: Proj::plain(linear_no_bias(h, h, a.pp("o_proj"))?),
                 ffn_norm: b.pp("post_attention_layernorm").get_with_hints(
                     h,
                     "weight",
                     candle_nn::Init::Const(1.0),
                 )?,
-                gate: linear_no_bias(h, cfg.intermediate_size, f.pp("gate_proj"))?,
-                up: linear_no_bias(h, cfg.intermediate_size, f.pp("up_proj"))?,
-                down: linear_no_bias(cfg.intermediate_size, h, f.pp("down_proj"))?,
+                gate: Proj::plain(linear_no_bias(h, cfg.intermediate_size, f.pp("gate_proj"))?),
+                up: Proj::plain(linear_no_bias(h, cfg.intermediate_size, f.pp("up_proj"))?),
+                down: Proj::plain(linear_no_bias(cfg.intermediate_size, h, f.pp("down_proj"))?),
             });
         }
         let norm = m
@@ -208,6 +226,53 @@ impl Llama {
 
     pub fn config(&self) -> &LlamaConfig {
         &self.cfg
+    }
+
+    /// Put a LoRA adapter on every targeted projection of every layer, its A and B from `vb`
+    /// (a fresh `VarMap`'s to train one, an adapter file's to run one); `source` names where
+    /// they come from in errors.
+    pub fn attach_lora(&mut self, cfg: &LoraConfig, vb: &VarBuilder, source: &Path) -> Result<()> {
+        cfg.check(source)?;
+        for (layer, blk) in self.blocks.iter_mut().enumerate() {
+            for (module, proj) in blk.projections_mut() {
+                if !cfg.targets(module) {
+                    continue;
+                }
+                let (out_dim, in_dim) = proj.base.weight().dims2()?;
+                let adapter =
+                    Adapter::new(vb, layer, module, in_dim, out_dim, cfg).map_err(|e| {
+                        crate::PlannerError::Table {
+                            path: source.to_path_buf(),
+                            message: format!("{}: {e}", lora::peft_name(layer, module, "lora_A/B")),
+                        }
+                    })?;
+                proj.lora = Some(adapter);
+            }
+        }
+        Ok(())
+    }
+
+    /// Fold every adapter into its base weight (inference runs one matmul per projection).
+    pub fn merge_lora(&mut self) -> Result<()> {
+        for blk in &mut self.blocks {
+            for (_, proj) in blk.projections_mut() {
+                proj.merge()?;
+            }
+        }
+        Ok(())
+    }
+
+    /// How many projections carry an adapter.
+    pub fn adapted(&self) -> usize {
+        self.blocks
+            .iter()
+            .map(|b| {
+                [&b.q, &b.k, &b.v, &b.o, &b.gate, &b.up, &b.down]
+                    .iter()
+                    .filter(|p| p.lora.is_some())
+                    .count()
+            })
+            .sum()
     }
 
     /// Token ids (B, T) → embeddings (B, T, H).

@@ -7,9 +7,11 @@
 pub mod gguf;
 pub mod hf;
 pub mod llama;
+pub mod lora;
 pub mod projector;
 
 pub use llama::{Cache, Llama, LlamaConfig, Ops};
+pub use lora::{AdapterFiles, LoraConfig};
 pub use projector::Projector;
 
 #[cfg(test)]

@@ -362,3 +362,294 @@ fn bad_hugging_face_checkpoints_are_named_errors() {
     assert!(e.contains("config.json") && e.contains("heads"), "{e}");
     std::fs::remove_dir_all(&base).unwrap();
 }
+
+// LoRA ------------------------------------------------------------------------------------------
+
+use super::lora::{peft_name, AdapterFiles, LoraConfig};
+
+fn lora_config() -> LoraConfig {
+    LoraConfig {
+        rank: 2,
+        alpha: 4.0,
+        targets: ["q_proj", "v_proj", "down_proj"].map(String::from).to_vec(),
+        rslora: false,
+    }
+}
+
+/// Attach a fresh adapter (its own `VarMap`, PEFT's names) to `s.llama`.
+fn attach(s: &mut Setup, dtype: DType) -> VarMap {
+    let adapter = VarMap::new();
+    let vb = VarBuilder::from_varmap(&adapter, dtype, &Device::Cpu);
+    s.llama
+        .attach_lora(&lora_config(), &vb, std::path::Path::new("<test>"))
+        .unwrap();
+    adapter
+}
+
+/// Give every B a random value (a fresh adapter's are zero, which hides A's gradient).
+fn randomise_b(adapter: &VarMap) {
+    for (name, v) in adapter.data().lock().unwrap().iter() {
+        if name.contains("lora_B") {
+            let r = Tensor::randn(0.0, 0.5, v.shape(), &Device::Cpu)
+                .unwrap()
+                .to_dtype(v.dtype())
+                .unwrap();
+            v.set(&r).unwrap();
+        }
+    }
+}
+
+fn logits(llama: &Llama) -> Tensor {
+    let ids = Tensor::new(&[1u32, 5, 9, 2, 7], &Device::Cpu)
+        .unwrap()
+        .unsqueeze(0)
+        .unwrap();
+    let x = llama.embed_ids(&ids).unwrap();
+    llama
+        .forward_embeds(&x, 0, None, Ops::Differentiable)
+        .unwrap()
+}
+
+fn max_abs_diff(a: &Tensor, b: &Tensor) -> f64 {
+    (a - b)
+        .unwrap()
+        .abs()
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .max(0)
+        .unwrap()
+        .to_dtype(DType::F64)
+        .unwrap()
+        .to_scalar()
+        .unwrap()
+}
+
+#[test]
+fn finite_differences_confirm_the_lora_gradients() {
+    let mut s = setup(DType::F64);
+    let adapter = attach(&mut s, DType::F64);
+    assert_eq!(s.llama.adapted(), 2 * 3);
+    randomise_b(&adapter);
+    let grads = loss(&s).backward().unwrap();
+    let vars = adapter.data().lock().unwrap().clone();
+    for name in [
+        peft_name(0, "q_proj", "lora_A"),
+        peft_name(0, "q_proj", "lora_B"),
+        peft_name(1, "down_proj", "lora_A"),
+        peft_name(1, "v_proj", "lora_B"),
+    ] {
+        let v = &vars[&name];
+        let analytic: f64 = grads
+            .get(v)
+            .unwrap_or_else(|| panic!("{name}: no gradient"))
+            .flatten_all()
+            .unwrap()
+            .i(0)
+            .unwrap()
+            .to_scalar()
+            .unwrap();
+        let original = v.as_tensor().copy().unwrap();
+        let eps = 1e-5;
+        let mut bump = vec![0.0f64; original.elem_count()];
+        bump[0] = eps;
+        let bump = Tensor::from_vec(bump, original.shape(), &Device::Cpu).unwrap();
+        v.set(&(&original + &bump).unwrap()).unwrap();
+        let up: f64 = loss(&s).to_scalar().unwrap();
+        v.set(&(&original - &bump).unwrap()).unwrap();
+        let down: f64 = loss(&s).to_scalar().unwrap();
+        v.set(&original).unwrap();
+        let numeric = (up - down) / (2.0 * eps);
+        assert!(
+            (analytic - numeric).abs() <= 1e-6 + 1e-4 * numeric.abs(),
+            "{name}: analytic {analytic} vs numeric {numeric}"
+        );
+        assert!(analytic.abs() > 1e-9, "{name}: the gradient vanished");
+    }
+}
+
+#[test]
+fn a_fresh_adapter_changes_nothing_and_merging_changes_nothing_more() {
+    let mut s = setup(DType::F64);
+    let before = logits(&s.llama);
+    let adapter = attach(&mut s, DType::F64);
+    // PEFT's initialisation: B = 0, so the adapted model is the base model.
+    assert_eq!(max_abs_diff(&before, &logits(&s.llama)), 0.0);
+    randomise_b(&adapter);
+    let unmerged = logits(&s.llama);
+    assert!(
+        max_abs_diff(&before, &unmerged) > 1e-3,
+        "the adapter did nothing"
+    );
+    s.llama.merge_lora().unwrap();
+    assert_eq!(s.llama.adapted(), 0);
+    let merged = logits(&s.llama);
+    assert!(max_abs_diff(&unmerged, &merged) < 1e-10);
+}
+
+#[test]
+fn training_the_adapter_leaves_the_base_weights_bit_identical() {
+    use candle_nn::Optimizer;
+    let mut s = setup(DType::F32);
+    let adapter = attach(&mut s, DType::F32);
+    let base: Vec<(String, Vec<f32>)> = s
+        .varmap
+        .data()
+        .lock()
+        .unwrap()
+        .iter()
+        .map(|(k, v)| (k.clone(), v.flatten_all().unwrap().to_vec1().unwrap()))
+        .collect();
+    let mut opt = candle_nn::AdamW::new_lr(adapter.all_vars(), 1e-2).unwrap();
+    let first: f32 = loss(&s).to_scalar().unwrap();
+    for _ in 0..20 {
+        opt.backward_step(&loss(&s)).unwrap();
+    }
+    let last: f32 = loss(&s).to_scalar().unwrap();
+    assert!(
+        last < first,
+        "the adapter did not lower the loss: {first} -> {last}"
+    );
+    let data = s.varmap.data().lock().unwrap();
+    for (k, v) in &base {
+        let now: Vec<f32> = data[k].flatten_all().unwrap().to_vec1().unwrap();
+        assert!(now == *v, "{k} changed");
+    }
+}
+
+#[test]
+fn adapters_round_trip_in_pefts_layout_and_bad_ones_are_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut s = setup(DType::F32);
+    let adapter = attach(&mut s, DType::F32);
+    randomise_b(&adapter);
+    let expected = logits(&s.llama);
+    let files = AdapterFiles::new(dir.path());
+    files
+        .write(&lora_config(), Some("tiny-test"), &adapter)
+        .unwrap();
+
+    // PEFT's file layout: the config's fields, and the tensors under PEFT's names and shapes.
+    let peft: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.path().join("adapter_config.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(peft["peft_type"], "LORA");
+    assert_eq!(peft["r"], 2);
+    assert_eq!(peft["lora_alpha"], 4.0);
+    assert_eq!(peft["target_modules"][2], "down_proj");
+    let tensors =
+        candle_core::safetensors::load(dir.path().join("adapter_model.safetensors"), &Device::Cpu)
+            .unwrap();
+    assert_eq!(tensors.len(), 2 * 3 * 2);
+    let a = &tensors["base_model.model.model.layers.0.self_attn.q_proj.lora_A.weight"];
+    assert_eq!(a.dims(), &[2, 32]);
+    let b = &tensors["base_model.model.model.layers.1.mlp.down_proj.lora_B.weight"];
+    assert_eq!(b.dims(), &[32, 2]);
+
+    // Read back onto the same base weights: the same logits.
+    let base = VarBuilder::from_varmap(&s.varmap, DType::F32, &Device::Cpu);
+    let mut reloaded = Llama::load(base.pp("llm"), &config()).unwrap();
+    let cfg = files.config().unwrap();
+    assert_eq!(cfg, lora_config());
+    let vb = files.weights(DType::F32, &Device::Cpu).unwrap();
+    reloaded
+        .attach_lora(&cfg, &vb, &files.weights_file())
+        .unwrap();
+    assert_eq!(max_abs_diff(&expected, &logits(&reloaded)), 0.0);
+
+    // Another method, a pattern, an unknown module: errors that name the file and the field.
+    let path = dir.path().join("adapter_config.json");
+    for (text, says) in [
+        (
+            r#"{"peft_type": "PREFIX_TUNING", "r": 2, "lora_alpha": 4, "target_modules": ["q_proj"]}"#,
+            "PREFIX_TUNING",
+        ),
+        (
+            r#"{"peft_type": "LORA", "r": 2, "lora_alpha": 4, "target_modules": ".*proj"}"#,
+            "pattern",
+        ),
+        (
+            r#"{"peft_type": "LORA", "r": 2, "lora_alpha": 4, "target_modules": ["qkv"]}"#,
+            "qkv",
+        ),
+        (
+            r#"{"peft_type": "LORA", "r": 0, "lora_alpha": 4, "target_modules": ["q_proj"]}"#,
+            "rank 0",
+        ),
+    ] {
+        std::fs::write(&path, text).unwrap();
+        let e = files.config().unwrap_err().to_string();
+        assert!(e.contains("adapter_config.json") && e.contains(says), "{e}");
+    }
+    // A rank that does not match the tensors: the error names the file and the tensor.
+    let wrong = LoraConfig {
+        rank: 3,
+        ..lora_config()
+    };
+    let mut fresh = Llama::load(base.pp("llm"), &config()).unwrap();
+    let e = fresh
+        .attach_lora(&wrong, &vb, &files.weights_file())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("adapter_model.safetensors") && e.contains("layers.0.self_attn.q_proj"),
+        "{e}"
+    );
+}
+
+#[test]
+fn a_hand_written_peft_adapter_equals_its_weights_merged_by_hand() {
+    // The layout PEFT's `save_pretrained` writes for LlamaForCausalLM with r = 1, α = 2 on
+    // q_proj (dropout and inference_mode as PEFT leaves them): scale 2, W' = W + 2·B·A.
+    let dir = tempfile::tempdir().unwrap();
+    let s = setup(DType::F32);
+    let dev = Device::Cpu;
+    let mut adapter = std::collections::HashMap::new();
+    let mut merged: std::collections::HashMap<String, Tensor> = s
+        .varmap
+        .data()
+        .lock()
+        .unwrap()
+        .iter()
+        .map(|(k, v)| (k.clone(), v.as_tensor().copy().unwrap()))
+        .collect();
+    for layer in 0..2 {
+        let a = Tensor::randn(0.0f32, 0.3, (1, 32), &dev).unwrap();
+        let b = Tensor::randn(0.0f32, 0.3, (32, 1), &dev).unwrap();
+        let w = format!("llm.model.layers.{layer}.self_attn.q_proj.weight");
+        let by_hand = (&merged[&w] + (b.matmul(&a).unwrap() * 2.0).unwrap()).unwrap();
+        merged.insert(w, by_hand);
+        adapter.insert(peft_name(layer, "q_proj", "lora_A"), a);
+        adapter.insert(peft_name(layer, "q_proj", "lora_B"), b);
+    }
+    candle_core::safetensors::save(&adapter, dir.path().join("adapter_model.safetensors")).unwrap();
+    std::fs::write(
+        dir.path().join("adapter_config.json"),
+        r#"{"alpha_pattern": {}, "auto_mapping": null, "base_model_name_or_path": "tiny",
+            "bias": "none", "fan_in_fan_out": false, "inference_mode": true,
+            "init_lora_weights": true, "layers_pattern": null, "layers_to_transform": null,
+            "lora_alpha": 2, "lora_dropout": 0.05, "modules_to_save": null, "peft_type": "LORA",
+            "r": 1, "rank_pattern": {}, "revision": null, "target_modules": ["q_proj"],
+            "task_type": "CAUSAL_LM", "use_dora": false, "use_rslora": false}"#,
+    )
+    .unwrap();
+    let files = AdapterFiles::new(dir.path());
+    let cfg = files.config().unwrap();
+    assert_eq!((cfg.rank, cfg.scale()), (1, 2.0));
+    let base = VarBuilder::from_varmap(&s.varmap, DType::F32, &dev);
+    let mut adapted = Llama::load(base.pp("llm"), &config()).unwrap();
+    let vb = files.weights(DType::F32, &dev).unwrap();
+    adapted
+        .attach_lora(&cfg, &vb, &files.weights_file())
+        .unwrap();
+    assert_eq!(adapted.adapted(), 2);
+    let by_hand = Llama::load(
+        VarBuilder::from_tensors(merged, DType::F32, &dev).pp("llm"),
+        &config(),
+    )
+    .unwrap();
+    let d = max_abs_diff(&logits(&adapted), &logits(&by_hand));
+    assert!(d < 1e-4, "adapted and hand-merged logits differ by {d}");
+    assert!(max_abs_diff(&logits(&adapted), &logits(&s.llama)) > 1e-3);
+}
