@@ -92,33 +92,37 @@ fn finite_differences_confirm_the_projection_gradient() {
     let s = setup(DType::F64);
     let grads = loss(&s).backward().unwrap();
     for name in ["proj.fc1.weight", "proj.fc2.bias", "proj.open_3d"] {
-        let v = var(&s, name);
-        let analytic: f64 = grads
-            .get(&v)
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .i(0)
-            .unwrap()
-            .to_scalar()
-            .unwrap();
-        let original = v.as_tensor().copy().unwrap();
-        let mut bump = vec![0.0f64; original.elem_count()];
-        let eps = 1e-5;
-        bump[0] = eps;
-        let bump = Tensor::from_vec(bump, original.shape(), &Device::Cpu).unwrap();
-        v.set(&(&original + &bump).unwrap()).unwrap();
-        let up: f64 = loss(&s).to_scalar().unwrap();
-        v.set(&(&original - &bump).unwrap()).unwrap();
-        let down: f64 = loss(&s).to_scalar().unwrap();
-        v.set(&original).unwrap();
-        let numeric = (up - down) / (2.0 * eps);
-        assert!(
-            (analytic - numeric).abs() <= 1e-6 + 1e-4 * numeric.abs(),
-            "{name}: analytic {analytic} vs numeric {numeric}"
-        );
-        assert!(analytic.abs() > 1e-9, "{name}: the gradient vanished");
+        check_gradient(&s, &grads, &var(&s, name), name);
     }
+}
+
+/// The analytic gradient of `v`'s first entry against a central difference of the loss.
+fn check_gradient(s: &Setup, grads: &candle_core::backprop::GradStore, v: &Var, name: &str) {
+    let analytic: f64 = grads
+        .get(v)
+        .unwrap_or_else(|| panic!("{name}: no gradient"))
+        .flatten_all()
+        .unwrap()
+        .i(0)
+        .unwrap()
+        .to_scalar()
+        .unwrap();
+    let original = v.as_tensor().copy().unwrap();
+    let mut bump = vec![0.0f64; original.elem_count()];
+    let eps = 1e-5;
+    bump[0] = eps;
+    let bump = Tensor::from_vec(bump, original.shape(), &Device::Cpu).unwrap();
+    v.set(&(&original + &bump).unwrap()).unwrap();
+    let up: f64 = loss(s).to_scalar().unwrap();
+    v.set(&(&original - &bump).unwrap()).unwrap();
+    let down: f64 = loss(s).to_scalar().unwrap();
+    v.set(&original).unwrap();
+    let numeric = (up - down) / (2.0 * eps);
+    assert!(
+        (analytic - numeric).abs() <= 1e-6 + 1e-4 * numeric.abs(),
+        "{name}: analytic {analytic} vs numeric {numeric}"
+    );
+    assert!(analytic.abs() > 1e-9, "{name}: the gradient vanished");
 }
 
 #[test]
@@ -439,32 +443,7 @@ fn finite_differences_confirm_the_lora_gradients() {
         peft_name(1, "down_proj", "lora_A"),
         peft_name(1, "v_proj", "lora_B"),
     ] {
-        let v = &vars[&name];
-        let analytic: f64 = grads
-            .get(v)
-            .unwrap_or_else(|| panic!("{name}: no gradient"))
-            .flatten_all()
-            .unwrap()
-            .i(0)
-            .unwrap()
-            .to_scalar()
-            .unwrap();
-        let original = v.as_tensor().copy().unwrap();
-        let eps = 1e-5;
-        let mut bump = vec![0.0f64; original.elem_count()];
-        bump[0] = eps;
-        let bump = Tensor::from_vec(bump, original.shape(), &Device::Cpu).unwrap();
-        v.set(&(&original + &bump).unwrap()).unwrap();
-        let up: f64 = loss(&s).to_scalar().unwrap();
-        v.set(&(&original - &bump).unwrap()).unwrap();
-        let down: f64 = loss(&s).to_scalar().unwrap();
-        v.set(&original).unwrap();
-        let numeric = (up - down) / (2.0 * eps);
-        assert!(
-            (analytic - numeric).abs() <= 1e-6 + 1e-4 * numeric.abs(),
-            "{name}: analytic {analytic} vs numeric {numeric}"
-        );
-        assert!(analytic.abs() > 1e-9, "{name}: the gradient vanished");
+        check_gradient(&s, &grads, &vars[&name], &name);
     }
 }
 
