@@ -85,10 +85,6 @@ impl Geometry {
             })
     }
 
-    pub fn bodies(&self) -> &[Body] {
-        &self.bodies
-    }
-
     /// Whether the segment from `from` to the point where it first enters `target` is clear of
     /// every body that `blocks` (by owner; walls always block).
     fn reaches(
