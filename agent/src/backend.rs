@@ -18,10 +18,13 @@ pub enum Backend {
 }
 
 impl Backend {
-    /// The name results files record (`builtin`, `thor`).
+    /// The name results files record (`builtin-rays`, `builtin-rendered`, `builtin-geometric`,
+    /// `thor`).
     pub fn name(&self) -> &'static str {
         match self {
-            Backend::Builtin(Visibility::Rays) => "builtin",
+            // Files from before the rule was recorded say `builtin` (the rendered rule and the
+            // scene rules of then), so no rule takes that name and they are never mixed in.
+            Backend::Builtin(Visibility::Rays) => "builtin-rays",
             Backend::Builtin(Visibility::Rendered) => "builtin-rendered",
             Backend::Builtin(Visibility::Geometric) => "builtin-geometric",
             #[cfg(feature = "thor")]

@@ -33,7 +33,8 @@ pub struct Header {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub checkpoint_digest: Option<String>,
     pub options: LoopOptions,
-    /// `builtin` or `thor` (files from before the bridge ran on the built-in simulator).
+    /// `builtin-rays`, `builtin-rendered`, `builtin-geometric` or `thor`; `builtin` in files
+    /// written before the visibility rule was recorded (and before the bridge existed).
     #[serde(default = "builtin")]
     pub env: String,
     /// `--shard i/n`.

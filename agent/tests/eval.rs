@@ -269,6 +269,25 @@ fn a_killed_evaluation_resumes_to_the_same_metrics() {
         (Some("scene-llm-eval-3"), Some(14))
     );
     assert_eq!(rest, body, "the episodes' lines are kept as they were");
+
+    // A file from before the visibility rule was recorded says `builtin`: it was made under the
+    // rendered rule and the scene rules of then, so neither rule resumes it.
+    assert_eq!(header["env"], "builtin-rays");
+    let mut header = header;
+    header["env"] = "builtin".into();
+    std::fs::write(&old, format!("{header}\n{rest}")).unwrap();
+    for rule in ["rays", "rendered"] {
+        let run = eval(
+            &old,
+            &dir.path().join("o.json"),
+            &["--shard", "0/2", "--resume", "--visibility", rule],
+        );
+        let err = String::from_utf8_lossy(&run.stderr);
+        assert!(
+            !run.status.success() && err.contains("--visibility"),
+            "{rule}: {err}"
+        );
+    }
 }
 
 #[test]

@@ -35,7 +35,11 @@ pub fn backend(
         }
         #[cfg(feature = "thor")]
         EnvKind::Thor => {
-            let _ = visibility;
+            if visibility != envs::sim::Visibility::default() {
+                anyhow::bail!(
+                    "--visibility chooses the built-in simulator's rule; THOR has its own"
+                );
+            }
             let mut c = match config {
                 Some(path) => python_bridge::thor::ThorConfig::load(path)?,
                 None => python_bridge::thor::ThorConfig::default(),

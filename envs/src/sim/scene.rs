@@ -413,6 +413,8 @@ fn assign_parents(
         }
     }
     if let Some((object, recep)) = carried_inside(trajectory, objects) {
+        // Inside it, wherever the data left the object's pose.
+        objects[object].position = objects[recep].position;
         objects[object].parent = Some(recep);
         known[object] = true;
     }
@@ -486,7 +488,8 @@ fn open_containers_the_expert_uses_without_opening(
 
 /// A movable-receptacle task whose expert never picks the object up but carries the movable
 /// receptacle was generated with the object already inside it: the nearest object of the
-/// task's class to the receptacle the expert picks up starts in it. Returns (object, receptacle).
+/// task's class to the receptacle the expert picks up starts in it (moved there: the recorded
+/// poses may leave it elsewhere). Returns (object, receptacle).
 fn carried_inside(trajectory: &Trajectory, objects: &[SimObject]) -> Option<(usize, usize)> {
     let plan = trajectory.plan.as_ref()?;
     let params = trajectory.pddl_params.as_ref()?;
