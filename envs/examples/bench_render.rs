@@ -4,11 +4,12 @@
 //!
 //! `cargo run --release -p envs --example bench_render -- [N]`
 
-use std::sync::Arc;
 use std::time::Instant;
 
-use envs::alfred::{expert_actions, read_records, Constants, Layouts, Trajectory};
+use envs::alfred::{expert_actions, Trajectory};
 use envs::{Env, Simulator};
+
+mod common;
 
 /// Render every step of `trajectories`; returns (frames, seconds spent rendering).
 fn run(sim: &mut Simulator, trajectories: &[Trajectory]) -> (usize, f64) {
@@ -28,15 +29,8 @@ fn run(sim: &mut Simulator, trajectories: &[Trajectory]) -> (usize, f64) {
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let n: usize = std::env::args().nth(1).map_or(Ok(60), |a| a.parse())?;
-    let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../data/alfred");
-    let layouts = Arc::new(Layouts::load(format!("{dir}/layouts.json.gz").as_ref())?);
-    let constants = Arc::new(Constants::load(format!("{dir}/constants.json").as_ref())?);
-    let trajectories: Vec<Trajectory> =
-        read_records(format!("{dir}/valid_seen.jsonl.gz").as_ref())?
-            .iter()
-            .take(n)
-            .map(|r| r.parse())
-            .collect::<Result<_, _>>()?;
+    let (layouts, constants) = common::statics()?;
+    let trajectories = common::valid_seen(n)?;
     let sim = Simulator::new(layouts, constants);
 
     let (frames, seconds) = run(&mut sim.clone(), &trajectories);

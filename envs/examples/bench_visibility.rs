@@ -5,12 +5,13 @@
 //!
 //! `cargo run --release -p envs --example bench_visibility -- [N]`
 
-use std::sync::Arc;
 use std::time::Instant;
 
-use envs::alfred::{expert_actions, read_records, Constants, Layouts, Trajectory};
+use envs::alfred::{expert_actions, Trajectory};
 use envs::sim::Visibility;
 use envs::{Env, Simulator};
+
+mod common;
 
 /// (queries, visible answers, seconds in `world_state`).
 fn run(sim: &mut Simulator, trajectories: &[Trajectory]) -> (usize, usize, f64) {
@@ -31,15 +32,8 @@ fn run(sim: &mut Simulator, trajectories: &[Trajectory]) -> (usize, usize, f64) 
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let n: usize = std::env::args().nth(1).map_or(Ok(60), |a| a.parse())?;
-    let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../data/alfred");
-    let layouts = Arc::new(Layouts::load(format!("{dir}/layouts.json.gz").as_ref())?);
-    let constants = Arc::new(Constants::load(format!("{dir}/constants.json").as_ref())?);
-    let trajectories: Vec<Trajectory> =
-        read_records(format!("{dir}/valid_seen.jsonl.gz").as_ref())?
-            .iter()
-            .take(n)
-            .map(|r| r.parse())
-            .collect::<Result<_, _>>()?;
+    let (layouts, constants) = common::statics()?;
+    let trajectories = common::valid_seen(n)?;
     let mut baseline = None;
     for rule in [
         Visibility::Geometric,

@@ -496,20 +496,22 @@ fn carried_inside(trajectory: &Trajectory, objects: &[SimObject]) -> Option<(usi
     if params.mrecep_target.is_empty() || params.object_sliced {
         return None;
     }
-    let picked: Vec<&str> = plan
+    let picked: Vec<ObjectId> = plan
         .low_actions
         .iter()
         .filter(|l| l.api_action.action == "PickupObject")
-        .filter_map(|l| l.api_action.object_id.as_deref())
+        .filter_map(|l| l.api_action.object_id.clone().map(ObjectId))
         .collect();
-    let of_type = |raw: &str, class: &str| raw.split('|').next() == Some(class);
-    if picked.iter().any(|raw| of_type(raw, &params.object_target)) {
+    if picked
+        .iter()
+        .any(|id| id.object_type() == params.object_target)
+    {
         return None;
     }
-    let raw = picked
+    let id = picked
         .iter()
-        .find(|raw| of_type(raw, &params.mrecep_target))?;
-    let recep = objects.iter().position(|o| o.id.as_str() == *raw)?;
+        .find(|id| id.object_type() == params.mrecep_target)?;
+    let recep = objects.iter().position(|o| &o.id == id)?;
     let at = objects[recep].position;
     let object = objects
         .iter()

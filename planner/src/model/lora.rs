@@ -42,18 +42,6 @@ pub struct LoraConfig {
 }
 
 impl LoraConfig {
-    /// The usual choice: rank 8, α 16, on the attention projections.
-    pub fn attention(rank: usize, alpha: f64) -> LoraConfig {
-        LoraConfig {
-            rank,
-            alpha,
-            targets: ["q_proj", "k_proj", "v_proj", "o_proj"]
-                .map(String::from)
-                .to_vec(),
-            rslora: false,
-        }
-    }
-
     pub fn scale(&self) -> f64 {
         if self.rslora {
             self.alpha / (self.rank as f64).sqrt()
@@ -242,7 +230,8 @@ impl AdapterFiles {
         self.dir.join("adapter_config.json")
     }
 
-    fn weights_path(&self) -> PathBuf {
+    /// `adapter_model.safetensors`, the file errors about the tensors name.
+    pub fn weights_file(&self) -> PathBuf {
         self.dir.join("adapter_model.safetensors")
     }
 
@@ -276,15 +265,15 @@ impl AdapterFiles {
         let tensors: HashMap<String, Tensor> = vars
             .data()
             .lock()
-            .map_err(|_| bad(&self.weights_path(), "the adapter's variables are poisoned"))?
+            .map_err(|_| bad(&self.weights_file(), "the adapter's variables are poisoned"))?
             .iter()
             .filter(|(k, _)| k.contains(".lora_A.") || k.contains(".lora_B."))
             .map(|(k, v)| (k.clone(), v.as_tensor().clone()))
             .collect();
-        let tmp = self.weights_path().with_extension("safetensors.tmp");
+        let tmp = self.weights_file().with_extension("safetensors.tmp");
         candle_core::safetensors::save(&tensors, &tmp)?;
-        std::fs::rename(&tmp, self.weights_path()).map_err(|source| PlannerError::Io {
-            path: self.weights_path(),
+        std::fs::rename(&tmp, self.weights_file()).map_err(|source| PlannerError::Io {
+            path: self.weights_file(),
             source,
         })?;
         Ok(())
@@ -338,7 +327,7 @@ impl AdapterFiles {
 
     /// The adapter's tensors as a `VarBuilder`; the loader checks each name and shape.
     pub fn weights(&self, dtype: DType, device: &Device) -> Result<VarBuilder<'static>> {
-        let path = self.weights_path();
+        let path = self.weights_file();
         if !path.exists() {
             return Err(bad(
                 &path,
@@ -350,9 +339,5 @@ impl AdapterFiles {
             dtype,
             device,
         ))
-    }
-
-    pub fn weights_file(&self) -> PathBuf {
-        self.weights_path()
     }
 }
