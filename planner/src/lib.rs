@@ -2,6 +2,7 @@
 //! point-voxel scene representation with the visibility-mask update, and the semantic class
 //! table; the projection, the Llama backbone, prompts, training and decoding build on it.
 
+pub mod backbone;
 pub mod data;
 pub mod decode;
 pub mod error;

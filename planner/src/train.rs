@@ -11,8 +11,9 @@ use candle_nn::{VarBuilder, VarMap};
 use serde::{Deserialize, Serialize};
 use tokenizers::Tokenizer;
 
+use crate::backbone::{Backbone, Base};
 use crate::error::{PlannerError, Result};
-use crate::model::{Llama, LlamaConfig, Ops, Projector};
+use crate::model::{AdapterFiles, Llama, LlamaConfig, LoraConfig, Ops, Projector};
 use crate::tokens::TokenRecipe;
 use crate::vocab;
 
@@ -83,8 +84,21 @@ pub struct TrainState {
     /// (`goal_parser.*` beside it, [`crate::goal_parse`]).
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub goal_parse: bool,
+    /// The language model it extends: `tiny` (its weights are this checkpoint's) or a
+    /// pretrained base named by path and SHA-256.
+    #[serde(default)]
+    pub backbone: Backbone,
+    /// The LoRA adapter stage 2 trains on the LLM's projections (`adapter/`, PEFT's layout).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lora: Option<LoraConfig>,
+    /// A pretrained base fine-tuned whole: its weights are saved in `llm.safetensors`.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub full_finetune: bool,
     pub train: TrainConfig,
 }
+
+/// The folder of a checkpoint that holds its LoRA adapter, in PEFT's layout.
+pub const ADAPTER: &str = "adapter";
 
 /// The file of a checkpoint folder that names its current step folder.
 pub const LATEST: &str = "latest";
@@ -92,6 +106,33 @@ pub const LATEST: &str = "latest";
 const STEP_PREFIX: &str = "step-";
 
 impl TrainState {
+    fn fresh(
+        model: LlamaConfig,
+        feature_dim: usize,
+        train: TrainConfig,
+        backbone: Backbone,
+    ) -> Self {
+        TrainState {
+            step: 0,
+            model,
+            feature_dim,
+            tokens: TokenRecipe::PAPER,
+            goal_dim: 0,
+            saw: crate::saw::SawFormat::Plain,
+            goal_parse: false,
+            backbone,
+            lora: None,
+            full_finetune: false,
+            train,
+        }
+    }
+
+    /// Whether the checkpoint holds the LLM's weights (`llm.safetensors`): the tiny backbone's
+    /// always, a pretrained base's only when it was fine-tuned whole.
+    pub fn saves_llm(&self) -> bool {
+        !self.backbone.is_pretrained() || self.full_finetune
+    }
+
     /// Sizes a model can be built from (checked before any allocation).
     pub fn validate(&self) -> std::result::Result<(), String> {
         self.model.validate().map_err(|m| format!("model: {m}"))?;
@@ -117,6 +158,8 @@ pub struct Trainer {
     llm: VarMap,
     proj: VarMap,
     goal_map: VarMap,
+    /// The LoRA adapter's A and B (PEFT's names), when stage 2 trains one.
+    lora: Option<VarMap>,
     tokenizer: Tokenizer,
     eos: u32,
     state: TrainState,
@@ -126,7 +169,8 @@ pub struct Trainer {
 }
 
 impl Trainer {
-    /// A fresh model with weights drawn from `seed` (candle's CPU generator cannot be seeded).
+    /// A fresh `tiny` model with weights drawn from `seed` (candle's CPU generator cannot be
+    /// seeded).
     pub fn new(
         model: LlamaConfig,
         feature_dim: usize,
@@ -135,21 +179,81 @@ impl Trainer {
         seed: u64,
     ) -> Result<Trainer> {
         let device = crate::model::device()?;
-        let (llm, proj) = (VarMap::new(), VarMap::new());
+        let llm = VarMap::new();
         let llama = Llama::load(VarBuilder::from_varmap(&llm, DType::F32, &device), &model)?;
-        let projector = Projector::new(
-            VarBuilder::from_varmap(&proj, DType::F32, &device),
-            feature_dim,
-            model.hidden_size,
-        )?;
         seeded_init(&llm, seed, 0.02)?;
-        seeded_init(&proj, seed ^ 0x9e37_79b9_7f4a_7c15, 0.02)?;
         let eos = tokenizer
             .token_to_id(vocab::EOS)
             .ok_or_else(|| PlannerError::Tokenizer {
                 path: "<tokenizer>".into(),
                 message: format!("no {} token", vocab::EOS),
             })?;
+        let state = TrainState::fresh(model, feature_dim, train, Backbone::Tiny);
+        Trainer::assemble(llama, llm, tokenizer, eos, state, seed, device)
+    }
+
+    /// A fresh projection (drawn from `seed`) on a pretrained base, frozen until stage 2
+    /// attaches LoRA ([`Trainer::attach_lora`]) or fine-tunes it whole
+    /// ([`Trainer::fine_tune_whole`]).
+    pub fn pretrained(
+        backbone: Backbone,
+        feature_dim: usize,
+        train: TrainConfig,
+        seed: u64,
+    ) -> Result<Trainer> {
+        let device = crate::model::device()?;
+        let base = Trainer::base(&backbone, &device)?;
+        let state = TrainState::fresh(base.config.clone(), feature_dim, train, backbone);
+        Trainer::on_base(base, state, seed, device)
+    }
+
+    fn base(backbone: &Backbone, device: &Device) -> Result<Base> {
+        backbone.load(device)?.ok_or_else(|| PlannerError::Table {
+            path: "--backbone".into(),
+            message: "tiny has no pretrained weights to load".into(),
+        })
+    }
+
+    /// Build on `base`: its weights become variables when `state.full_finetune`, else they
+    /// stay constants (no gradient is kept for them).
+    fn on_base(base: Base, state: TrainState, seed: u64, device: Device) -> Result<Trainer> {
+        let llm = VarMap::new();
+        let vb = if state.full_finetune {
+            let mut data = llm
+                .data()
+                .lock()
+                .unwrap_or_else(std::sync::PoisonError::into_inner);
+            for (name, t) in base.tensors {
+                data.insert(name, Var::from_tensor(&t)?);
+            }
+            drop(data);
+            VarBuilder::from_varmap(&llm, DType::F32, &device)
+        } else {
+            VarBuilder::from_tensors(base.tensors, DType::F32, &device)
+        };
+        let llama = Llama::load(vb, &base.config).map_err(|e| PlannerError::Table {
+            path: state.backbone.name().into(),
+            message: format!("weights do not fit its config: {e}"),
+        })?;
+        Trainer::assemble(llama, llm, base.tokenizer, base.eos, state, seed, device)
+    }
+
+    fn assemble(
+        llama: Llama,
+        llm: VarMap,
+        tokenizer: Tokenizer,
+        eos: u32,
+        state: TrainState,
+        seed: u64,
+        device: Device,
+    ) -> Result<Trainer> {
+        let proj = VarMap::new();
+        let projector = Projector::new(
+            VarBuilder::from_varmap(&proj, DType::F32, &device),
+            state.feature_dim,
+            state.model.hidden_size,
+        )?;
+        seeded_init(&proj, seed ^ 0x9e37_79b9_7f4a_7c15, 0.02)?;
         Ok(Trainer {
             llama,
             projector,
@@ -157,21 +261,77 @@ impl Trainer {
             llm,
             proj,
             goal_map: VarMap::new(),
+            lora: None,
             tokenizer,
             eos,
-            state: TrainState {
-                step: 0,
-                model,
-                feature_dim,
-                tokens: TokenRecipe::PAPER,
-                goal_dim: 0,
-                saw: crate::saw::SawFormat::Plain,
-                goal_parse: false,
-                train,
-            },
+            state,
             moments: HashMap::new(),
             device,
         })
+    }
+
+    /// Put a fresh LoRA adapter (A drawn from `seed`, B zero) on the LLM; stage 2 then trains
+    /// it instead of the LLM's weights. Kept if the same adapter is already on.
+    pub fn attach_lora(&mut self, cfg: LoraConfig, seed: u64) -> Result<()> {
+        if let (Some(on), Some(_)) = (&self.state.lora, &self.lora) {
+            if *on == cfg {
+                return Ok(());
+            }
+            return Err(PlannerError::Table {
+                path: "state.json".into(),
+                message: format!(
+                    "the model already carries a LoRA adapter of rank {} on {:?}; start a new                      run for another",
+                    on.rank, on.targets
+                ),
+            });
+        }
+        if self.state.full_finetune {
+            return Err(PlannerError::Table {
+                path: "state.json".into(),
+                message: "the base is fine-tuned whole; LoRA and full fine-tuning do not mix"
+                    .into(),
+            });
+        }
+        let map = VarMap::new();
+        self.llama.attach_lora(
+            &cfg,
+            &VarBuilder::from_varmap(&map, DType::F32, &self.device),
+            Path::new("--lora-targets"),
+        )?;
+        seeded_lora_init(&map, seed ^ 0xbb67_ae85_84ca_a73b)?;
+        self.lora = Some(map);
+        self.state.lora = Some(cfg);
+        Ok(())
+    }
+
+    /// Make a pretrained base's weights trainable (stage 2 without LoRA): read it again as
+    /// variables. A no-op for `tiny`, whose weights always train in stage 2.
+    pub fn fine_tune_whole(&mut self) -> Result<()> {
+        if self.state.saves_llm() {
+            return Ok(());
+        }
+        if self.state.lora.is_some() {
+            return Err(PlannerError::Table {
+                path: "state.json".into(),
+                message: "the model carries a LoRA adapter; LoRA and full fine-tuning do not mix"
+                    .into(),
+            });
+        }
+        let base = Trainer::base(&self.state.backbone, &self.device)?;
+        let mut state = self.state.clone();
+        state.full_finetune = true;
+        let whole = Trainer::on_base(base, state, 0, self.device.clone())?;
+        self.llama = whole.llama;
+        self.llm = whole.llm;
+        self.state.full_finetune = true;
+        Ok(())
+    }
+
+    /// The same model for inference only: LoRA folded into the base weights.
+    pub fn merged(mut self) -> Result<Trainer> {
+        self.llama.merge_lora()?;
+        self.lora = None;
+        Ok(self)
     }
 
     pub fn tokenizer(&self) -> &Tokenizer {
@@ -232,7 +392,10 @@ impl Trainer {
         add("projector.", &self.proj);
         add("goal.", &self.goal_map);
         if self.state.train.stage == Stage::Two {
-            add("llm.", &self.llm);
+            match &self.lora {
+                Some(adapter) => add("lora.", adapter),
+                None => add("llm.", &self.llm),
+            }
         }
         vars.sort_by(|a, b| a.0.cmp(&b.0));
         vars
@@ -329,17 +492,16 @@ impl Trainer {
             })
             .collect::<Result<Vec<_>>>()?;
         let x = Tensor::stack(&padded, 0)?;
-        let logits = self
+        let states = self
             .llama
-            .forward_embeds(&x, 0, None, Ops::Differentiable)?;
-        let vocab_size = logits.dims()[2];
-        let flat = logits.reshape((batch.len() * t_max, vocab_size))?;
+            .forward_hidden(&x, 0, None, Ops::Differentiable)?;
+        let flat = states.reshape((batch.len() * t_max, hidden))?;
         let index: Vec<u32> = spans
             .iter()
             .flat_map(|&(b, first, len)| (first..first + len).map(move |p| (b * t_max + p) as u32))
             .collect();
         let index = Tensor::new(index.as_slice(), &self.device)?;
-        let predicted = flat.index_select(&index, 0)?;
+        let predicted = self.llama.logits(&flat.index_select(&index, 0)?)?;
         Ok(candle_nn::loss::cross_entropy(
             &predicted,
             &Tensor::new(targets.as_slice(), &self.device)?,
@@ -402,8 +564,14 @@ impl Trainer {
             std::fs::remove_dir_all(&at).map_err(io(&at))?;
         }
         std::fs::create_dir_all(&at).map_err(io(&at))?;
-        self.llm.save(at.join("llm.safetensors"))?;
+        if self.state.saves_llm() {
+            self.llm.save(at.join("llm.safetensors"))?;
+        }
         self.proj.save(at.join("projector.safetensors"))?;
+        if let (Some(cfg), Some(map)) = (&self.state.lora, &self.lora) {
+            let base = self.state.backbone.name();
+            AdapterFiles::new(&at.join(ADAPTER)).write(cfg, Some(&base), map)?;
+        }
         if self.goal.is_some() {
             self.goal_map.save(at.join("goal_projector.safetensors"))?;
         }
@@ -418,19 +586,29 @@ impl Trainer {
             message: e.to_string(),
         })?;
         std::fs::write(at.join("state.json"), state).map_err(io(&at.join("state.json")))?;
-        self.tokenizer
-            .save(at.join("tokenizer.json"), false)
-            .map_err(|e| PlannerError::Tokenizer {
-                path: at.join("tokenizer.json"),
-                message: e.to_string(),
-            })?;
-        for entry in std::fs::read_dir(&at).map_err(io(&at))? {
-            let path = entry.map_err(io(&at))?.path();
-            std::fs::File::open(&path)
-                .and_then(|f| f.sync_all())
-                .map_err(io(&path))?;
+        // A pretrained base's tokenizer is the base's own.
+        if !self.state.backbone.is_pretrained() {
+            self.tokenizer
+                .save(at.join("tokenizer.json"), false)
+                .map_err(|e| PlannerError::Tokenizer {
+                    path: at.join("tokenizer.json"),
+                    message: e.to_string(),
+                })?;
         }
-        envs::files::sync_dir(&at).map_err(io(&at))?;
+        for folder in [at.join(ADAPTER), at.clone()] {
+            if !folder.is_dir() {
+                continue;
+            }
+            for entry in std::fs::read_dir(&folder).map_err(io(&folder))? {
+                let path = entry.map_err(io(&folder))?.path();
+                if path.is_file() {
+                    std::fs::File::open(&path)
+                        .and_then(|f| f.sync_all())
+                        .map_err(io(&path))?;
+                }
+            }
+            envs::files::sync_dir(&folder).map_err(io(&folder))?;
+        }
         let latest = dir.join(LATEST);
         envs::files::write_atomic(&latest, name.as_bytes()).map_err(io(&latest))?;
         // Keep this set and the one before it.
@@ -543,32 +721,78 @@ impl Trainer {
     fn open(dir: &Path, train: Option<TrainConfig>, with_optimizer: bool) -> Result<Trainer> {
         let mut state = Trainer::read_state(dir)?;
         let dir = &Trainer::checkpoint_files(dir)?;
-        let tokenizer_path = dir.join("tokenizer.json");
-        let tokenizer =
-            Tokenizer::from_file(&tokenizer_path).map_err(|e| PlannerError::Tokenizer {
-                path: tokenizer_path,
-                message: e.to_string(),
-            })?;
+        let state_path = dir.join("state.json");
         let new_stage = train.as_ref().is_some_and(|t| t.stage != state.train.stage);
-        let mut trainer = Trainer::new(
-            state.model.clone(),
-            state.feature_dim,
-            tokenizer,
-            train.clone().unwrap_or(state.train.clone()),
-            0,
-        )?;
+        let train_config = train.clone().unwrap_or(state.train.clone());
+        let mut trainer = if state.backbone.is_pretrained() {
+            state.backbone.verify(&state_path)?;
+            let device = crate::model::device()?;
+            let base = Trainer::base(&state.backbone, &device)?;
+            if base.config != state.model {
+                return Err(PlannerError::Table {
+                    path: state_path,
+                    message: format!(
+                        "its model config differs from the one {} describes",
+                        state.backbone.name()
+                    ),
+                });
+            }
+            let mut fresh = state.clone();
+            (fresh.train, fresh.lora) = (train_config, None);
+            Trainer::on_base(base, fresh, 0, device)?
+        } else {
+            let tokenizer_path = dir.join("tokenizer.json");
+            let tokenizer =
+                Tokenizer::from_file(&tokenizer_path).map_err(|e| PlannerError::Tokenizer {
+                    path: tokenizer_path,
+                    message: e.to_string(),
+                })?;
+            Trainer::new(
+                state.model.clone(),
+                state.feature_dim,
+                tokenizer,
+                train_config,
+                0,
+            )?
+        };
         if state.goal_dim > 0 {
             trainer.enable_goal_tokens(state.goal_dim, 0)?;
         }
-        let mut maps = vec![
-            (&mut trainer.llm, "llm.safetensors"),
-            (&mut trainer.proj, "projector.safetensors"),
-        ];
-        if state.goal_dim > 0 {
-            maps.push((&mut trainer.goal_map, "goal_projector.safetensors"));
+        if let Some(cfg) = &state.lora {
+            let files = AdapterFiles::new(&dir.join(ADAPTER));
+            let on_disk = files.config()?;
+            if on_disk != *cfg {
+                return Err(PlannerError::Table {
+                    path: files.dir.join("adapter_config.json"),
+                    message: format!(
+                        "rank {}, alpha {}, targets {:?} differ from state.json's rank {}, \
+                         alpha {}, targets {:?}",
+                        on_disk.rank,
+                        on_disk.alpha,
+                        on_disk.targets,
+                        cfg.rank,
+                        cfg.alpha,
+                        cfg.targets
+                    ),
+                });
+            }
+            trainer.attach_lora(cfg.clone(), 0)?;
         }
-        for (map, file) in maps {
-            let path = dir.join(file);
+        let mut maps = vec![(&mut trainer.proj, dir.join("projector.safetensors"))];
+        if state.saves_llm() {
+            maps.push((&mut trainer.llm, dir.join("llm.safetensors")));
+        }
+        if state.goal_dim > 0 {
+            maps.push((
+                &mut trainer.goal_map,
+                dir.join("goal_projector.safetensors"),
+            ));
+        }
+        let adapter_file = AdapterFiles::new(&dir.join(ADAPTER)).weights_file();
+        if let Some(map) = trainer.lora.as_mut() {
+            maps.push((map, adapter_file));
+        }
+        for (map, path) in maps {
             map.load(&path).map_err(|e| PlannerError::Table {
                 message: format!("missing, truncated or mismatched weights: {e}"),
                 path,
@@ -597,10 +821,12 @@ impl Trainer {
     /// All parameters by name, for comparisons and export.
     pub fn parameters(&self) -> Result<Vec<(String, Vec<f32>)>> {
         let mut out = Vec::new();
+        let none = VarMap::new();
         for (prefix, map) in [
             ("llm.", &self.llm),
             ("projector.", &self.proj),
             ("goal.", &self.goal_map),
+            ("lora.", self.lora.as_ref().unwrap_or(&none)),
         ] {
             let data = map
                 .data()
@@ -618,45 +844,76 @@ impl Trainer {
     }
 }
 
-/// Overwrite every parameter from a seeded normal(0, std) (norm weights, named `*norm*`, get 1).
-fn seeded_init(map: &VarMap, seed: u64, std: f64) -> Result<()> {
+/// SplitMix64, for initial weights that a seed reproduces.
+struct SplitMix(u64);
+
+impl SplitMix {
+    /// Uniform in (0, 1).
+    fn uniform(&mut self) -> f64 {
+        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64 + 1e-12
+    }
+
+    /// Normal(0, std) by Box–Muller.
+    fn normal(&mut self, std: f64) -> f64 {
+        let (u1, u2) = (self.uniform(), self.uniform());
+        (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos() * std
+    }
+}
+
+/// Set each of `map`'s variables, in name order, to the values `draw` gives (name, count).
+fn fill(map: &VarMap, mut draw: impl FnMut(&str, &[usize]) -> Option<Vec<f32>>) -> Result<()> {
     let data = map
         .data()
         .lock()
         .unwrap_or_else(std::sync::PoisonError::into_inner);
     let mut names: Vec<&String> = data.keys().collect();
     names.sort();
-    let mut state = seed;
-    let mut next = || {
-        // SplitMix64 → uniform (0, 1).
-        state = state.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = state;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64 + 1e-12
-    };
     for name in names {
         let v = &data[name];
-        let n = v.as_tensor().elem_count();
-        let values: Vec<f32> = if name.contains("norm") {
+        if let Some(values) = draw(name, v.as_tensor().dims()) {
+            v.set(&Tensor::from_vec(
+                values,
+                v.as_tensor().shape(),
+                v.as_tensor().device(),
+            )?)?;
+        }
+    }
+    Ok(())
+}
+
+/// Overwrite every parameter from a seeded normal(0, std) (norm weights, named `*norm*`, get 1).
+fn seeded_init(map: &VarMap, seed: u64, std: f64) -> Result<()> {
+    let mut rng = SplitMix(seed);
+    fill(map, |name, dims| {
+        let n = dims.iter().product();
+        Some(if name.contains("norm") {
             vec![1.0; n]
         } else if name.ends_with("bias") {
             vec![0.0; n]
         } else {
-            (0..n)
-                .map(|_| {
-                    let (u1, u2) = (next(), next());
-                    ((-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos() * std) as f32
-                })
-                .collect()
+            (0..n).map(|_| rng.normal(std) as f32).collect()
+        })
+    })
+}
+
+/// PEFT's LoRA initialisation from a seed: A Kaiming-uniform in ±1/√fan_in, B left at zero.
+fn seeded_lora_init(map: &VarMap, seed: u64) -> Result<()> {
+    let mut rng = SplitMix(seed);
+    fill(map, |name, dims| {
+        let (&[rank, fan_in], true) = (dims, name.contains(".lora_A.")) else {
+            return None;
         };
-        v.set(&Tensor::from_vec(
-            values,
-            v.as_tensor().shape(),
-            v.as_tensor().device(),
-        )?)?;
-    }
-    Ok(())
+        let bound = 1.0 / (fan_in as f64).sqrt();
+        Some(
+            (0..rank * fan_in)
+                .map(|_| ((2.0 * rng.uniform() - 1.0) * bound) as f32)
+                .collect(),
+        )
+    })
 }
 
 #[cfg(test)]

@@ -105,7 +105,6 @@ impl GgufFile {
         Ok(config)
     }
 
-    /// Dequantise every tensor and build the decoder.
     /// The tokenizer the file describes (`tokenizer.ggml.*`): a byte-level BPE ("gpt2", as
     /// SmolLM2 ships) with its special tokens; returns it with the end-of-sequence id.
     pub fn tokenizer(&self) -> Result<(Tokenizer, u32)> {
@@ -177,8 +176,16 @@ impl GgufFile {
         Ok((tok, eos))
     }
 
+    /// Dequantise every tensor and build the decoder.
     pub fn load_llama(&mut self, device: &Device) -> Result<Llama> {
         let cfg = self.config()?;
+        let vb = VarBuilder::from_tensors(self.tensors(device)?, DType::F32, device);
+        Llama::load(vb, &cfg)
+            .map_err(|e| bad(&self.path, &format!("weights do not fit the config: {e}")))
+    }
+
+    /// Every tensor dequantised to f32, by its Hugging Face name.
+    pub fn tensors(&mut self, device: &Device) -> Result<HashMap<String, Tensor>> {
         let mut tensors: HashMap<String, Tensor> = HashMap::new();
         let names: Vec<String> = self.content.tensor_infos.keys().cloned().collect();
         for name in names {
@@ -188,9 +195,7 @@ impl GgufFile {
                 .map_err(|e| bad(&self.path, &format!("tensor {name}: {e} (truncated file?)")))?;
             tensors.insert(hf_name(&name), q.dequantize(device)?);
         }
-        let vb = VarBuilder::from_tensors(tensors, DType::F32, device);
-        Llama::load(vb, &cfg)
-            .map_err(|e| bad(&self.path, &format!("weights do not fit the config: {e}")))
+        Ok(tensors)
     }
 }
 

@@ -153,8 +153,38 @@ fn weight_files(dir: &Path) -> Result<Vec<PathBuf>> {
     ))
 }
 
+/// A checkpoint's config, weight tensors (Hugging Face names), tokenizer and end token.
+pub struct Parts {
+    pub config: LlamaConfig,
+    pub tensors: HashMap<String, Tensor>,
+    pub tokenizer: Tokenizer,
+    pub eos: u32,
+}
+
+/// The files a checkpoint is made of: `config.json`, the weight files, `tokenizer.json`.
+pub fn files(dir: &Path) -> Result<Vec<PathBuf>> {
+    let mut files = vec![dir.join("config.json")];
+    files.extend(weight_files(dir)?);
+    files.push(dir.join("tokenizer.json"));
+    Ok(files)
+}
+
 /// Load config, weights (as `dtype` on `device`) and tokenizer from a checkpoint folder.
 pub fn load(dir: &Path, dtype: DType, device: &Device) -> Result<HfModel> {
+    let parts = parts(dir, device)?;
+    let vb = VarBuilder::from_tensors(parts.tensors, dtype, device);
+    let llama = Llama::load(vb, &parts.config)
+        .map_err(|e| bad(dir, format!("weights do not fit config.json: {e}")))?;
+    Ok(HfModel {
+        config: parts.config,
+        llama,
+        tokenizer: parts.tokenizer,
+        eos: parts.eos,
+    })
+}
+
+/// Read a checkpoint folder's parts, checked against each other.
+pub fn parts(dir: &Path, device: &Device) -> Result<Parts> {
     let (config, eos) = config(dir)?;
     let mut tensors: HashMap<String, Tensor> = HashMap::new();
     for file in weight_files(dir)? {
@@ -162,9 +192,6 @@ pub fn load(dir: &Path, dtype: DType, device: &Device) -> Result<HfModel> {
             .map_err(|e| bad(&file, format!("unreadable or truncated safetensors: {e}")))?;
         tensors.extend(part);
     }
-    let vb = VarBuilder::from_tensors(tensors, dtype, device);
-    let llama = Llama::load(vb, &config)
-        .map_err(|e| bad(dir, format!("weights do not fit config.json: {e}")))?;
     let tok_path = dir.join("tokenizer.json");
     let tokenizer = Tokenizer::from_file(&tok_path).map_err(|e| PlannerError::Tokenizer {
         path: tok_path.clone(),
@@ -191,9 +218,9 @@ pub fn load(dir: &Path, dtype: DType, device: &Device) -> Result<HfModel> {
             ),
         });
     }
-    Ok(HfModel {
+    Ok(Parts {
         config,
-        llama,
+        tensors,
         tokenizer,
         eos,
     })

@@ -286,6 +286,26 @@ impl Llama {
         &self,
         x: &Tensor,
         index_pos: usize,
+        cache: Option<&mut Cache>,
+        ops: Ops,
+    ) -> Result<Tensor> {
+        self.logits(&self.forward_hidden(x, index_pos, cache, ops)?)
+    }
+
+    /// Final hidden states (…, H) → logits (…, V): the output head, or the tied embeddings.
+    pub fn logits(&self, hidden: &Tensor) -> Result<Tensor> {
+        Ok(match &self.lm_head {
+            Some(head) => head.forward(hidden)?,
+            None => hidden.broadcast_matmul(&self.embed.embeddings().t()?)?,
+        })
+    }
+
+    /// [`Llama::forward_embeds`] up to the final norm: (B, T, H). Training scores only the
+    /// answer positions, so it applies the head (V = 49,152 for SmolLM2) to those rows alone.
+    pub fn forward_hidden(
+        &self,
+        x: &Tensor,
+        index_pos: usize,
         mut cache: Option<&mut Cache>,
         ops: Ops,
     ) -> Result<Tensor> {
@@ -359,12 +379,7 @@ impl Llama {
             let swiglu = (candle_nn::ops::silu(&blk.gate.forward(&h)?)? * blk.up.forward(&h)?)?;
             x = (residual + blk.down.forward(&swiglu)?)?;
         }
-        let x = rms_norm(&x, &self.norm, self.cfg.rms_norm_eps, ops)?;
-        let logits = match &self.lm_head {
-            Some(head) => head.forward(&x)?,
-            None => x.broadcast_matmul(&self.embed.embeddings().t()?)?,
-        };
-        Ok(logits)
+        rms_norm(&x, &self.norm, self.cfg.rms_norm_eps, ops)
     }
 
     fn rope(&self, x: &Tensor, cos: &Tensor, sin: &Tensor, ops: Ops) -> Result<Tensor> {

@@ -31,7 +31,7 @@ pub const TARGETS: [&str; 7] = [
 ];
 
 /// Rank, scale and targets of an adapter.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct LoraConfig {
     pub rank: usize,
     pub alpha: f64,
