@@ -163,18 +163,27 @@ impl Header {
     }
 }
 
-/// The digest of the files a checkpoint's planner reads (its `.json` and `.safetensors`).
+/// The digest of the files a checkpoint's planner reads (its `.json` and `.safetensors`, its
+/// adapter's; a pretrained base is named by SHA-256 in `state.json`).
 fn checkpoint_digest(dir: &Path) -> Result<String> {
     let at = planner::train::Trainer::checkpoint_files(dir)?;
-    let mut files: Vec<std::path::PathBuf> = std::fs::read_dir(&at)
-        .with_context(|| format!("reading {}", at.display()))?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| {
-            p.is_file()
-                && p.extension()
-                    .is_some_and(|x| x == "json" || x == "safetensors")
-        })
-        .collect();
+    let mut files: Vec<std::path::PathBuf> = Vec::new();
+    // The adapter folder too: a LoRA checkpoint's trained weights are there.
+    for folder in [at.clone(), at.join(planner::train::ADAPTER)] {
+        if !folder.is_dir() {
+            continue;
+        }
+        files.extend(
+            std::fs::read_dir(&folder)
+                .with_context(|| format!("reading {}", folder.display()))?
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| {
+                    p.is_file()
+                        && p.extension()
+                            .is_some_and(|x| x == "json" || x == "safetensors")
+                }),
+        );
+    }
     files.sort();
     envs::files::digest_files(&files).with_context(|| format!("reading {}", at.display()))
 }

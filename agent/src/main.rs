@@ -86,9 +86,9 @@ enum Command {
         #[arg(long, requires = "log")]
         frames: Option<PathBuf>,
     },
-    /// Train the `tiny` backbone: stage 1 (projection only) on frame–language pairs, stage 2
-    /// (everything) on planning and frame pairs from expert data; resumes when OUT already holds
-    /// a checkpoint.
+    /// Train Scene-LLM: stage 1 (projection only) on frame–language pairs, stage 2 (the LLM
+    /// too: tiny whole, a pretrained backbone by LoRA) on planning and frame pairs from expert
+    /// data; resumes when OUT already holds a checkpoint.
     Train {
         /// Training trajectories (e.g. ../shared/alfred/train.jsonl.gz).
         #[arg(long)]
@@ -145,6 +145,8 @@ enum Command {
         /// planning prompt (` Goal: put a hot apple in the fridge.`); needs --goal-tokens.
         #[arg(long, requires = "goal_tokens")]
         goal_parse: bool,
+        #[command(flatten)]
+        backbone: learning::BackboneArgs,
     },
     /// Static high-level planning: each episode's whole plan from the initial state, scored by
     /// exact match (HLP) against the ground truth.
@@ -463,6 +465,7 @@ fn run(cli: Cli) -> Result<()> {
             saw,
             loop_steps,
             goal_parse,
+            backbone,
         } => {
             let data_dir = data_dir()?;
             let statics = StaticData::load(&data_dir)?;
@@ -489,6 +492,7 @@ fn run(cli: Cli) -> Result<()> {
                 },
                 loop_steps,
                 goal_parse,
+                backbone,
             };
             learning::train(&statics, &args)?;
         }

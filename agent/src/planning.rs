@@ -143,8 +143,10 @@ const MAX_PLAN_STEPS: usize = 40;
 
 impl ModelPlanner {
     pub fn load(dir: &Path, constants: &Constants) -> Result<ModelPlanner> {
-        let trainer =
-            Trainer::load_weights(dir).with_context(|| format!("loading {}", dir.display()))?;
+        // LoRA folded into the base: inference runs one matmul per projection.
+        let trainer = Trainer::load_weights(dir)
+            .and_then(Trainer::merged)
+            .with_context(|| format!("loading {}", dir.display()))?;
         let words = step_words(constants);
         let step_end = trainer.tokenizer().token_to_id(STEP_END).with_context(|| {
             format!(

@@ -13,7 +13,8 @@ use envs::Simulator;
 use indicatif::{ProgressBar, ProgressStyle};
 use planner::data::{frame_pair, plan_sequence, PlanningPair};
 use planner::goal_parse::{GoalParse, GoalParser};
-use planner::model::LlamaConfig;
+use planner::backbone::BackboneSpec;
+use planner::model::{LlamaConfig, LoraConfig};
 use planner::prompt::StepWords;
 use planner::saw::{describe, SawFormat, SawReader, SawScores};
 use planner::train::{Example, Stage, TrainConfig, Trainer};
@@ -237,6 +238,73 @@ pub struct TrainArgs {
     pub loop_steps: usize,
     /// Write the goal parser's sentence into the planning prompts (needs `goal_tokens`).
     pub goal_parse: bool,
+    /// Which language model, and how stage 2 trains it.
+    pub backbone: BackboneArgs,
+}
+
+/// `train`'s backbone options.
+#[derive(Clone, Debug, clap::Args)]
+pub struct BackboneArgs {
+    /// The language model Scene-LLM extends: tiny (trained from scratch on the data's words),
+    /// gguf:PATH or hf:DIR (a pretrained Llama with its own tokenizer; the checkpoint names it
+    /// by path and SHA-256). A resumed run and --init read it from their checkpoint.
+    #[arg(long)]
+    pub backbone: Option<BackboneSpec>,
+    /// Stage 2: rank of the LoRA adapter on the LLM's projections (a pretrained backbone's
+    /// default is 8; tiny trains whole unless this is given).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=4096))]
+    pub lora_rank: Option<u64>,
+    /// Stage 2: LoRA's α (the update is scaled by α / rank).
+    #[arg(long, default_value_t = 16.0)]
+    pub lora_alpha: f64,
+    /// Stage 2: the projections LoRA adapts (q_proj, k_proj, v_proj, o_proj, gate_proj,
+    /// up_proj, down_proj), comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "q_proj,k_proj,v_proj,o_proj")]
+    pub lora_targets: Vec<String>,
+    /// Stage 2: scale LoRA by α / √rank (rsLoRA).
+    #[arg(long)]
+    pub rslora: bool,
+    /// Stage 2 on a pretrained backbone: train all its weights instead of LoRA (small models:
+    /// the checkpoint then holds them).
+    #[arg(long, conflicts_with = "lora_rank")]
+    pub full_finetune: bool,
+}
+
+/// LoRA rank of stage 2 on a pretrained backbone unless `--lora-rank` says otherwise.
+const DEFAULT_LORA_RANK: usize = 8;
+
+impl BackboneArgs {
+    fn lora(&self, rank: usize) -> LoraConfig {
+        LoraConfig {
+            rank,
+            alpha: self.lora_alpha,
+            targets: self.lora_targets.clone(),
+            rslora: self.rslora,
+        }
+    }
+
+    /// Make stage 2 train what it is asked to: the adapter (asked for, already on, or a
+    /// pretrained base's default), or the whole LLM. Stage 1 trains the projection only.
+    fn prepare(&self, trainer: &mut Trainer, stage: Stage, seed: u64) -> Result<()> {
+        if stage == Stage::One {
+            anyhow::ensure!(
+                self.lora_rank.is_none() && !self.full_finetune,
+                "--lora-rank and --full-finetune choose what stage 2 trains; stage 1 trains the \
+                 projection only"
+            );
+            return Ok(());
+        }
+        if self.full_finetune {
+            return Ok(trainer.fine_tune_whole()?);
+        }
+        let rank = match (self.lora_rank, &trainer.state().lora) {
+            (Some(rank), _) => usize::try_from(rank)?,
+            (None, Some(_)) => return Ok(()),
+            (None, None) if !trainer.state().saves_llm() => DEFAULT_LORA_RANK,
+            (None, None) => return Ok(()),
+        };
+        Ok(trainer.attach_lora(self.lora(rank), seed)?)
+    }
 }
 
 /// Move each planning sequence's goal out of its prompt words into a goal-token block:
@@ -535,6 +603,15 @@ pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
         Trainer::load_weights(init)
             .with_context(|| format!("loading {}", init.display()))?
             .restart(config.clone())
+    } else if let Some(spec) = args
+        .backbone
+        .backbone
+        .as_ref()
+        .filter(|s| **s != BackboneSpec::Tiny)
+    {
+        let backbone = spec.resolve()?;
+        eprintln!("loading {}", backbone.name());
+        Trainer::pretrained(backbone, dim, config.clone(), args.seed)?
     } else {
         let words = step_words(&statics.constants);
         let steps: Vec<String> = agent::planning::grammar_steps(&statics.constants)
@@ -553,6 +630,20 @@ pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
         let model = LlamaConfig::tiny(tokenizer.get_vocab_size(true));
         Trainer::new(model, dim, tokenizer, config, args.seed)?
     };
+    if let Some(spec) = &args.backbone.backbone {
+        anyhow::ensure!(
+            trainer.state().backbone.is(spec),
+            "{} is built on {}, not {spec:?} (--backbone); a new backbone needs a new --out",
+            if resumed {
+                state_file.clone()
+            } else {
+                args.init.clone().unwrap_or_default()
+            }
+            .display(),
+            trainer.state().backbone.name()
+        );
+    }
+    args.backbone.prepare(&mut trainer, stage, args.seed)?;
     // The cached features of OUT were made with the recipe its checkpoint records.
     if resumed {
         anyhow::ensure!(

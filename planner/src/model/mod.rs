@@ -15,7 +15,7 @@ pub use lora::{AdapterFiles, LoraConfig};
 pub use projector::Projector;
 
 #[cfg(test)]
-mod tests;
+pub(crate) mod tests;
 
 /// The device models run on: the first CUDA GPU with the `cuda` feature, else the CPU.
 pub fn device() -> crate::Result<candle_core::Device> {

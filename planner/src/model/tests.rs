@@ -256,7 +256,7 @@ fn a_checkpoint_round_trip_gives_identical_logits() {
 }
 
 /// A Hugging Face-layout checkpoint written here: config.json, model.safetensors, tokenizer.json.
-fn write_hf_checkpoint(dir: &std::path::Path, layers: usize) -> (Llama, VarMap) {
+pub(crate) fn write_hf_checkpoint(dir: &std::path::Path, layers: usize) -> (Llama, VarMap) {
     std::fs::create_dir_all(dir).unwrap();
     let mut cfg = config();
     cfg.tie_embeddings = false;
