@@ -1406,13 +1406,19 @@ mod backbone_tests {
         assert_ne!(text_logits(&t.llama), text_logits(&original));
         let names: Vec<String> = t.parameters().unwrap().into_iter().map(|p| p.0).collect();
         assert!(names.iter().all(|n| !n.starts_with("llm.")), "{names:?}");
-        assert_eq!(names.iter().filter(|n| n.contains("lora_")).count(), 2 * 3 * 2);
+        assert_eq!(
+            names.iter().filter(|n| n.contains("lora_")).count(),
+            2 * 3 * 2
+        );
 
         let ckpt = dir.path().join("ckpt");
         t.save(&ckpt).unwrap();
         let files = Trainer::checkpoint_files(&ckpt).unwrap();
         assert!(!files.join("llm.safetensors").exists());
-        assert_eq!(AdapterFiles::new(&files.join(ADAPTER)).config().unwrap(), cfg);
+        assert_eq!(
+            AdapterFiles::new(&files.join(ADAPTER)).config().unwrap(),
+            cfg
+        );
         let resumed = Trainer::resume(&ckpt, None).unwrap();
         let merged = Trainer::load_weights(&ckpt).unwrap().merged().unwrap();
         assert_eq!(merged.llama.adapted(), 0);
@@ -1427,7 +1433,10 @@ mod backbone_tests {
         let mut resumed = resumed;
         straight.step(&data).unwrap();
         resumed.step(&data).unwrap();
-        assert_eq!(straight.parameters().unwrap(), resumed.parameters().unwrap());
+        assert_eq!(
+            straight.parameters().unwrap(),
+            resumed.parameters().unwrap()
+        );
     }
 
     #[test]

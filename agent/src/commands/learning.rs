@@ -11,9 +11,9 @@ use candle_core::{Device, Tensor};
 use envs::alfred::{ground_truth_plan, plans_match, read_records, Constants, Trajectory};
 use envs::Simulator;
 use indicatif::{ProgressBar, ProgressStyle};
+use planner::backbone::BackboneSpec;
 use planner::data::{frame_pair, plan_sequence, PlanningPair};
 use planner::goal_parse::{GoalParse, GoalParser};
-use planner::backbone::BackboneSpec;
 use planner::model::{LlamaConfig, LoraConfig};
 use planner::prompt::StepWords;
 use planner::saw::{describe, SawFormat, SawReader, SawScores};
@@ -259,7 +259,11 @@ pub struct BackboneArgs {
     pub lora_alpha: f64,
     /// Stage 2: the projections LoRA adapts (q_proj, k_proj, v_proj, o_proj, gate_proj,
     /// up_proj, down_proj), comma-separated.
-    #[arg(long, value_delimiter = ',', default_value = "q_proj,k_proj,v_proj,o_proj")]
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "q_proj,k_proj,v_proj,o_proj"
+    )]
     pub lora_targets: Vec<String>,
     /// Stage 2: scale LoRA by α / √rank (rsLoRA).
     #[arg(long)]
