@@ -136,6 +136,22 @@ fn max_description_tokens(saw: planner::saw::SawFormat) -> usize {
         planner::saw::SawFormat::Grounded => 128,
     }
 }
+/// The weights decoding reads (`SCENE_LLM_DECODE`: f32, q8_0, q4_0 or q4_1): by default q8_0
+/// for a pretrained backbone (BENCHMARKS.md, "Inference speed"), f32 for `tiny`, whose
+/// figures are measured exact.
+pub fn decode_weights(pretrained: bool) -> Result<Option<candle_core::quantized::GgmlDType>> {
+    use candle_core::quantized::GgmlDType;
+    let asked = std::env::var("SCENE_LLM_DECODE").ok();
+    Ok(match asked.as_deref() {
+        None | Some("") => pretrained.then_some(GgmlDType::Q8_0),
+        Some("f32") => None,
+        Some("q8_0") => Some(GgmlDType::Q8_0),
+        Some("q4_0") => Some(GgmlDType::Q4_0),
+        Some("q4_1") => Some(GgmlDType::Q4_1),
+        Some(other) => anyhow::bail!("SCENE_LLM_DECODE is {other:?}; use f32, q8_0, q4_0 or q4_1"),
+    })
+}
+
 /// Goals whose tokens are kept at once.
 const GOAL_CACHE: usize = 64;
 /// Longest plan a static query builds.
@@ -144,9 +160,14 @@ const MAX_PLAN_STEPS: usize = 40;
 impl ModelPlanner {
     pub fn load(dir: &Path, constants: &Constants) -> Result<ModelPlanner> {
         // LoRA folded into the base: inference runs one matmul per projection.
-        let trainer = Trainer::load_weights(dir)
+        let mut trainer = Trainer::load_weights(dir)
             .and_then(Trainer::merged)
             .with_context(|| format!("loading {}", dir.display()))?;
+        let decoding = decode_weights(trainer.state().backbone.is_pretrained())?;
+        trainer
+            .llama
+            .quantize_decoding(decoding)
+            .with_context(|| format!("quantising {} for decoding", dir.display()))?;
         let words = step_words(constants);
         let step_end = trainer.tokenizer().token_to_id(STEP_END).with_context(|| {
             format!(
@@ -307,14 +328,14 @@ impl ModelPlanner {
         Ok(self.trainer.llama.embed_ids(&t)?.squeeze(0)?)
     }
 
-    /// Logits after `x` (T, H) at `pos`, through the cache.
+    /// Logits after `x` (T, H) at `pos`, through the cache: the head on the last row only
+    /// (on every row of a 500-token prefill it would cost SmolLM2 a tenth of the pass).
     fn next_logits(&self, x: &Tensor, pos: usize, cache: &mut Cache) -> planner::Result<Vec<f32>> {
         let n = x.dims()[0];
-        let logits =
-            self.trainer
-                .llama
-                .forward_embeds(&x.unsqueeze(0)?, pos, Some(cache), Ops::Fused)?;
-        Ok(logits.i((0, n - 1))?.to_vec1::<f32>()?)
+        let llama = &self.trainer.llama;
+        let hidden = llama.forward_hidden(&x.unsqueeze(0)?, pos, Some(cache), Ops::Fused)?;
+        let last = hidden.i((0, n - 1))?.unsqueeze(0)?;
+        Ok(llama.logits(&last)?.squeeze(0)?.to_vec1::<f32>()?)
     }
 
     /// The egocentric query: frame tokens, " I saw" → greedy text until the end token.

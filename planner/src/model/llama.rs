@@ -5,6 +5,7 @@
 //! Paper: Touvron et al., "LLaMA" (2023); reference: huggingface/transformers `modeling_llama.py`.
 //! Weight names follow Hugging Face (`model.layers.N.self_attn.q_proj.weight`, …).
 
+use candle_core::quantized::{GgmlDType, QMatMul, QTensor};
 use candle_core::{DType, Device, Module, Tensor, D};
 use candle_nn::{embedding, linear_no_bias, Embedding, Linear, VarBuilder};
 use serde::{Deserialize, Serialize};
@@ -171,6 +172,8 @@ pub struct Llama {
     blocks: Vec<Block>,
     norm: Tensor,
     lm_head: Option<Linear>,
+    /// The output head quantised for one-row inputs ([`Llama::quantize_decoding`]).
+    head_quantized: Option<QMatMul>,
     cos: Tensor,
     sin: Tensor,
 }
@@ -219,6 +222,7 @@ impl Llama {
             blocks,
             norm,
             lm_head,
+            head_quantized: None,
             cos,
             sin,
         })
@@ -292,8 +296,55 @@ impl Llama {
         self.logits(&self.forward_hidden(x, index_pos, cache, ops)?)
     }
 
+    /// Decode with `dtype` copies of every projection and of the output head (prefill keeps
+    /// f32: candle's f32 matmul is faster than its quantised one on many rows). LoRA must be
+    /// merged first; `None` drops the copies.
+    pub fn quantize_decoding(&mut self, dtype: Option<GgmlDType>) -> Result<()> {
+        if self.adapted() > 0 {
+            return Err(crate::PlannerError::Table {
+                path: "<model>".into(),
+                message: "merge the LoRA adapter before quantising for decoding".into(),
+            });
+        }
+        let inner = self.cfg.hidden_size;
+        if let Some(d) = dtype {
+            if !inner.is_multiple_of(d.block_size())
+                || !self.cfg.intermediate_size.is_multiple_of(d.block_size())
+            {
+                return Err(crate::PlannerError::Table {
+                    path: "<model>".into(),
+                    message: format!(
+                        "{d:?} packs {} weights a block; hidden size {inner} and FFN size {} \
+                         must be multiples of it",
+                        d.block_size(),
+                        self.cfg.intermediate_size
+                    ),
+                });
+            }
+        }
+        for blk in &mut self.blocks {
+            for (_, proj) in blk.projections_mut() {
+                proj.quantize(dtype)?;
+            }
+        }
+        let head = match &self.lm_head {
+            Some(h) => h.weight().clone(),
+            None => self.embed.embeddings().clone(),
+        };
+        self.head_quantized = match dtype {
+            None => None,
+            Some(d) => Some(QMatMul::from_qtensor(QTensor::quantize(&head, d)?)?),
+        };
+        Ok(())
+    }
+
     /// Final hidden states (…, H) → logits (…, V): the output head, or the tied embeddings.
     pub fn logits(&self, hidden: &Tensor) -> Result<Tensor> {
+        if let Some(q) = &self.head_quantized {
+            if lora::one_row(hidden) {
+                return Ok(q.forward(&hidden.contiguous()?)?);
+            }
+        }
         Ok(match &self.lm_head {
             Some(head) => head.forward(hidden)?,
             None => hidden.broadcast_matmul(&self.embed.embeddings().t()?)?,
@@ -337,12 +388,23 @@ impl Llama {
                 x.dtype(),
             )
         });
-        let mask = mask.transpose()?;
         let (nh, nkv, hd) = (
             self.cfg.num_heads,
             self.cfg.num_kv_heads,
             self.cfg.head_dim(),
         );
+        let n_rep = nh / nkv;
+        // (1, 1, t, T), once per query head of a group: rows r·t + i.
+        let mask = mask
+            .map(|m| {
+                let m = m?;
+                if n_rep == 1 {
+                    Ok(m)
+                } else {
+                    Tensor::cat(&vec![&m; n_rep], 2)
+                }
+            })
+            .transpose()?;
         let mut x = x.clone();
         for (layer, blk) in self.blocks.iter().enumerate() {
             let residual = x.clone();
@@ -359,8 +421,9 @@ impl Llama {
                 }
                 c.kv[layer] = Some((k.clone(), v.clone()));
             }
-            let k = candle_transformers::utils::repeat_kv(k, nh / nkv)?.contiguous()?;
-            let v = candle_transformers::utils::repeat_kv(v, nh / nkv)?.contiguous()?;
+            // The query heads that share a key/value head are rows of one matmul against it
+            // (b, nkv, n_rep·t, hd), instead of copying each key/value head n_rep times.
+            let q = q.reshape((b, nkv, n_rep * t, hd))?;
             let mut scores = (q.matmul(&k.t()?)? / (hd as f64).sqrt())?;
             if let Some(m) = &mask {
                 scores = scores.broadcast_add(m)?;
@@ -371,6 +434,7 @@ impl Llama {
             };
             let attn = probs
                 .matmul(&v)?
+                .reshape((b, nh, t, hd))?
                 .transpose(1, 2)?
                 .reshape((b, t, nh * hd))?;
             x = (residual + blk.o.forward(&attn)?)?;

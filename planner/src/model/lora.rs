@@ -13,6 +13,7 @@
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
+use candle_core::quantized::{GgmlDType, QMatMul, QTensor};
 use candle_core::{DType, Device, Module, Tensor};
 use candle_nn::{Init, Linear, VarBuilder, VarMap};
 use serde::{Deserialize, Serialize};
@@ -148,11 +149,23 @@ impl Adapter {
 pub struct Proj {
     pub base: Linear,
     pub lora: Option<Adapter>,
+    /// A quantised copy of the (merged) base weight for one-row inputs: decoding reads every
+    /// weight once per token, so fewer bytes per weight is what makes it fast.
+    pub quantized: Option<QMatMul>,
+}
+
+/// Whether `x` is one row (one token of one sequence).
+pub(crate) fn one_row(x: &Tensor) -> bool {
+    x.dims().iter().rev().skip(1).product::<usize>() == 1
 }
 
 impl Proj {
     pub fn plain(base: Linear) -> Proj {
-        Proj { base, lora: None }
+        Proj {
+            base,
+            lora: None,
+            quantized: None,
+        }
     }
 
     /// Fold the adapter into the base weight (for inference: one matmul again).
@@ -161,13 +174,31 @@ impl Proj {
             let w =
                 (self.base.weight() + adapter.delta()?.to_dtype(self.base.weight().dtype())?)?;
             self.base = Linear::new(w, None);
+            self.quantized = None;
         }
+        Ok(())
+    }
+
+    /// Keep a `dtype` copy of the base weight for decoding (`None`: decode in f32 too).
+    pub fn quantize(&mut self, dtype: Option<GgmlDType>) -> Result<()> {
+        self.quantized = match dtype {
+            None => None,
+            Some(d) => Some(QMatMul::from_qtensor(QTensor::quantize(
+                self.base.weight(),
+                d,
+            )?)?),
+        };
         Ok(())
     }
 }
 
 impl Module for Proj {
     fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
+        if let (Some(q), None) = (&self.quantized, &self.lora) {
+            if one_row(x) {
+                return q.forward(&x.contiguous()?);
+            }
+        }
         let y = self.base.forward(x)?;
         match &self.lora {
             None => Ok(y),

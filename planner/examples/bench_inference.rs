@@ -1,0 +1,129 @@
+//! SmolLM2-135M inference speed on this CPU by the weights decoding reads: prefill of a
+//! 500-token prompt (f32: every format prefills in f32) and greedy decoding of 64 tokens with
+//! the KV cache, for f32, q8_0, q4_1 and q4_0 (quantised from the dequantised GGUF weights),
+//! with how many of the decoded tokens each format shares with f32. `scripts/bench_inference.sh`
+//! runs it beside llama.cpp on the same file.
+//!
+//! `cargo run --release -p planner --example bench_inference -- SmolLM2-135M-Instruct.Q4_1.gguf`
+
+use std::path::Path;
+use std::time::Instant;
+
+use candle_core::quantized::GgmlDType;
+use candle_core::{Device, IndexOp, Tensor};
+use planner::model::gguf::GgufFile;
+use planner::model::{Cache, Llama, Ops};
+
+const PROMPT_TOKENS: usize = 500;
+const DECODE_TOKENS: usize = 64;
+const RUNS: usize = 3;
+
+/// A planning-like text, repeated to the prompt's length.
+const TEXT: &str = "Task: put a chilled apple in the sink basin. I saw: an apple on the counter \
+top ahead, near; a fridge on the left, far, closed; a sink basin on the right, near. Completed: \
+GotoLocation countertop, PickupObject apple. Next-step:";
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn last_logits(llama: &Llama, x: &Tensor, pos: usize, cache: &mut Cache) -> Tensor {
+    let n = x.dims()[1];
+    let hidden = llama
+        .forward_hidden(x, pos, Some(cache), Ops::Fused)
+        .expect("forward");
+    let last = hidden.i((0, n - 1)).expect("row").unsqueeze(0).expect("b");
+    llama.logits(&last).expect("head").squeeze(0).expect("s")
+}
+
+/// (prefill s, decode s, decoded ids, first decode logits).
+fn run(llama: &Llama, ids: &[u32]) -> (f64, f64, Vec<u32>, Vec<f32>) {
+    let dev = Device::Cpu;
+    let t = Instant::now();
+    let input = Tensor::new(ids, &dev)
+        .expect("ids")
+        .unsqueeze(0)
+        .expect("b");
+    let mut cache = Cache::default();
+    let mut logits = last_logits(
+        llama,
+        &llama.embed_ids(&input).expect("embed"),
+        0,
+        &mut cache,
+    );
+    let prefill = t.elapsed().as_secs_f64();
+    let first = logits.to_vec1::<f32>().expect("logits");
+    let t = Instant::now();
+    let mut out = Vec::with_capacity(DECODE_TOKENS);
+    for k in 0..DECODE_TOKENS {
+        let next = logits
+            .argmax(0)
+            .expect("argmax")
+            .to_scalar::<u32>()
+            .expect("id");
+        out.push(next);
+        let x = llama
+            .embed_ids(&Tensor::new(&[[next]], &dev).expect("id"))
+            .expect("embed");
+        logits = last_logits(llama, &x, ids.len() + k, &mut cache);
+    }
+    (prefill, t.elapsed().as_secs_f64(), out, first)
+}
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let path = std::env::args()
+        .nth(1)
+        .ok_or("usage: bench_inference SmolLM2-135M-Instruct.Q4_1.gguf")?;
+    let mut gguf = GgufFile::open(Path::new(&path))?;
+    let (tokenizer, _) = gguf.tokenizer()?;
+    let mut llama = gguf.load_llama(&Device::Cpu)?;
+    let mut ids: Vec<u32> = Vec::new();
+    while ids.len() < PROMPT_TOKENS {
+        let enc = tokenizer
+            .encode(format!(" {TEXT}"), false)
+            .map_err(|e| e.to_string())?;
+        ids.extend_from_slice(enc.get_ids());
+    }
+    ids.truncate(PROMPT_TOKENS);
+    println!(
+        "SmolLM2-135M, {PROMPT_TOKENS}-token prompt, {DECODE_TOKENS} decoded tokens, median of \
+         {RUNS}, {} threads",
+        candle_core::utils::get_num_threads()
+    );
+    println!("| decoding weights | prefill tokens/s | decode tokens/s | leading tokens as f32 | max |Δlogit| |");
+    println!("|---|---|---|---|---|");
+    let mut reference: Option<(Vec<u32>, Vec<f32>)> = None;
+    for (name, dtype) in [
+        ("f32", None),
+        ("q8_0", Some(GgmlDType::Q8_0)),
+        ("q4_1", Some(GgmlDType::Q4_1)),
+        ("q4_0", Some(GgmlDType::Q4_0)),
+    ] {
+        llama.quantize_decoding(dtype)?;
+        run(&llama, &ids[..64]); // warm-up: pages, thread pool, scratch buffers
+        let runs: Vec<_> = (0..RUNS).map(|_| run(&llama, &ids)).collect();
+        let prefill = median(runs.iter().map(|r| r.0).collect());
+        let decode = median(runs.iter().map(|r| r.1).collect());
+        let (tokens, first) = (&runs[0].2, &runs[0].3);
+        let (same, delta) = match &reference {
+            None => (DECODE_TOKENS, 0.0f32),
+            Some((t, f)) => (
+                t.iter().zip(tokens).take_while(|(a, b)| a == b).count(),
+                f.iter()
+                    .zip(first)
+                    .map(|(a, b)| (a - b).abs())
+                    .fold(0.0, f32::max),
+            ),
+        };
+        println!(
+            "| {name} | {:.1} | {:.1} | {same}/{DECODE_TOKENS} | {delta:.3} |",
+            PROMPT_TOKENS as f64 / prefill,
+            DECODE_TOKENS as f64 / decode,
+        );
+        if reference.is_none() {
+            reference = Some((tokens.clone(), first.clone()));
+        }
+    }
+    Ok(())
+}
