@@ -3,6 +3,8 @@
 //! byte-level BPE tokenizer.json) and in GGUF, trained with LoRA, reloaded, planned and
 //! evaluated with.
 
+#![allow(clippy::unwrap_used)] // a test: a failed step is a failed test
+
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};

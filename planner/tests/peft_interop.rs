@@ -3,6 +3,8 @@
 //! Ignored: it needs a Python with torch, transformers and peft
 //! (`PEFT_PYTHON=…/bin/python cargo test --release -p planner --test peft_interop -- --ignored`).
 
+#![allow(clippy::unwrap_used)] // a test: a failed step is a failed test
+
 use std::path::Path;
 use std::process::Command;
 

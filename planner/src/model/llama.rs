@@ -149,6 +149,10 @@ struct Block {
     gate: Proj,
     up: Proj,
     down: Proj,
+    /// For decoding: q, k and v quantised as one matrix, and gate and up as another (fewer,
+    /// larger matmuls per token; [`Llama::quantize_decoding`]).
+    qkv: Option<QMatMul>,
+    gate_up: Option<QMatMul>,
 }
 
 impl Block {
@@ -205,6 +209,8 @@ impl Llama {
                 gate: Proj::plain(linear_no_bias(h, cfg.intermediate_size, f.pp("gate_proj"))?),
                 up: Proj::plain(linear_no_bias(h, cfg.intermediate_size, f.pp("up_proj"))?),
                 down: Proj::plain(linear_no_bias(cfg.intermediate_size, h, f.pp("down_proj"))?),
+                qkv: None,
+                gate_up: None,
             });
         }
         let norm = m
@@ -238,6 +244,8 @@ impl Llama {
     pub fn attach_lora(&mut self, cfg: &LoraConfig, vb: &VarBuilder, source: &Path) -> Result<()> {
         cfg.check(source)?;
         for (layer, blk) in self.blocks.iter_mut().enumerate() {
+            // Decoding's fused copies would bypass the adapter.
+            (blk.qkv, blk.gate_up) = (None, None);
             for (module, proj) in blk.projections_mut() {
                 if !cfg.targets(module) {
                     continue;
@@ -259,6 +267,8 @@ impl Llama {
     /// Fold every adapter into its base weight (inference runs one matmul per projection).
     pub fn merge_lora(&mut self) -> Result<()> {
         for blk in &mut self.blocks {
+            // Quantised copies were of the weights before merging.
+            (blk.qkv, blk.gate_up) = (None, None);
             for (_, proj) in blk.projections_mut() {
                 proj.merge()?;
             }
@@ -322,9 +332,19 @@ impl Llama {
                 });
             }
         }
+        let fused = |parts: &[&Proj]| -> Result<Option<QMatMul>> {
+            let Some(d) = dtype else { return Ok(None) };
+            let rows: Vec<&Tensor> = parts.iter().map(|p| p.base.weight()).collect();
+            let w = Tensor::cat(&rows, 0)?;
+            Ok(Some(QMatMul::from_qtensor(QTensor::quantize(&w, d)?)?))
+        };
         for blk in &mut self.blocks {
-            for (_, proj) in blk.projections_mut() {
-                proj.quantize(dtype)?;
+            blk.qkv = fused(&[&blk.q, &blk.k, &blk.v])?;
+            blk.gate_up = fused(&[&blk.gate, &blk.up])?;
+            for (module, proj) in blk.projections_mut() {
+                // The fused matrices serve the others; o and down stay apart.
+                let alone = matches!(module, "o_proj" | "down_proj");
+                proj.quantize(dtype.filter(|_| alone))?;
             }
         }
         let head = match &self.lm_head {
@@ -411,9 +431,20 @@ impl Llama {
             let h = rms_norm(&x, &blk.attn_norm, self.cfg.rms_norm_eps, ops)?;
             let heads =
                 |y: Tensor, n: usize| y.reshape((b, t, n, hd))?.transpose(1, 2)?.contiguous();
-            let q = self.rope(&heads(blk.q.forward(&h)?, nh)?, &cos, &sin, ops)?;
-            let mut k = self.rope(&heads(blk.k.forward(&h)?, nkv)?, &cos, &sin, ops)?;
-            let mut v = heads(blk.v.forward(&h)?, nkv)?;
+            let (q, k, v) = match (&blk.qkv, lora::one_row(&h)) {
+                (Some(fused), true) => {
+                    let y = fused.forward(&h.contiguous()?)?;
+                    (
+                        y.narrow(D::Minus1, 0, nh * hd)?,
+                        y.narrow(D::Minus1, nh * hd, nkv * hd)?,
+                        y.narrow(D::Minus1, (nh + nkv) * hd, nkv * hd)?,
+                    )
+                }
+                _ => (blk.q.forward(&h)?, blk.k.forward(&h)?, blk.v.forward(&h)?),
+            };
+            let q = self.rope(&heads(q, nh)?, &cos, &sin, ops)?;
+            let mut k = self.rope(&heads(k, nkv)?, &cos, &sin, ops)?;
+            let mut v = heads(v, nkv)?;
             if let Some(c) = cache.as_deref_mut() {
                 if let Some((pk, pv)) = &c.kv[layer] {
                     k = Tensor::cat(&[pk, &k], 2)?;
@@ -440,7 +471,15 @@ impl Llama {
             x = (residual + blk.o.forward(&attn)?)?;
             let residual = x.clone();
             let h = rms_norm(&x, &blk.ffn_norm, self.cfg.rms_norm_eps, ops)?;
-            let swiglu = (candle_nn::ops::silu(&blk.gate.forward(&h)?)? * blk.up.forward(&h)?)?;
+            let (gate, up) = match (&blk.gate_up, lora::one_row(&h)) {
+                (Some(fused), true) => {
+                    let y = fused.forward(&h.contiguous()?)?;
+                    let n = self.cfg.intermediate_size;
+                    (y.narrow(D::Minus1, 0, n)?, y.narrow(D::Minus1, n, n)?)
+                }
+                _ => (blk.gate.forward(&h)?, blk.up.forward(&h)?),
+            };
+            let swiglu = (candle_nn::ops::silu(&gate)? * up)?;
             x = (residual + blk.down.forward(&swiglu)?)?;
         }
         rms_norm(&x, &self.norm, self.cfg.rms_norm_eps, ops)

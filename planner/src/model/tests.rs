@@ -632,3 +632,82 @@ fn a_hand_written_peft_adapter_equals_its_weights_merged_by_hand() {
     assert!(d < 1e-4, "adapted and hand-merged logits differ by {d}");
     assert!(max_abs_diff(&logits(&adapted), &logits(&s.llama)) > 1e-3);
 }
+
+/// Decoding through q8_0 copies (q, k, v fused; gate and up fused) keeps the prefill exact and
+/// the decoded token's logits close; an adapter attached afterwards is not bypassed.
+#[test]
+fn quantised_decoding_stays_close_and_respects_a_later_adapter() {
+    let varmap = VarMap::new();
+    let cfg = config();
+    let mut llama = Llama::load(
+        VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu),
+        &cfg,
+    )
+    .unwrap();
+    let run = |l: &Llama| -> (Vec<f32>, Vec<f32>) {
+        let ids = Tensor::new(&[[3u32, 1, 4, 1, 5]], &Device::Cpu).unwrap();
+        let mut cache = Cache::default();
+        let prefill = l
+            .forward_embeds(&l.embed_ids(&ids).unwrap(), 0, Some(&mut cache), Ops::Fused)
+            .unwrap();
+        let next = Tensor::new(&[[9u32]], &Device::Cpu).unwrap();
+        let decoded = l
+            .forward_embeds(
+                &l.embed_ids(&next).unwrap(),
+                5,
+                Some(&mut cache),
+                Ops::Fused,
+            )
+            .unwrap();
+        (
+            prefill.flatten_all().unwrap().to_vec1().unwrap(),
+            decoded.flatten_all().unwrap().to_vec1().unwrap(),
+        )
+    };
+    let max_diff = |a: &[f32], b: &[f32]| {
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0f32, f32::max)
+    };
+    let (prefill, decoded) = run(&llama);
+    llama
+        .quantize_decoding(Some(candle_core::quantized::GgmlDType::Q8_0))
+        .unwrap();
+    let (q_prefill, q_decoded) = run(&llama);
+    assert_eq!(prefill, q_prefill, "prefill stays f32");
+    let spread = decoded.iter().fold(0f32, |m, v| m.max(v.abs()));
+    let d = max_diff(&decoded, &q_decoded);
+    assert!(
+        d > 0.0 && d < 0.02 * spread,
+        "|Δ| {d} of logits up to {spread}"
+    );
+    // An adapter with B ≠ 0 must change the decoded logits even after quantising.
+    let lora = LoraConfig {
+        rank: 2,
+        alpha: 2.0,
+        targets: vec!["q_proj".into(), "up_proj".into()],
+        rslora: false,
+    };
+    let vars = VarMap::new();
+    llama
+        .attach_lora(
+            &lora,
+            &VarBuilder::from_varmap(&vars, DType::F32, &Device::Cpu),
+            std::path::Path::new("<test>"),
+        )
+        .unwrap();
+    for (name, v) in vars.data().lock().unwrap().iter() {
+        if name.contains("lora_B") {
+            v.set(&(v.as_tensor().ones_like().unwrap() * 0.5).unwrap())
+                .unwrap();
+        }
+    }
+    let (_, adapted) = run(&llama);
+    assert!(max_diff(&adapted, &q_decoded) > 0.1 * spread);
+    let e = llama
+        .quantize_decoding(Some(candle_core::quantized::GgmlDType::Q8_0))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("merge the LoRA adapter"), "{e}");
+}
