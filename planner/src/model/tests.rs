@@ -644,6 +644,35 @@ fn quantised_decoding_stays_close_and_respects_a_later_adapter() {
         &cfg,
     )
     .unwrap();
+    // Fixed weights (candle's initialiser cannot be seeded): the bounds below hold for these.
+    let mut names: Vec<String> = varmap.data().lock().unwrap().keys().cloned().collect();
+    names.sort();
+    for (k, name) in names.iter().enumerate() {
+        let data = varmap.data().lock().unwrap();
+        let v = &data[name];
+        let n = v.as_tensor().elem_count();
+        let scale = if name.contains("embed") { 0.5 } else { 0.08 };
+        let values: Vec<f32> = (0..n)
+            .map(|i| {
+                if name.contains("norm") {
+                    1.0
+                } else {
+                    scale * ((i as f32 * 0.7371 + k as f32 * 1.913).sin())
+                }
+            })
+            .collect();
+        v.set(&Tensor::from_vec(values, v.as_tensor().shape(), &Device::Cpu).unwrap())
+            .unwrap();
+    }
+    // (The model is rebuilt from the fixed variables.)
+    let mut llama = {
+        drop(llama);
+        Llama::load(
+            VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu),
+            &cfg,
+        )
+        .unwrap()
+    };
     let run = |l: &Llama| -> (Vec<f32>, Vec<f32>) {
         let ids = Tensor::new(&[[3u32, 1, 4, 1, 5]], &Device::Cpu).unwrap();
         let mut cache = Cache::default();
@@ -678,11 +707,13 @@ fn quantised_decoding_stays_close_and_respects_a_later_adapter() {
     assert_eq!(prefill, q_prefill, "prefill stays f32");
     let spread = decoded.iter().fold(0f32, |m, v| m.max(v.abs()));
     let d = max_diff(&decoded, &q_decoded);
+    println!("|Δ| {d} of logits up to {spread}");
     assert!(
         d > 0.0 && d < 0.02 * spread,
         "|Δ| {d} of logits up to {spread}"
     );
-    // An adapter with B ≠ 0 must change the decoded logits even after quantising.
+    // An adapter attached after quantising is honoured: the quantised model with it matches
+    // the f32 model with it up to q8_0's error, and the adapter moves the logits far more.
     let lora = LoraConfig {
         rank: 2,
         alpha: 2.0,
@@ -690,21 +721,39 @@ fn quantised_decoding_stays_close_and_respects_a_later_adapter() {
         rslora: false,
     };
     let vars = VarMap::new();
-    llama
-        .attach_lora(
+    let attach = |l: &mut Llama| {
+        l.attach_lora(
             &lora,
             &VarBuilder::from_varmap(&vars, DType::F32, &Device::Cpu),
             std::path::Path::new("<test>"),
         )
-        .unwrap();
+        .unwrap()
+    };
+    attach(&mut llama);
     for (name, v) in vars.data().lock().unwrap().iter() {
-        if name.contains("lora_B") {
-            v.set(&(v.as_tensor().ones_like().unwrap() * 0.5).unwrap())
-                .unwrap();
-        }
+        let n = v.as_tensor().elem_count();
+        let values: Vec<f32> = (0..n).map(|i| 1.5 * (i as f32 * 1.37).cos()).collect();
+        v.set(&Tensor::from_vec(values, v.as_tensor().shape(), &Device::Cpu).unwrap())
+            .unwrap();
+        assert!(name.contains("lora_"));
     }
     let (_, adapted) = run(&llama);
-    assert!(max_diff(&adapted, &q_decoded) > 0.1 * spread);
+    let mut plain = Llama::load(
+        VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu),
+        &cfg,
+    )
+    .unwrap();
+    attach(&mut plain);
+    let (_, adapted_f32) = run(&plain);
+    let (error, effect) = (
+        max_diff(&adapted, &adapted_f32),
+        max_diff(&adapted_f32, &decoded),
+    );
+    println!("adapter: q8_0 error {error}, adapter's effect {effect}");
+    assert!(
+        error < 0.02 * spread && effect > 10.0 * error,
+        "{error} {effect}"
+    );
     let e = llama
         .quantize_decoding(Some(candle_core::quantized::GgmlDType::Q8_0))
         .unwrap_err()
