@@ -639,7 +639,8 @@ fn a_hand_written_peft_adapter_equals_its_weights_merged_by_hand() {
 fn quantised_decoding_stays_close_and_respects_a_later_adapter() {
     let varmap = VarMap::new();
     let cfg = config();
-    let mut llama = Llama::load(
+    // Loading creates the variables.
+    Llama::load(
         VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu),
         &cfg,
     )
@@ -664,15 +665,11 @@ fn quantised_decoding_stays_close_and_respects_a_later_adapter() {
         v.set(&Tensor::from_vec(values, v.as_tensor().shape(), &Device::Cpu).unwrap())
             .unwrap();
     }
-    // (The model is rebuilt from the fixed variables.)
-    let mut llama = {
-        drop(llama);
-        Llama::load(
-            VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu),
-            &cfg,
-        )
-        .unwrap()
-    };
+    let mut llama = Llama::load(
+        VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu),
+        &cfg,
+    )
+    .unwrap();
     let run = |l: &Llama| -> (Vec<f32>, Vec<f32>) {
         let ids = Tensor::new(&[[3u32, 1, 4, 1, 5]], &Device::Cpu).unwrap();
         let mut cache = Cache::default();
