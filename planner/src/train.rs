@@ -224,7 +224,8 @@ impl Trainer {
                 .lock()
                 .unwrap_or_else(std::sync::PoisonError::into_inner);
             for (name, t) in base.tensors {
-                data.insert(name, Var::from_tensor(&t)?);
+                // f32 variables whatever the file stores (Hugging Face weights are often bf16).
+                data.insert(name, Var::from_tensor(&t.to_dtype(DType::F32)?)?);
             }
             drop(data);
             VarBuilder::from_varmap(&llm, DType::F32, &device)
@@ -1467,6 +1468,34 @@ mod backbone_tests {
         let mut back = back;
         let e = back.attach_lora(lora, 1).unwrap_err().to_string();
         assert!(e.contains("do not mix"), "{e}");
+    }
+
+    /// Hugging Face weights stored in bf16 train whole as f32 variables.
+    #[test]
+    fn a_bf16_base_fine_tunes_whole() {
+        let dir = tempfile::tempdir().unwrap();
+        let at = dir.path().join("base");
+        let _ = crate::model::tests::write_hf_checkpoint(&at, 2);
+        let file = at.join("model.safetensors");
+        let bf16: HashMap<String, Tensor> = candle_core::safetensors::load(&file, &Device::Cpu)
+            .unwrap()
+            .into_iter()
+            .map(|(n, t)| (n, t.to_dtype(DType::BF16).unwrap()))
+            .collect();
+        candle_core::safetensors::save(&bf16, &file).unwrap();
+        let backbone = BackboneSpec::Hf(at).resolve().unwrap();
+        let mut t = Trainer::pretrained(backbone, 6, config(Stage::Two), 3).unwrap();
+        t.fine_tune_whole().unwrap();
+        let first = t.step(&examples()).unwrap();
+        for _ in 0..4 {
+            t.step(&examples()).unwrap();
+        }
+        assert!(t.loss(&examples()[0]).unwrap().to_scalar::<f32>().unwrap() < first);
+        assert!(t
+            .parameters()
+            .unwrap()
+            .iter()
+            .any(|(n, _)| n.starts_with("llm.model.layers.1.mlp.up_proj")));
     }
 
     #[test]
