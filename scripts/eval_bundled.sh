@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # The figures of README.md and BENCHMARKS.md for the bundled checkpoint on the bundled
 # valid_seen (820 episodes): static HLP and parameters accuracy for the three planners (and with
-# the true "I saw", and on the reworded goals), the model's own "I saw", then the agent loop with the
-# oracle plan and with Scene-LLM (all 820), and the paper's two ablations on every fourth episode,
+# the true "I saw", on the reworded goals, and without the goal constraint), the model's own "I
+# saw", then the agent loop with the oracle plan and with Scene-LLM (all 820; with and without
+# the goal constraint), and the paper's two ablations on every fourth episode,
 # each timed on every core.
 # Usage: scripts/eval_bundled.sh [OUT]   (default runs/eval-bundled)
 set -euo pipefail
@@ -25,6 +26,8 @@ timed() {
 for p in scene-llm text-only symbolic; do
     timed "hlp-$p" $bin plan --planner "$p" --json "$out/hlp-$p.json"
 done
+# The decoder free to leave the goal parser's reading (planner::goal_steps).
+timed hlp-free $bin plan --no-goal-constraint --json "$out/hlp-free.json"
 # The simulator's "I saw" instead of the model's own (an upper bound), the reworded goals
 # beside their original words, and the model's own "I saw" against the truth.
 timed hlp-true-saw $bin plan --true-description --json "$out/hlp-true-saw.json"
@@ -34,6 +37,8 @@ timed eval-oracle $bin eval --planner oracle --workers "$(nproc)" \
     --results "$out/eval-oracle.jsonl" --json "$out/eval-oracle.json"
 timed eval-scene-llm $bin eval --workers "$(nproc)" \
     --results "$out/eval-scene-llm.jsonl" --json "$out/eval-scene-llm.json"
+timed eval-free $bin eval --workers "$(nproc)" --no-goal-constraint \
+    --results "$out/eval-free.jsonl" --json "$out/eval-free.json"
 # The ablations on every fourth episode (205), beside the full loop on the same episodes.
 for variant in "" --no-egocentric-update --no-scene-update; do
     name=eval-quarter${variant:+-${variant#--no-}}

@@ -30,6 +30,10 @@ pub struct LoopOptions {
     pub egocentric_update: bool,
     /// Feed the updated scene memory at every step (off: the start look-around's tokens).
     pub scene_update: bool,
+    /// Decode only steps that keep to the goal parser's reading (`planner::goal_steps`).
+    /// Results files from before it existed were decoded without it.
+    #[serde(default)]
+    pub goal_constraint: bool,
     pub limits: Limits,
 }
 
@@ -38,6 +42,7 @@ impl Default for LoopOptions {
         LoopOptions {
             egocentric_update: true,
             scene_update: true,
+            goal_constraint: true,
             limits: Limits::default(),
         }
     }

@@ -130,6 +130,11 @@ impl Header {
             on(self.options.scene_update),
             on(other.options.scene_update),
         );
+        differ(
+            "the goal constraint (--no-goal-constraint turns it off)",
+            on(self.options.goal_constraint),
+            on(other.options.goal_constraint),
+        );
         let limits = |o: &LoopOptions| {
             format!(
                 "{} steps, {} failed actions",
@@ -1016,4 +1021,31 @@ fn coverage(files: &[(&Path, Results)], header: &Header) -> Result<(Vec<String>,
         }
     }
     Ok((problems, None))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A results file written before the goal constraint existed was decoded without it: it
+    /// reads as off, and a run with it is named another run.
+    #[test]
+    fn a_header_from_before_the_goal_constraint_reads_as_without_it() {
+        let old = r#"{"format":"scene-llm-eval-3","data":"/d/valid_seen.jsonl.gz","data_digest":"9df31f88afc1a7c0","planner":"scene-llm","checkpoint":"/m","checkpoint_digest":"8167e671f4f30149","options":{"egocentric_update":true,"scene_update":true,"limits":{"max_steps":1000,"max_fails":10}},"env":"builtin"}"#;
+        let file: Header = serde_json::from_str(old).unwrap();
+        assert!(!file.options.goal_constraint);
+        let mut now = file.clone();
+        now.options = LoopOptions::default();
+        assert!(now.options.goal_constraint);
+        let said = file.differences(&now, true, "in the file");
+        assert_eq!(said.len(), 1, "{said:?}");
+        assert!(
+            said[0].starts_with(
+                "the goal constraint (--no-goal-constraint turns it off): on here, off in the file"
+            ),
+            "{said:?}"
+        );
+        now.options.goal_constraint = false;
+        assert!(file.differences(&now, true, "in the file").is_empty());
+    }
 }

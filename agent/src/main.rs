@@ -180,6 +180,10 @@ enum Command {
         /// the model's own, which the agent loop reads.
         #[arg(long)]
         true_description: bool,
+        /// Let the decoder choose any valid step, even one that leaves the goal parser's
+        /// reading (as `eval --no-goal-constraint`).
+        #[arg(long)]
+        no_goal_constraint: bool,
     },
     /// Score the model's own "I saw" against the simulator's on the start frame and one other
     /// look-around frame of each trajectory: object precision and recall, support accuracy.
@@ -240,6 +244,10 @@ enum Command {
         /// Ablation: keep the start look-around's scene tokens instead of the updated memory.
         #[arg(long)]
         no_scene_update: bool,
+        /// Let the decoder choose any valid step, even one that leaves the goal parser's
+        /// reading (another object, destination or appliance than the parse names).
+        #[arg(long)]
+        no_goal_constraint: bool,
         /// Where episodes run: the built-in simulator, or AI2-THOR through the ai2thor
         /// Python client (build with `--features thor`).
         #[arg(long, value_enum, default_value = "builtin")]
@@ -506,6 +514,7 @@ fn run(cli: Cli) -> Result<()> {
             goals,
             beam,
             true_description,
+            no_goal_constraint,
         } => {
             let data_dir = data_dir()?;
             let statics = StaticData::load(&data_dir)?;
@@ -518,6 +527,7 @@ fn run(cli: Cli) -> Result<()> {
                     (beam > 1, "--beam"),
                     (true_description, "--true-description"),
                     (checkpoint.is_some(), "--checkpoint"),
+                    (no_goal_constraint, "--no-goal-constraint"),
                 ] {
                     anyhow::ensure!(
                         !given,
@@ -538,6 +548,7 @@ fn run(cli: Cli) -> Result<()> {
                     goals: goals.as_deref(),
                     beam,
                     true_description,
+                    goal_constraint: !no_goal_constraint,
                 },
             )?;
         }
@@ -572,6 +583,7 @@ fn run(cli: Cli) -> Result<()> {
             json,
             no_egocentric_update,
             no_scene_update,
+            no_goal_constraint,
             logs,
             env,
             thor_config,
@@ -604,6 +616,9 @@ fn run(cli: Cli) -> Result<()> {
                 if no_scene_update {
                     name.push_str("-no-scene");
                 }
+                if no_goal_constraint {
+                    name.push_str("-no-goal-constraint");
+                }
                 if env == eval::EnvKind::Thor {
                     name.push_str("-thor");
                 }
@@ -629,6 +644,7 @@ fn run(cli: Cli) -> Result<()> {
                 options: agent::episode::LoopOptions {
                     egocentric_update: !no_egocentric_update,
                     scene_update: !no_scene_update,
+                    goal_constraint: !no_goal_constraint && planner == eval::LoopPlanner::SceneLlm,
                     ..Default::default()
                 },
                 backend,

@@ -8,8 +8,10 @@ use anyhow::{Context, Result};
 use candle_core::{IndexOp, Tensor};
 use envs::alfred::{Constants, PlanStep};
 use envs::Observation;
+use planner::decode::StepMask;
 use planner::decode::{valid_steps, StepGrammar};
-use planner::goal_parse::{GoalParse, GoalParser};
+use planner::goal_parse::{GoalParse, GoalParser, ReadGoal};
+use planner::goal_steps::StepFilter;
 use planner::model::{Cache, Ops};
 use planner::prompt::{StepWords, NEXT_STEP, STEP_END};
 use planner::text_encoder::TextEncoder;
@@ -112,9 +114,11 @@ pub struct ModelPlanner {
     goal_encoder: Option<TextEncoder>,
     /// The goal parser whose sentence its planning prompts hold, when it was trained so.
     goal_parser: Option<GoalParser>,
-    /// Goal tokens (and the parser's sentence) of the goals seen lately: an episode asks with
+    /// Goal tokens (and the parser's reading) of the goals seen lately: an episode asks with
     /// one goal at every step.
-    goal_cache: std::sync::Mutex<HashMap<String, (Vec<f32>, Option<GoalParse>)>>,
+    goal_cache: std::sync::Mutex<HashMap<String, GoalEntry>>,
+    /// Decode only steps that keep to the goal parser's reading (`planner::goal_steps`).
+    keep_to_goal: bool,
     grammar: StepGrammar,
     words: StepWords,
     /// The token that closes a step ([`STEP_END`]).
@@ -122,6 +126,15 @@ pub struct ModelPlanner {
     /// The 3D tokenizer (its semantic table read once, at load: a missing table is a setup
     /// error, not every episode's).
     tokens: Tokenizer3d,
+}
+
+/// What one goal gives every query of its episode.
+#[derive(Clone)]
+struct GoalEntry {
+    states: Vec<f32>,
+    read: Option<ReadGoal>,
+    /// The steps the reading allows, when the planner keeps to it.
+    mask: Option<std::sync::Arc<StepMask>>,
 }
 
 /// Longest "I saw" answer, in tokens: plain texts are about half as long as grounded ones.
@@ -220,6 +233,7 @@ impl ModelPlanner {
             goal_encoder,
             goal_parser,
             goal_cache: std::sync::Mutex::new(HashMap::new()),
+            keep_to_goal: true,
             grammar,
             words,
             step_end,
@@ -271,10 +285,10 @@ impl ModelPlanner {
         let Some(encoder) = &self.goal_encoder else {
             return Ok(self.prefix(scene, &prompt)?);
         };
-        let (states, parse) = self.goal_states(encoder, goal)?;
+        let GoalEntry { states, read, .. } = self.goal_entry(encoder, goal)?;
         let mut rest = planner::prompt::without_task(&prompt, goal);
-        if let Some(p) = &parse {
-            rest = planner::prompt::with_goal_line(&rest, &p.sentence());
+        if let Some(r) = &read {
+            rest = planner::prompt::with_goal_line(&rest, &r.parse.sentence());
         }
         let rest = self.prefix(scene, &rest)?;
         Ok(Tensor::cat(
@@ -283,12 +297,24 @@ impl ModelPlanner {
         )?)
     }
 
-    /// The goal's token states and its parse (when the model reads one), cached.
-    fn goal_states(
-        &self,
-        encoder: &TextEncoder,
-        goal: &str,
-    ) -> Result<(Vec<f32>, Option<GoalParse>)> {
+    /// Whether decoding keeps to the goal parser's reading (on by default, where the
+    /// checkpoint has a parser; off: the decoder alone, as trained).
+    pub fn set_keep_to_goal(&mut self, on: bool) {
+        self.keep_to_goal = on;
+        self.goal_cache
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+            .clear();
+    }
+
+    /// Whether decoding keeps to the goal parser's reading: asked, and there is a parser.
+    pub fn keeps_to_goal(&self) -> bool {
+        self.keep_to_goal && self.goal_parser.is_some()
+    }
+
+    /// The goal's token states, its reading (when the model reads one) and the steps it
+    /// allows, cached.
+    fn goal_entry(&self, encoder: &TextEncoder, goal: &str) -> Result<GoalEntry> {
         let cached = self
             .goal_cache
             .lock()
@@ -299,10 +325,20 @@ impl ModelPlanner {
             return Ok(c);
         }
         let states = encoder.token_states(goal)?;
-        let parse = match &self.goal_parser {
-            Some(p) => Some(p.parse(&states)?),
+        let read = match &self.goal_parser {
+            Some(p) => Some(p.read(&states)?),
             None => None,
         };
+        let mask = match &read {
+            Some(r) if self.keep_to_goal => {
+                let filter = StepFilter::new(r, planner::goal_steps::MIN_CONFIDENCE);
+                Some(std::sync::Arc::new(
+                    self.grammar.mask(|step| filter.allows(step)),
+                ))
+            }
+            _ => None,
+        };
+        let entry = GoalEntry { states, read, mask };
         let mut cache = self
             .goal_cache
             .lock()
@@ -311,14 +347,27 @@ impl ModelPlanner {
         if cache.len() >= GOAL_CACHE {
             cache.clear();
         }
-        cache.insert(goal.to_string(), (states.clone(), parse.clone()));
-        Ok((states, parse))
+        cache.insert(goal.to_string(), entry.clone());
+        Ok(entry)
+    }
+
+    /// The steps decoding may choose for `goal` (None: any the grammar allows).
+    fn goal_mask(&self, goal: &str) -> Result<Option<std::sync::Arc<StepMask>>> {
+        match &self.goal_encoder {
+            Some(e) if self.keeps_to_goal() => Ok(self.goal_entry(e, goal)?.mask),
+            _ => Ok(None),
+        }
     }
 
     /// What the goal parser reads in `goal` (None: the model has no parser).
     pub fn parse_goal(&self, goal: &str) -> Result<Option<GoalParse>> {
+        Ok(self.read_goal(goal)?.map(|r| r.parse))
+    }
+
+    /// [`ModelPlanner::parse_goal`] with each head's confidence.
+    pub fn read_goal(&self, goal: &str) -> Result<Option<ReadGoal>> {
         match &self.goal_encoder {
-            Some(e) => Ok(self.goal_states(e, goal)?.1),
+            Some(e) => Ok(self.goal_entry(e, goal)?.read),
             None => Ok(None),
         }
     }
@@ -383,7 +432,10 @@ impl ModelPlanner {
         let prefix = self.planning_prefix(scene, description, goal, &spoken)?;
         let mut cache = Cache::default();
         let logits = self.next_logits(&prefix, 0, &mut cache)?;
-        Ok(self.decode_step(logits, prefix.dims()[0], &mut cache)?.0)
+        let mask = self.goal_mask(goal)?;
+        Ok(self
+            .decode_step(logits, prefix.dims()[0], &mut cache, mask.as_deref())?
+            .0)
     }
 
     /// The grammar's greedy step from `logits` (those after position `pos - 1`), feeding its
@@ -393,17 +445,18 @@ impl ModelPlanner {
         logits: Vec<f32>,
         pos: usize,
         cache: &mut Cache,
+        mask: Option<&StepMask>,
     ) -> Result<(String, usize)> {
         let mut first = Some(logits);
-        let (step, tokens) = self
-            .grammar
-            .decode(|so_far| match (so_far.last(), first.take()) {
-                (None, Some(l)) => Ok(l),
-                (Some(&t), _) => {
-                    self.next_logits(&self.embed(&[t])?, pos + so_far.len() - 1, cache)
-                }
-                (None, None) => unreachable_logits(),
-            })?;
+        let (step, tokens) =
+            self.grammar
+                .decode(mask, |so_far| match (so_far.last(), first.take()) {
+                    (None, Some(l)) => Ok(l),
+                    (Some(&t), _) => {
+                        self.next_logits(&self.embed(&[t])?, pos + so_far.len() - 1, cache)
+                    }
+                    (None, None) => unreachable_logits(),
+                })?;
         Ok((step, tokens.len()))
     }
 
@@ -437,6 +490,7 @@ impl ModelPlanner {
         width: usize,
     ) -> Result<(Vec<String>, f64)> {
         let (cache, pos, log_probs, between) = self.plan_start(scene, description, goal)?;
+        let mask = self.goal_mask(goal)?;
         let mut beams = vec![Beam {
             cache,
             pos,
@@ -454,7 +508,7 @@ impl ModelPlanner {
                     options.push((b.score, i, None));
                     continue;
                 }
-                for (t, next) in self.grammar.next_tokens(b.node) {
+                for (t, next) in self.grammar.next_tokens(b.node, mask.as_deref()) {
                     let lp = b
                         .log_probs
                         .get(t as usize)
@@ -673,6 +727,48 @@ mod tests {
             }
             assert_eq!(plan, asked, "{goal}");
             assert!(!plan.is_empty(), "{goal}");
+        }
+    }
+
+    /// Kept to the goal, every step of a plan passes the parse's filter, in static plans, beams
+    /// and the loop's single steps; free, the decoder leaves it on these goals (the parser
+    /// reads a floor lamp where the decoder walks to a desk lamp), and turning the constraint
+    /// off gives the free plans back.
+    #[test]
+    fn kept_to_the_goal_every_step_keeps_to_the_parse() {
+        let (mut m, _) = bundled();
+        let description = "a dresser ahead, near; a desk lamp on the left, far";
+        let goals = [
+            "Examine the vase by lamplight.",
+            "Inspect keys near a lit lamp.",
+            "take the bowl to the lamp",
+        ];
+        m.set_keep_to_goal(false);
+        let free: Vec<Vec<String>> = goals
+            .iter()
+            .map(|g| m.static_plan(&[], description, g).unwrap())
+            .collect();
+        m.set_keep_to_goal(true);
+        assert!(m.keeps_to_goal());
+        let mut left = 0;
+        for (goal, free) in goals.iter().zip(&free) {
+            let read = m.read_goal(goal).unwrap().unwrap();
+            let filter = StepFilter::new(&read, planner::goal_steps::MIN_CONFIDENCE);
+            left += free.iter().filter(|s| !filter.allows(s)).count();
+            for width in [1, 3] {
+                let plan = m.static_plan_beam(&[], description, goal, width).unwrap();
+                assert!(!plan.is_empty(), "{goal}");
+                for step in &plan {
+                    assert!(filter.allows(step), "{goal}: {step} in {plan:?}");
+                }
+            }
+            let step = m.next_step(&[], description, goal, &free[..1]).unwrap();
+            assert!(filter.allows(&step), "{goal}: {step}");
+        }
+        assert!(left > 0, "free decoding kept to every parse: {free:?}");
+        m.set_keep_to_goal(false);
+        for (goal, plan) in goals.iter().zip(&free) {
+            assert_eq!(&m.static_plan(&[], description, goal).unwrap(), plan);
         }
     }
 

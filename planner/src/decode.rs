@@ -41,6 +41,8 @@ struct Node {
 pub struct StepGrammar {
     steps: Vec<String>,
     nodes: Vec<Node>,
+    /// Each step's trie nodes, root excluded, in order.
+    paths: Vec<Vec<usize>>,
     /// Token that closes a step (end of sequence or newline); always offered once a step is
     /// complete.
     end: u32,
@@ -53,15 +55,19 @@ impl StepGrammar {
         tokenize: impl Fn(&str) -> Result<Vec<u32>>,
     ) -> Result<StepGrammar> {
         let mut nodes = vec![Node::default()];
+        let mut paths = Vec::with_capacity(steps.len());
         for (i, step) in steps.iter().enumerate() {
             let mut at = 0;
+            let mut path = Vec::new();
             for t in tokenize(step)? {
                 let next = nodes.len();
                 at = *nodes[at].children.entry(t).or_insert(next);
                 if at == next {
                     nodes.push(Node::default());
                 }
+                path.push(at);
             }
+            paths.push(path);
             if let Some(j) = nodes[at].step {
                 return Err(PlannerError::Tokenizer {
                     path: "<step grammar>".into(),
@@ -73,7 +79,32 @@ impl StepGrammar {
             }
             nodes[at].step = Some(i);
         }
-        Ok(StepGrammar { steps, nodes, end })
+        Ok(StepGrammar {
+            steps,
+            nodes,
+            paths,
+            end,
+        })
+    }
+
+    /// The trie nodes that lead to at least one step `allow` accepts (the root always): decoding
+    /// within it can only end on such a step.
+    pub fn mask(&self, allow: impl Fn(&str) -> bool) -> StepMask {
+        let mut open = vec![false; self.nodes.len()];
+        let mut ends = vec![false; self.nodes.len()];
+        open[0] = true;
+        for (step, path) in self.steps.iter().zip(&self.paths) {
+            if !allow(step) {
+                continue;
+            }
+            for &n in path {
+                open[n] = true;
+            }
+            if let Some(&last) = path.last() {
+                ends[last] = true;
+            }
+        }
+        StepMask { open, ends }
     }
 
     pub fn steps(&self) -> &[String] {
@@ -82,14 +113,18 @@ impl StepGrammar {
 
     /// The tokens allowed after the partial step at trie node `node` (the root, `0`, is an
     /// empty step), each with the node it leads to: `None` for the end token, offered where a
-    /// step is complete.
-    pub fn next_tokens(&self, node: usize) -> Vec<(u32, Option<usize>)> {
+    /// step is complete. Within `mask`, only those that lead to a step it keeps.
+    pub fn next_tokens(&self, node: usize, mask: Option<&StepMask>) -> Vec<(u32, Option<usize>)> {
         let Some(n) = self.nodes.get(node) else {
             return Vec::new();
         };
-        let mut out: Vec<(u32, Option<usize>)> =
-            n.children.iter().map(|(&t, &c)| (t, Some(c))).collect();
-        if n.step.is_some() {
+        let mut out: Vec<(u32, Option<usize>)> = n
+            .children
+            .iter()
+            .filter(|(_, &c)| mask.is_none_or(|m| m.open[c]))
+            .map(|(&t, &c)| (t, Some(c)))
+            .collect();
+        if n.step.is_some() && mask.is_none_or(|m| m.ends[node]) {
             out.push((self.end, None));
         }
         out
@@ -100,38 +135,49 @@ impl StepGrammar {
         self.nodes.get(node)?.step.map(|i| self.steps[i].as_str())
     }
 
-    /// Greedy decoding under the grammar. `next_logits(tokens so far)` gives the scores of the
-    /// next token; returns the chosen step's text and its tokens.
+    /// Greedy decoding under the grammar (and within `mask`, if given). `next_logits(tokens so
+    /// far)` gives the scores of the next token; returns the chosen step's text and its tokens.
     pub fn decode(
         &self,
+        mask: Option<&StepMask>,
         mut next_logits: impl FnMut(&[u32]) -> Result<Vec<f32>>,
     ) -> Result<(String, Vec<u32>)> {
         let mut at = 0;
         let mut tokens = Vec::new();
         loop {
-            let node = &self.nodes[at];
-            let mut allowed: Vec<u32> = node.children.keys().copied().collect();
-            if node.step.is_some() {
-                allowed.push(self.end);
-            }
+            let allowed = self.next_tokens(at, mask);
             let logits = next_logits(&tokens)?;
             let best = allowed
                 .iter()
                 .copied()
                 .max_by(|a, b| {
                     let s = |t: u32| logits.get(t as usize).copied().unwrap_or(f32::NEG_INFINITY);
-                    s(*a).total_cmp(&s(*b)).then(b.cmp(a))
+                    s(a.0).total_cmp(&s(b.0)).then(b.0.cmp(&a.0))
                 })
-                .unwrap_or(self.end);
-            if best == self.end {
-                // Only reachable at a complete step: every trie leaf is one.
-                let step = node.step.unwrap_or(0);
-                return Ok((self.steps[step].clone(), tokens));
+                .unwrap_or((self.end, None));
+            match best {
+                (_, Some(next)) => {
+                    tokens.push(best.0);
+                    at = next;
+                }
+                // Only reachable at a complete step: every open trie leaf is a kept step, and
+                // `Stop` is one every mask the filters build keeps.
+                (_, None) => {
+                    let step = self.nodes[at].step.unwrap_or(0);
+                    return Ok((self.steps[step].clone(), tokens));
+                }
             }
-            tokens.push(best);
-            at = node.children[&best];
         }
     }
+}
+
+/// The part of a [`StepGrammar`] some steps span ([`StepGrammar::mask`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct StepMask {
+    /// Node on the way to a kept step.
+    open: Vec<bool>,
+    /// Node that completes a kept step.
+    ends: Vec<bool>,
 }
 
 #[cfg(test)]
@@ -166,7 +212,7 @@ mod tests {
         let mut seed = 7u64;
         for _ in 0..500 {
             let (step, _) = grammar
-                .decode(|_| {
+                .decode(None, |_| {
                     Ok((0..40)
                         .map(|_| {
                             seed = seed
@@ -182,7 +228,7 @@ mod tests {
         // Scores that favour PutObject apple fridge are followed.
         let want = words(&vocab)("PutObject apple fridge").unwrap();
         let (step, tokens) = grammar
-            .decode(|so_far| {
+            .decode(None, |so_far| {
                 let mut l = vec![0.0; 40];
                 if let Some(&t) = want.get(so_far.len()) {
                     l[t as usize] = 5.0;
@@ -194,5 +240,57 @@ mod tests {
             .unwrap();
         assert_eq!(step, "PutObject apple fridge");
         assert_eq!(tokens, want);
+    }
+
+    /// Within a mask, the same scores that favour a step it drops decode to the best step it
+    /// keeps, and the beam's view of the trie offers only the kept branches.
+    #[test]
+    fn a_mask_keeps_decoding_to_the_steps_it_allows() {
+        let objects = vec!["Apple".to_string(), "Mug".to_string()];
+        let receptacles = vec!["Fridge".to_string(), "Sink".to_string()];
+        let mut vocab: Vec<&str> = vec!["Stop"];
+        vocab.extend(STEP_ACTIONS);
+        vocab.extend(["apple", "mug", "fridge", "sink"]);
+        let tok = words(&vocab);
+        let grammar =
+            StepGrammar::new(valid_steps(&objects, &receptacles), 0, words(&vocab)).unwrap();
+        let mask = grammar.mask(|s| !s.contains("fridge") && s != "PickupObject apple");
+        // Scores: PutObject apple fridge best, then PutObject apple sink.
+        let best = tok("PutObject apple fridge").unwrap();
+        let second = tok("PutObject apple sink").unwrap();
+        let logits = |so_far: &[u32]| -> Result<Vec<f32>> {
+            let mut l = vec![0.0; 40];
+            match (best.get(so_far.len()), second.get(so_far.len())) {
+                (Some(&b), Some(&s)) => {
+                    l[b as usize] = 5.0;
+                    l[s as usize] = 4.0;
+                }
+                _ => l[0] = 5.0,
+            }
+            Ok(l)
+        };
+        assert_eq!(
+            grammar.decode(None, logits).unwrap().0,
+            "PutObject apple fridge"
+        );
+        assert_eq!(
+            grammar.decode(Some(&mask), logits).unwrap().0,
+            "PutObject apple sink"
+        );
+        // After "PickupObject", only mug continues; "PickupObject apple" cannot end.
+        let pickup = tok("PickupObject").unwrap()[0];
+        let at = grammar
+            .next_tokens(0, Some(&mask))
+            .into_iter()
+            .find(|(t, _)| *t == pickup)
+            .and_then(|(_, n)| n)
+            .unwrap();
+        let offered: Vec<u32> = grammar
+            .next_tokens(at, Some(&mask))
+            .iter()
+            .map(|(t, _)| *t)
+            .collect();
+        assert_eq!(offered, tok("mug").unwrap());
+        assert_eq!(grammar.next_tokens(at, None).len(), 2);
     }
 }

@@ -89,6 +89,14 @@ impl GoalParse {
     }
 }
 
+/// A parse with each head's probability of its label (task type, object, sliced,
+/// destination, movable).
+#[derive(Clone, Debug, PartialEq)]
+pub struct ReadGoal {
+    pub parse: GoalParse,
+    pub confidence: [f32; 5],
+}
+
 /// How a parser did on the goals it was not fitted on.
 #[derive(Clone, Debug)]
 pub struct FitReport {
@@ -104,7 +112,20 @@ struct Labels {
     dim: usize,
     hidden: usize,
     heads: Vec<(String, Vec<String>)>,
+    /// Every pair of labels that one training goal's parameters hold together: head i's label
+    /// a with head j's label b, as `[i, a, j, b]` (i < j). Empty (parsers from before it): the
+    /// heads are read independently.
+    #[serde(default)]
+    pairs: Vec<[u32; 4]>,
 }
+
+/// How much less likely a parse is for each pair of its labels no training goal held together
+/// (log units: e^-2, about 1/7). Soft, so that sure heads can still name a combination the
+/// training split never posed: in ALFRED train, a tenth of the floor plans held out, 91–98% of
+/// their goals have every pair seen in the other plans, against 75–86% for the whole tuple.
+const UNSEEN_PAIR_LOG_PENALTY: f32 = 2.0;
+/// Labels per head the joint reading weighs (the sliced head has two).
+const CANDIDATES: usize = 4;
 
 /// Mean and max of a goal's token states (T × dim, row-major), so the parse sees every word.
 fn pool(states: &[f32], dim: usize) -> Vec<f32> {
@@ -149,6 +170,43 @@ impl GoalParser {
             heads,
             device: device.clone(),
         })
+    }
+
+    /// Records which labels the `targets` hold together, for the joint reading.
+    pub fn learn_pairs(&mut self, targets: &[GoalParse]) {
+        let index: Vec<HashMap<&str, u32>> = self
+            .labels
+            .heads
+            .iter()
+            .map(|(_, l)| {
+                l.iter()
+                    .enumerate()
+                    .map(|(i, s)| (s.as_str(), i as u32))
+                    .collect()
+            })
+            .collect();
+        let mut pairs = std::collections::BTreeSet::new();
+        for t in targets {
+            let labels = t.labels();
+            let ids: Vec<Option<u32>> = labels
+                .iter()
+                .zip(&index)
+                .map(|(l, ix)| ix.get(l.as_str()).copied())
+                .collect();
+            for i in 0..ids.len() {
+                for j in i + 1..ids.len() {
+                    if let (Some(a), Some(b)) = (ids[i], ids[j]) {
+                        pairs.insert([i as u32, a, j as u32, b]);
+                    }
+                }
+            }
+        }
+        self.labels.pairs = pairs.into_iter().collect();
+    }
+
+    /// Whether the parser reads the heads jointly (it has learnt which labels go together).
+    pub fn reads_jointly(&self) -> bool {
+        !self.labels.pairs.is_empty()
     }
 
     fn logits(&self, pooled: &Tensor) -> Result<Vec<Tensor>> {
@@ -198,6 +256,7 @@ impl GoalParser {
             dim,
             hidden: HIDDEN,
             heads,
+            pairs: Vec::new(),
         };
         let held: Vec<u32> = (0..blocks.len() as u32).filter(|i| i % 10 == 9).collect();
         let kept: Vec<u32> = (0..blocks.len() as u32).filter(|i| i % 10 != 9).collect();
@@ -277,13 +336,15 @@ impl GoalParser {
         // The report stands; the parser that ships has seen every goal.
         let all: Vec<u32> = (0..blocks.len() as u32).collect();
         let varmap = VarMap::new();
-        let parser = GoalParser::build(parser.labels, &varmap, &device)?;
+        let mut parser = GoalParser::build(parser.labels, &varmap, &device)?;
         fit_on(&parser, &varmap, &all)?;
+        parser.learn_pairs(targets);
         Ok((parser, report))
     }
 
-    /// The most probable parameters of one goal (its token states, T × dim).
-    pub fn parse(&self, states: &[f32]) -> Result<GoalParse> {
+    /// Each head's log-probabilities over its labels for one goal (its token states, T × dim),
+    /// in the order of [`GoalParser::labels_of`].
+    pub fn log_probs(&self, states: &[f32]) -> Result<Vec<Vec<f32>>> {
         let dim = self.labels.dim;
         if states.is_empty() || states.len() % dim != 0 {
             return Err(PlannerError::Table {
@@ -295,23 +356,99 @@ impl GoalParser {
             });
         }
         let x = Tensor::from_vec(pool(states, dim), (1, 2 * dim), &self.device)?;
-        let mut out: Vec<String> = Vec::new();
-        for (k, logits) in self.logits(&x)?.iter().enumerate() {
-            let best = logits.argmax(D::Minus1)?.to_vec1::<u32>()?[0] as usize;
-            out.push(
-                self.labels.heads[k]
-                    .1
-                    .get(best)
-                    .cloned()
-                    .unwrap_or_default(),
-            );
+        self.logits(&x)?
+            .iter()
+            .map(|l| {
+                Ok(candle_nn::ops::log_softmax(l, D::Minus1)?
+                    .squeeze(0)?
+                    .to_vec1::<f32>()?)
+            })
+            .collect()
+    }
+
+    /// The label names of head `k` (task_type, object, sliced, destination, movable).
+    pub fn labels_of(&self, k: usize) -> &[String] {
+        self.labels.heads.get(k).map_or(&[], |(_, l)| l.as_slice())
+    }
+
+    /// The most probable parameters of one goal (its token states, T × dim).
+    pub fn parse(&self, states: &[f32]) -> Result<GoalParse> {
+        Ok(self.read(states)?.parse)
+    }
+
+    /// [`GoalParser::parse`] with how sure each head is. With learnt pairs, the heads are read
+    /// jointly: among each head's few most probable labels, the combination of the highest
+    /// summed log-probability, less [`UNSEEN_PAIR_LOG_PENALTY`] for each pair of its labels no
+    /// training goal held (a look_at task with a movable receptacle, a lamp as a fridge's
+    /// content). Each head's confidence is its probability of the label chosen.
+    pub fn read(&self, states: &[f32]) -> Result<ReadGoal> {
+        let lp = self.log_probs(states)?;
+        let ranked: Vec<Vec<u32>> = lp
+            .iter()
+            .map(|l| {
+                let mut ids: Vec<u32> = (0..l.len() as u32).collect();
+                ids.sort_by(|&a, &b| l[b as usize].total_cmp(&l[a as usize]).then(a.cmp(&b)));
+                ids.truncate(if self.reads_jointly() { CANDIDATES } else { 1 });
+                ids
+            })
+            .collect();
+        let pairs: std::collections::HashSet<[u32; 4]> =
+            self.labels.pairs.iter().copied().collect();
+        // Every combination of the candidates (at most 4 × 4 × 2 × 4 × 4 = 512).
+        let mut best: Option<(f32, Vec<u32>)> = None;
+        let mut choice = vec![0usize; ranked.len()];
+        loop {
+            let ids: Vec<u32> = choice.iter().zip(&ranked).map(|(&c, r)| r[c]).collect();
+            let mut score: f32 = ids.iter().zip(&lp).map(|(&i, l)| l[i as usize]).sum();
+            if self.reads_jointly() {
+                for i in 0..ids.len() {
+                    for j in i + 1..ids.len() {
+                        if !pairs.contains(&[i as u32, ids[i], j as u32, ids[j]]) {
+                            score -= UNSEEN_PAIR_LOG_PENALTY;
+                        }
+                    }
+                }
+            }
+            if best.as_ref().is_none_or(|(b, _)| score > *b) {
+                best = Some((score, ids));
+            }
+            // The next combination, odometer order.
+            let mut k = 0;
+            while k < choice.len() {
+                choice[k] += 1;
+                if choice[k] < ranked[k].len() {
+                    break;
+                }
+                choice[k] = 0;
+                k += 1;
+            }
+            if k == choice.len() {
+                break;
+            }
         }
-        Ok(GoalParse {
-            task_type: out[0].clone(),
-            object: out[1].clone(),
-            sliced: out[2] == "yes",
-            destination: out[3].clone(),
-            movable: out[4].clone(),
+        let ids = best.map(|b| b.1).unwrap_or_default();
+        let label = |k: usize| -> String {
+            ids.get(k)
+                .and_then(|&i| self.labels_of(k).get(i as usize))
+                .cloned()
+                .unwrap_or_default()
+        };
+        let mut confidence = [0.0f32; 5];
+        for (k, c) in confidence.iter_mut().enumerate() {
+            *c = match (ids.get(k), lp.get(k)) {
+                (Some(&i), Some(l)) => l.get(i as usize).map_or(0.0, |v| v.exp()),
+                _ => 0.0,
+            };
+        }
+        Ok(ReadGoal {
+            parse: GoalParse {
+                task_type: label(0),
+                object: label(1),
+                sliced: label(2) == "yes",
+                destination: label(3),
+                movable: label(4),
+            },
+            confidence,
         })
     }
 
@@ -367,6 +504,21 @@ impl GoalParser {
         }
         if let Some((name, _)) = labels.heads.iter().find(|(_, l)| l.is_empty()) {
             return Err(bad(format!("head {name} has no labels")));
+        }
+        let size = |h: u32| {
+            labels
+                .heads
+                .get(h as usize)
+                .map_or(0, |(_, l)| l.len() as u32)
+        };
+        if let Some(p) = labels
+            .pairs
+            .iter()
+            .find(|[i, a, j, b]| i >= j || *a >= size(*i) || *b >= size(*j))
+        {
+            return Err(bad(format!(
+                "pair {p:?} names no two heads' labels (heads i < j, labels within each head)"
+            )));
         }
         let weights = dir.join(WEIGHTS_FILE);
         let tensors = candle_core::safetensors::load(&weights, &Device::Cpu)?;
@@ -482,5 +634,154 @@ mod tests {
         std::fs::write(dir.path().join(LABELS_FILE), "{\"dim\":0}").unwrap();
         let err = GoalParser::load(dir.path()).err().unwrap().to_string();
         assert!(err.contains(LABELS_FILE), "{err}");
+    }
+
+    /// A parser written by hand: the object head scores Apple by the first feature and Mug by
+    /// the second, the destination head Fridge by the third and Desk by the fourth.
+    fn hand_parser(dir: &Path, pairs: Vec<[u32; 4]>) -> GoalParser {
+        let one = |l: &str| vec![l.to_string()];
+        let labels = Labels {
+            dim: 4,
+            hidden: 8,
+            heads: vec![
+                ("task_type".into(), one("pick_and_place_simple")),
+                ("object".into(), vec!["Apple".into(), "Mug".into()]),
+                ("sliced".into(), one("no")),
+                ("destination".into(), vec!["Fridge".into(), "Desk".into()]),
+                ("movable".into(), one("")),
+            ],
+            pairs,
+        };
+        let dev = Device::Cpu;
+        let mut t: HashMap<String, Tensor> = HashMap::new();
+        let eye: Vec<f32> = (0..64)
+            .map(|i| if i % 9 == 0 { 1.0 } else { 0.0 })
+            .collect();
+        t.insert(
+            "hidden.weight".into(),
+            Tensor::from_vec(eye, (8, 8), &dev).unwrap(),
+        );
+        t.insert(
+            "hidden.bias".into(),
+            Tensor::zeros(8, DType::F32, &dev).unwrap(),
+        );
+        let pick = |rows: &[usize]| {
+            let mut w = vec![0.0f32; rows.len() * 8];
+            for (r, &c) in rows.iter().enumerate() {
+                w[r * 8 + c] = 1.0;
+            }
+            Tensor::from_vec(w, (rows.len(), 8), &dev).unwrap()
+        };
+        for (name, rows) in [
+            ("task_type", vec![]),
+            ("object", vec![0, 1]),
+            ("sliced", vec![]),
+            ("destination", vec![2, 3]),
+            ("movable", vec![]),
+        ] {
+            let n = rows.len().max(1);
+            let w = if rows.is_empty() {
+                Tensor::zeros((1, 8), DType::F32, &dev).unwrap()
+            } else {
+                pick(&rows)
+            };
+            t.insert(format!("{name}.weight"), w);
+            t.insert(
+                format!("{name}.bias"),
+                Tensor::zeros(n, DType::F32, &dev).unwrap(),
+            );
+        }
+        candle_core::safetensors::save(&t, dir.join(WEIGHTS_FILE)).unwrap();
+        std::fs::write(
+            dir.join(LABELS_FILE),
+            serde_json::to_string(&labels).unwrap(),
+        )
+        .unwrap();
+        GoalParser::load(dir).unwrap()
+    }
+
+    /// The heads alone read Apple (1.2 against Mug's 1.0) and Desk; no training goal put an
+    /// apple on the desk, so the joint reading takes the mug: log p(Mug) − log p(Apple) = −0.2
+    /// is less than the pair's penalty of 2. A parser without pairs reads the heads alone.
+    #[test]
+    fn the_joint_reading_prefers_labels_training_goals_held_together() {
+        let states = [1.2f32, 1.0, 0.0, 3.0];
+        let dir = tempfile::tempdir().unwrap();
+        let alone = hand_parser(dir.path(), Vec::new());
+        assert!(!alone.reads_jointly());
+        let r = alone.read(&states).unwrap();
+        assert_eq!(
+            (r.parse.object.as_str(), r.parse.destination.as_str()),
+            ("Apple", "Desk")
+        );
+        let p_apple = 1.2f32.exp() / (1.2f32.exp() + 1.0f32.exp());
+        assert!(
+            (r.confidence[1] - p_apple).abs() < 1e-5,
+            "{:?}",
+            r.confidence
+        );
+        // Apple with Fridge, Mug with Desk: the pairs the training goals held.
+        let joint = hand_parser(dir.path(), vec![[1, 0, 3, 0], [1, 1, 3, 1]]);
+        assert!(joint.reads_jointly());
+        let r = joint.read(&states).unwrap();
+        assert_eq!(
+            (r.parse.object.as_str(), r.parse.destination.as_str()),
+            ("Mug", "Desk")
+        );
+        assert!(
+            (r.confidence[1] - (1.0 - p_apple)).abs() < 1e-5,
+            "{:?}",
+            r.confidence
+        );
+        assert_eq!(joint.parse(&states).unwrap(), r.parse);
+        // A clear apple stays an apple even on the desk: the penalty is soft.
+        let r = joint.read(&[4.0, 1.0, 0.0, 3.0]).unwrap();
+        assert_eq!(r.parse.object, "Apple");
+        // A pair naming a label the head does not have is refused, naming the file.
+        let bad = Labels {
+            pairs: vec![[1, 5, 3, 0]],
+            ..joint.labels.clone()
+        };
+        std::fs::write(
+            dir.path().join(LABELS_FILE),
+            serde_json::to_string(&bad).unwrap(),
+        )
+        .unwrap();
+        let err = GoalParser::load(dir.path()).err().unwrap().to_string();
+        assert!(err.contains(LABELS_FILE) && err.contains("pair"), "{err}");
+    }
+
+    /// Fitting learns the pairs of its targets: every target's own labels are pairs.
+    #[test]
+    fn fitting_learns_every_pair_of_its_targets() {
+        let targets: Vec<GoalParse> = (0..20)
+            .map(|i| {
+                GoalParse::from_params(
+                    "pick_and_place_simple",
+                    &params(
+                        ["Apple", "Mug"][i % 2],
+                        ["Fridge", "Desk"][i % 2],
+                        "",
+                        "",
+                        false,
+                    ),
+                )
+            })
+            .collect();
+        let blocks: Vec<Vec<f32>> = (0..20)
+            .map(|i| vec![(i % 2) as f32, 1.0 - (i % 2) as f32])
+            .collect();
+        let (parser, _) = GoalParser::fit(&blocks, 2, &targets).unwrap();
+        // 5 heads: 10 head pairs per target; the two targets share the 3 pairs among task
+        // type, sliced and movable, which each have one label here.
+        assert_eq!(parser.labels.pairs.len(), 17);
+        for t in &targets[..2] {
+            assert_eq!(
+                &parser
+                    .parse(&blocks[targets.iter().position(|x| x == t).unwrap()])
+                    .unwrap(),
+                t
+            );
+        }
     }
 }

@@ -7,6 +7,7 @@ pub mod data;
 pub mod decode;
 pub mod error;
 pub mod goal_parse;
+pub mod goal_steps;
 pub mod loop_data;
 pub mod model;
 pub mod pca;

@@ -183,7 +183,10 @@ pub fn eval(statics: &StaticData, args: &EvalArgs) -> Result<()> {
             args.selection.flags()
         );
     }
-    let (model, checkpoint) = load_model(statics, args.planner, args.checkpoint.as_deref())?;
+    let (mut model, checkpoint) = load_model(statics, args.planner, args.checkpoint.as_deref())?;
+    if let Some(m) = &mut model {
+        m.set_keep_to_goal(args.options.goal_constraint);
+    }
     let (planner, planner_name) = match &model {
         Some(m) => (Planner::SceneLlm(m), "scene-llm".to_string()),
         None => (Planner::Oracle, "oracle".to_string()),

@@ -1024,6 +1024,10 @@ pub struct HlpReport {
     /// Planned from the simulator's "I saw" instead of the model's own.
     #[serde(default)]
     pub true_description: bool,
+    /// Decoded only steps that keep to the goal parser's reading (files from before it
+    /// existed: no).
+    #[serde(default)]
+    pub goal_constraint: bool,
     /// With `--goals`: the same episodes under their original words, and the unknown words.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub wording: Option<WordingReport>,
@@ -1123,6 +1127,8 @@ pub struct PlanOptions<'a> {
     pub beam: usize,
     /// Plan from the simulator's "I saw" of the start frame instead of the model's own.
     pub true_description: bool,
+    /// Decode only steps that keep to the goal parser's reading.
+    pub goal_constraint: bool,
 }
 
 /// One line of a reworded-goals file (`data/paraphrases/valid_seen.jsonl`).
@@ -1176,6 +1182,7 @@ pub fn plan(statics: &StaticData, data: &Path, options: &PlanOptions) -> Result<
         goals,
         beam,
         true_description,
+        goal_constraint,
     } = *options;
     if let Some(j) = json {
         agent::files::check_output_file(j, "--json")?;
@@ -1183,7 +1190,9 @@ pub fn plan(statics: &StaticData, data: &Path, options: &PlanOptions) -> Result<
     let model = match kind {
         PlannerKind::SceneLlm | PlannerKind::TextOnly => {
             let dir = agent::data::checkpoint_or_bundled(checkpoint)?;
-            Some(ModelPlanner::load(&dir, &statics.constants)?)
+            let mut m = ModelPlanner::load(&dir, &statics.constants)?;
+            m.set_keep_to_goal(goal_constraint);
+            Some(m)
         }
         PlannerKind::Symbolic => None,
     };
@@ -1448,6 +1457,7 @@ pub fn plan(statics: &StaticData, data: &Path, options: &PlanOptions) -> Result<
         },
         beam,
         true_description,
+        goal_constraint: model.as_ref().is_some_and(ModelPlanner::keeps_to_goal),
         wording: match (&rewordings, &model) {
             (Some(all), model) => {
                 let original: Vec<(bool, bool)> =

@@ -388,7 +388,7 @@ mod tests {
         let mut cache = super::super::Cache::default();
         let n = prefix.dims()[0];
         let (step, _) = grammar
-            .decode(|so_far| {
+            .decode(None, |so_far| {
                 let (x, pos) = match so_far.last() {
                     None => (prefix.clone(), 0),
                     Some(&t) => (
