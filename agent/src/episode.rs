@@ -202,6 +202,11 @@ pub fn run_episode_with<E: Env + ?Sized>(
     }
     let start_saw = describe(planner, &mut body.sink, &body.obs)?;
     let start_scene = body.sink.as_ref().map(SceneTracker::scene_features);
+    let start_seen = body
+        .sink
+        .as_ref()
+        .map(|t| t.seen.clone())
+        .unwrap_or_default();
 
     let mut done: Vec<PlanStep> = Vec::new();
     let mut log: Vec<HighLevelRecord> = Vec::new();
@@ -226,7 +231,11 @@ pub fn run_episode_with<E: Env + ?Sized>(
                     _ => start_scene.clone().unwrap_or_default(),
                 };
                 let names: Vec<String> = done.iter().map(ToString::to_string).collect();
-                let text = m.next_step(&scene, &saw, &goal_text, &names)?;
+                let seen = match (&body.sink, options.scene_update) {
+                    (Some(t), true) => t.seen.clone(),
+                    _ => start_seen.clone(),
+                };
+                let text = m.next_step_seeing(&scene, &seen, &saw, &goal_text, &names)?;
                 if text == "Stop" {
                     None
                 } else {

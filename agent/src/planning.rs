@@ -1,7 +1,7 @@
 //! The high-level planners the agent loop asks for "Next-step:": the Scene-LLM checkpoint
 //! (with its egocentric "I saw" query) and the oracle that feeds the ground-truth plan.
 
-use std::collections::HashMap;
+use std::collections::{BTreeSet, HashMap};
 use std::path::Path;
 
 use anyhow::{Context, Result};
@@ -77,12 +77,18 @@ pub fn tokenizer_3d(recipe: TokenRecipe) -> Result<Tokenizer3d> {
 pub struct SceneTracker {
     pub tokens: Tokenizer3d,
     pub memory: SceneMemory,
+    /// Every object class some frame has shown.
+    pub seen: BTreeSet<String>,
 }
 
 impl SceneTracker {
     pub fn new(tokens: Tokenizer3d) -> Result<SceneTracker> {
         let memory = tokens.memory()?;
-        Ok(SceneTracker { tokens, memory })
+        Ok(SceneTracker {
+            tokens,
+            memory,
+            seen: BTreeSet::new(),
+        })
     }
 
     pub fn scene_features(&self) -> Vec<f32> {
@@ -94,6 +100,7 @@ impl FrameSink for SceneTracker {
     fn frame(&mut self, obs: &Observation) -> Result<()> {
         let v = self.tokens.frame_voxels(obs)?;
         self.memory.update(&v)?;
+        self.seen.extend(obs.visible_classes());
         Ok(())
     }
 }
@@ -119,6 +126,9 @@ pub struct ModelPlanner {
     goal_cache: std::sync::Mutex<HashMap<String, GoalEntry>>,
     /// Decode only steps that keep to the goal parser's reading (`planner::goal_steps`).
     keep_to_goal: bool,
+    /// The masks of the filters met lately (a filter widened by the scene is met again at
+    /// every later step of its episode).
+    masks: std::sync::Mutex<HashMap<StepFilter, std::sync::Arc<StepMask>>>,
     grammar: StepGrammar,
     words: StepWords,
     /// The token that closes a step ([`STEP_END`]).
@@ -234,6 +244,7 @@ impl ModelPlanner {
             goal_parser,
             goal_cache: std::sync::Mutex::new(HashMap::new()),
             keep_to_goal: true,
+            masks: std::sync::Mutex::new(HashMap::new()),
             grammar,
             words,
             step_end,
@@ -351,12 +362,37 @@ impl ModelPlanner {
         Ok(entry)
     }
 
-    /// The steps decoding may choose for `goal` (None: any the grammar allows).
-    fn goal_mask(&self, goal: &str) -> Result<Option<std::sync::Arc<StepMask>>> {
-        match &self.goal_encoder {
-            Some(e) if self.keeps_to_goal() => Ok(self.goal_entry(e, goal)?.mask),
-            _ => Ok(None),
+    /// The steps decoding may choose for `goal` when the scene has shown `seen` (None: any
+    /// the grammar allows).
+    fn goal_mask(
+        &self,
+        goal: &str,
+        seen: &BTreeSet<String>,
+    ) -> Result<Option<std::sync::Arc<StepMask>>> {
+        let entry = match &self.goal_encoder {
+            Some(e) if self.keeps_to_goal() => self.goal_entry(e, goal)?,
+            _ => return Ok(None),
+        };
+        let Some(read) = &entry.read else {
+            return Ok(None);
+        };
+        let filter = StepFilter::in_scene(read, planner::goal_steps::MIN_CONFIDENCE, seen);
+        if filter == StepFilter::new(read, planner::goal_steps::MIN_CONFIDENCE) {
+            return Ok(entry.mask);
         }
+        let mut masks = self
+            .masks
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        if let Some(m) = masks.get(&filter) {
+            return Ok(Some(m.clone()));
+        }
+        if masks.len() >= GOAL_CACHE {
+            masks.clear();
+        }
+        let mask = std::sync::Arc::new(self.grammar.mask(|step| filter.allows(step)));
+        masks.insert(filter, mask.clone());
+        Ok(Some(mask))
     }
 
     /// What the goal parser reads in `goal` (None: the model has no parser).
@@ -428,11 +464,24 @@ impl ModelPlanner {
         goal: &str,
         done: &[String],
     ) -> Result<String> {
+        self.next_step_seeing(scene, &BTreeSet::new(), description, goal, done)
+    }
+
+    /// [`ModelPlanner::next_step`] where the frames so far have shown the classes `seen`
+    /// (the goal constraint lets the scene widen a parse: `StepFilter::in_scene`).
+    pub fn next_step_seeing(
+        &self,
+        scene: &[f32],
+        seen: &BTreeSet<String>,
+        description: &str,
+        goal: &str,
+        done: &[String],
+    ) -> Result<String> {
         let spoken: Vec<String> = done.iter().map(|s| self.words.speak(s)).collect();
         let prefix = self.planning_prefix(scene, description, goal, &spoken)?;
         let mut cache = Cache::default();
         let logits = self.next_logits(&prefix, 0, &mut cache)?;
-        let mask = self.goal_mask(goal)?;
+        let mask = self.goal_mask(goal, seen)?;
         Ok(self
             .decode_step(logits, prefix.dims()[0], &mut cache, mask.as_deref())?
             .0)
@@ -489,8 +538,20 @@ impl ModelPlanner {
         goal: &str,
         width: usize,
     ) -> Result<(Vec<String>, f64)> {
+        self.static_plan_seeing(scene, &BTreeSet::new(), description, goal, width)
+    }
+
+    /// [`ModelPlanner::static_plan_scored`] where the start look-around showed `seen`.
+    pub fn static_plan_seeing(
+        &self,
+        scene: &[f32],
+        seen: &BTreeSet<String>,
+        description: &str,
+        goal: &str,
+        width: usize,
+    ) -> Result<(Vec<String>, f64)> {
         let (cache, pos, log_probs, between) = self.plan_start(scene, description, goal)?;
-        let mask = self.goal_mask(goal)?;
+        let mask = self.goal_mask(goal, seen)?;
         let mut beams = vec![Beam {
             cache,
             pos,

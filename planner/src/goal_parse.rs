@@ -95,6 +95,8 @@ impl GoalParse {
 pub struct ReadGoal {
     pub parse: GoalParse,
     pub confidence: [f32; 5],
+    /// Per head, every other label with its probability, most probable first.
+    pub alternatives: Vec<Vec<(String, f32)>>,
 }
 
 /// How a parser did on the goals it was not fitted on.
@@ -346,7 +348,7 @@ impl GoalParser {
     /// in the order of [`GoalParser::labels_of`].
     pub fn log_probs(&self, states: &[f32]) -> Result<Vec<Vec<f32>>> {
         let dim = self.labels.dim;
-        if states.is_empty() || states.len() % dim != 0 {
+        if states.is_empty() || !states.len().is_multiple_of(dim) {
             return Err(PlannerError::Table {
                 path: PathBuf::from(LABELS_FILE),
                 message: format!(
@@ -433,6 +435,27 @@ impl GoalParser {
                 .cloned()
                 .unwrap_or_default()
         };
+        let alternatives: Vec<Vec<(String, f32)>> = lp
+            .iter()
+            .enumerate()
+            .map(|(k, l)| {
+                let chosen = ids.get(k).copied();
+                let mut alts: Vec<(String, f32)> = l
+                    .iter()
+                    .enumerate()
+                    .filter(|(i, _)| Some(*i as u32) != chosen)
+                    .map(|(i, v)| {
+                        (
+                            self.labels_of(k).get(i).cloned().unwrap_or_default(),
+                            v.exp(),
+                        )
+                    })
+                    .collect();
+                alts.sort_by(|a, b| b.1.total_cmp(&a.1));
+                alts.truncate(CANDIDATES);
+                alts
+            })
+            .collect();
         let mut confidence = [0.0f32; 5];
         for (k, c) in confidence.iter_mut().enumerate() {
             *c = match (ids.get(k), lp.get(k)) {
@@ -449,6 +472,7 @@ impl GoalParser {
                 movable: label(4),
             },
             confidence,
+            alternatives,
         })
     }
 

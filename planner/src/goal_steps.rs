@@ -16,6 +16,8 @@
 //! or off, and a lamp is walked to only to be turned on. Other Navigation, opening, closing and
 //! `Stop` stay free: finding things is the scene's business, not the goal's.
 
+use std::collections::BTreeSet;
+
 use crate::goal_parse::ReadGoal;
 
 /// A head at least this sure constrains the steps (the parser's probability of its label).
@@ -24,16 +26,16 @@ pub const MIN_CONFIDENCE: f32 = 0.5;
 const LAMPS: [&str; 2] = ["desklamp", "floorlamp"];
 
 /// The checks one goal's parse puts on steps (class names lower-case, as steps speak them).
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, Eq, Hash)]
 pub struct StepFilter {
     /// What the hand may pick up or put down; `None`: anything.
     held: Option<Vec<String>>,
-    /// The object that may be sliced; `None`: anything. `Some("")`: nothing.
-    sliced: Option<String>,
+    /// What may be sliced; `None`: anything.
+    sliced: Option<Vec<String>>,
     /// Where the object (or its slices) may go; `None`: anywhere.
     object_into: Option<Vec<String>>,
-    /// The movable receptacle and where it may go.
-    movable_into: Option<(String, String)>,
+    /// The movable receptacles and where they may go.
+    movable_into: Option<(Vec<String>, Vec<String>)>,
     /// What may be toggled; `None`: anything.
     toggled: Option<Vec<String>>,
     /// Objects put down anywhere (the knife after slicing).
@@ -56,54 +58,89 @@ fn any_of(list: &[String], x: &str) -> bool {
     list.iter().any(|l| same(l, x))
 }
 
+/// A label the parser gives at least this probability may stand in for its choice when the
+/// scene shows it and not the choice (a ladle where the goal says spoon and no spoon was seen).
+pub const SCENE_ALTERNATIVE: f32 = 0.1;
+
+/// Whether `seen` (THOR class names) holds `class`, sink and basin alike.
+fn seen_has(seen: &BTreeSet<String>, class: &str) -> bool {
+    seen.iter()
+        .any(|s| same(&s.to_lowercase(), &class.to_lowercase()))
+}
+
 impl StepFilter {
     /// The checks of `read` where its heads are at least `min_confidence` sure.
     pub fn new(read: &ReadGoal, min_confidence: f32) -> StepFilter {
+        StepFilter::in_scene(read, min_confidence, &BTreeSet::new())
+    }
+
+    /// [`StepFilter::new`], reading the scene too: where the classes seen so far (`seen`) do
+    /// not hold a head's choice but do hold another label the parser gives at least
+    /// [`SCENE_ALTERNATIVE`], that label is allowed as well, and the decoder, which reads the
+    /// scene, chooses between them.
+    pub fn in_scene(read: &ReadGoal, min_confidence: f32, seen: &BTreeSet<String>) -> StepFilter {
         let p = &read.parse;
         let [task_sure, object_sure, sliced_sure, dest_sure, movable_sure] =
             read.confidence.map(|c| c >= min_confidence);
-        let object = p.object.to_lowercase();
-        let dest = p.destination.to_lowercase();
-        let movable = p.movable.to_lowercase();
+        let labels = |k: usize, chosen: &str| -> Vec<String> {
+            let mut out = vec![chosen.to_lowercase()];
+            if chosen.is_empty() || seen_has(seen, chosen) {
+                return out;
+            }
+            if let Some(alts) = read.alternatives.get(k) {
+                out.extend(
+                    alts.iter()
+                        .filter(|(l, q)| {
+                            *q >= SCENE_ALTERNATIVE && !l.is_empty() && seen_has(seen, l)
+                        })
+                        .map(|(l, _)| l.to_lowercase()),
+                );
+            }
+            out
+        };
+        let objects = labels(1, &p.object);
+        let dests = labels(3, &p.destination);
+        let movables: Vec<String> = labels(4, &p.movable)
+            .into_iter()
+            .filter(|m| !m.is_empty())
+            .collect();
         let task = p.task_type.as_str();
         let knives = ["knife", "butterknife"].map(String::from);
         // Where the parse doubts slicing, both forms and the knives stay possible.
         let slicing = !sliced_sure || p.sliced;
-        let held = (object_sure && task_sure && movable_sure && !object.is_empty()).then(|| {
-            let mut h = vec![object.clone()];
+        let held = (object_sure && task_sure && movable_sure && !p.object.is_empty()).then(|| {
+            let mut h = objects.clone();
             if slicing {
-                h.push(format!("{object}sliced"));
+                h.extend(objects.iter().map(|o| format!("{o}sliced")));
                 h.extend(knives.iter().cloned());
             }
-            if !movable.is_empty() {
-                h.push(movable.clone());
-            }
+            h.extend(movables.iter().cloned());
             h
         });
         let sliced = if sliced_sure && !p.sliced {
-            Some(String::new())
+            Some(Vec::new())
         } else {
-            object_sure.then(|| object.clone())
+            object_sure.then(|| objects.clone())
         };
-        let object_into = (task_sure && dest_sure && movable_sure && !dest.is_empty()).then(|| {
-            let mut into = vec![dest.clone()];
-            match task {
-                "pick_clean_then_place_in_recep" => {
-                    into.extend(["sink", "bathtub"].map(String::from));
+        let object_into = (task_sure && dest_sure && movable_sure && !p.destination.is_empty())
+            .then(|| {
+                let mut into = dests.clone();
+                match task {
+                    "pick_clean_then_place_in_recep" => {
+                        into.extend(["sink", "bathtub"].map(String::from));
+                    }
+                    "pick_heat_then_place_in_recep" => into.push("microwave".into()),
+                    "pick_cool_then_place_in_recep" => into.push("fridge".into()),
+                    _ => {}
                 }
-                "pick_heat_then_place_in_recep" => into.push("microwave".into()),
-                "pick_cool_then_place_in_recep" => into.push("fridge".into()),
-                _ => {}
-            }
-            if !movable.is_empty() {
-                into.push(movable.clone());
-            }
-            into
-        });
-        let movable_into = (dest_sure && movable_sure && !movable.is_empty() && !dest.is_empty())
-            .then(|| (movable.clone(), dest.clone()));
+                into.extend(movables.iter().cloned());
+                into
+            });
+        let movable_into =
+            (dest_sure && movable_sure && !movables.is_empty() && !dests[0].is_empty())
+                .then(|| (movables.clone(), dests.clone()));
         let toggled = task_sure.then(|| match task {
-            "look_at_obj_in_light" if dest_sure && !dest.is_empty() => vec![dest.clone()],
+            "look_at_obj_in_light" if dest_sure && !p.destination.is_empty() => dests.clone(),
             "look_at_obj_in_light" => LAMPS.map(String::from).to_vec(),
             "pick_heat_then_place_in_recep" => vec!["microwave".into()],
             "pick_clean_then_place_in_recep" => vec!["faucet".into()],
@@ -130,7 +167,7 @@ impl StepFilter {
         let may_hold = |o: &str| self.held.as_ref().is_none_or(|h| any_of(h, o));
         match action {
             "PickupObject" => may_hold(&object),
-            "SliceObject" => self.sliced.as_ref().is_none_or(|s| same(s, &object)),
+            "SliceObject" => self.sliced.as_ref().is_none_or(|s| any_of(s, &object)),
             "ToggleObjectOn" | "ToggleObjectOff" => {
                 self.toggled.as_ref().is_none_or(|t| any_of(t, &object))
             }
@@ -147,8 +184,8 @@ impl StepFilter {
                     return true;
                 }
                 if let Some((m, d)) = &self.movable_into {
-                    if same(m, &object) {
-                        return same(d, &into);
+                    if any_of(m, &object) {
+                        return any_of(d, &into);
                     }
                 }
                 self.object_into.as_ref().is_none_or(|i| any_of(i, &into))
@@ -173,6 +210,7 @@ mod tests {
                 movable: movable.into(),
             },
             confidence: [0.9; 5],
+            alternatives: vec![Vec::new(); 5],
         }
     }
 
@@ -291,5 +329,44 @@ mod tests {
             "",
         );
         assert!(StepFilter::new(&r, MIN_CONFIDENCE).allows("PutObject mug sink"));
+    }
+
+    /// The parser's 13% ladle stands in for its spoon only where the scene shows a ladle and
+    /// no spoon; its 15% desk lamp for its floor lamp likewise; an alternative under 10% never.
+    #[test]
+    fn the_scene_lets_a_likely_alternative_stand_in_for_an_unseen_choice() {
+        let set = |c: &[&str]| {
+            c.iter()
+                .map(|s| s.to_string())
+                .collect::<BTreeSet<String>>()
+        };
+        let mut r = read(
+            "pick_clean_then_place_in_recep",
+            "Spoon",
+            false,
+            "DiningTable",
+            "",
+        );
+        r.alternatives[1] = vec![("Ladle".into(), 0.13), ("Spatula".into(), 0.004)];
+        let ladle = "PickupObject ladle";
+        assert!(!StepFilter::new(&r, MIN_CONFIDENCE).allows(ladle));
+        let f = StepFilter::in_scene(
+            &r,
+            MIN_CONFIDENCE,
+            &set(&["Ladle", "Spatula", "DiningTable"]),
+        );
+        assert!(f.allows(ladle) && f.allows("PutObject ladle sink"));
+        assert!(
+            f.allows("PickupObject spoon"),
+            "the choice itself stays allowed"
+        );
+        assert!(!f.allows("PickupObject spatula"), "0.4% is not a stand-in");
+        let f = StepFilter::in_scene(&r, MIN_CONFIDENCE, &set(&["Ladle", "Spoon"]));
+        assert!(!f.allows(ladle), "a spoon was seen");
+        let mut r = read("look_at_obj_in_light", "KeyChain", false, "FloorLamp", "");
+        r.alternatives[3] = vec![("DeskLamp".into(), 0.15)];
+        let f = StepFilter::in_scene(&r, MIN_CONFIDENCE, &set(&["DeskLamp", "Shelf"]));
+        assert!(f.allows("Navigation desklamp") && f.allows("ToggleObjectOn desklamp"));
+        assert!(!StepFilter::new(&r, MIN_CONFIDENCE).allows("ToggleObjectOn desklamp"));
     }
 }

@@ -49,6 +49,8 @@ struct EpisodeInput {
     scene: Vec<f32>,
     /// Frame tokens (camera coordinates) and descriptions of two look-around frames.
     frames: Vec<(Vec<f32>, String)>,
+    /// The object classes the look-around showed.
+    seen: std::collections::BTreeSet<String>,
 }
 
 fn episode_inputs(
@@ -87,8 +89,10 @@ fn inputs_of(
                 let state = envs::Env::world_state(sim)?;
                 let frames = planner::loop_data::look_around(sim)?;
                 let mut memory = tokens.memory()?;
+                let mut seen = std::collections::BTreeSet::new();
                 for f in &frames {
                     memory.update(&tokens.frame_voxels(f)?)?;
+                    seen.extend(f.visible_classes());
                 }
                 // A look-around changes nothing: every frame shows the start state.
                 let description = describe(&frames[0], &state, saw);
@@ -110,6 +114,7 @@ fn inputs_of(
                     description,
                     state,
                     frames: frame_pairs,
+                    seen,
                 })
             },
         )
@@ -1325,7 +1330,14 @@ pub fn plan(statics: &StaticData, data: &Path, options: &PlanOptions) -> Result<
                         PlannerKind::SceneLlm => &input.scene,
                         _ => &[],
                     };
-                    m.static_plan_beam(scene, &descriptions[i], goal, beam)?
+                    // Text-only reads nothing of the scene: no classes either.
+                    let none = std::collections::BTreeSet::new();
+                    let seen = match kind {
+                        PlannerKind::SceneLlm => &input.seen,
+                        _ => &none,
+                    };
+                    m.static_plan_seeing(scene, seen, &descriptions[i], goal, beam)?
+                        .0
                 }
                 None => {
                     let g = envs::alfred::Goal::from_trajectory(t)?;
