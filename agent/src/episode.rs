@@ -232,10 +232,10 @@ pub fn run_episode_with<E: Env + ?Sized>(
                 };
                 let names: Vec<String> = done.iter().map(ToString::to_string).collect();
                 let seen = match (&body.sink, options.scene_update) {
-                    (Some(t), true) => t.seen.clone(),
-                    _ => start_seen.clone(),
+                    (Some(t), true) => &t.seen,
+                    _ => &start_seen,
                 };
-                let text = m.next_step_seeing(&scene, &seen, &saw, &goal_text, &names)?;
+                let text = m.next_step_seeing(&scene, seen, &saw, &goal_text, &names)?;
                 if text == "Stop" {
                     None
                 } else {

@@ -143,8 +143,8 @@ pub struct ModelPlanner {
 struct GoalEntry {
     states: Vec<f32>,
     read: Option<ReadGoal>,
-    /// The steps the reading allows, when the planner keeps to it.
-    mask: Option<std::sync::Arc<StepMask>>,
+    /// The reading's filter and the steps it allows, when the planner keeps to it.
+    kept: Option<(StepFilter, std::sync::Arc<StepMask>)>,
 }
 
 /// Longest "I saw" answer, in tokens: plain texts are about half as long as grounded ones.
@@ -340,16 +340,15 @@ impl ModelPlanner {
             Some(p) => Some(p.read(&states)?),
             None => None,
         };
-        let mask = match &read {
+        let kept = match &read {
             Some(r) if self.keep_to_goal => {
                 let filter = StepFilter::new(r, planner::goal_steps::MIN_CONFIDENCE);
-                Some(std::sync::Arc::new(
-                    self.grammar.mask(|step| filter.allows(step)),
-                ))
+                let mask = std::sync::Arc::new(self.grammar.mask(|step| filter.allows(step)));
+                Some((filter, mask))
             }
             _ => None,
         };
-        let entry = GoalEntry { states, read, mask };
+        let entry = GoalEntry { states, read, kept };
         let mut cache = self
             .goal_cache
             .lock()
@@ -373,12 +372,12 @@ impl ModelPlanner {
             Some(e) if self.keeps_to_goal() => self.goal_entry(e, goal)?,
             _ => return Ok(None),
         };
-        let Some(read) = &entry.read else {
+        let (Some(read), Some((base, base_mask))) = (&entry.read, entry.kept) else {
             return Ok(None);
         };
         let filter = StepFilter::in_scene(read, planner::goal_steps::MIN_CONFIDENCE, seen);
-        if filter == StepFilter::new(read, planner::goal_steps::MIN_CONFIDENCE) {
-            return Ok(entry.mask);
+        if filter == base {
+            return Ok(Some(base_mask));
         }
         let mut masks = self
             .masks
