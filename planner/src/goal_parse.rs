@@ -6,6 +6,11 @@
 //! object of 92% of held-out train goals; the decoder's plans name it far less often). The
 //! parse is written into the planning prompt as a canonical sentence (` Goal: put a hot apple in
 //! the fridge.`) that the decoder learns to copy from, beside the goal tokens themselves.
+//!
+//! The heads pool the tokens by attention, a learnt query each ([`Pooling::Attention`]): the
+//! mean and max that parsers before pooled by keep no row's place, so only the encoder's context
+//! told which place follows "from" and which "to", and "move the X from A to B" was often read
+//! backwards.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -89,6 +94,21 @@ impl GoalParse {
     }
 }
 
+/// Every annotated goal of an ALFRED split (`.jsonl.gz`) with its trajectory's parameters, in
+/// the file's order: what a parser is fitted on and scored against.
+pub fn annotated_goals(path: &Path) -> Result<Vec<(String, GoalParse)>> {
+    let mut out = Vec::new();
+    for record in envs::alfred::read_records(path)? {
+        let t = record.parse()?;
+        let params = t.pddl_params.clone().unwrap_or_default();
+        let target = GoalParse::from_params(t.task_type.as_deref().unwrap_or(""), &params);
+        for a in &t.turk_annotations.anns {
+            out.push((a.task_desc.clone(), target.clone()));
+        }
+    }
+    Ok(out)
+}
+
 /// A parse with each head's probability of its label (task type, object, sliced,
 /// destination, movable).
 #[derive(Clone, Debug, PartialEq)]
@@ -119,6 +139,24 @@ struct Labels {
     /// heads are read independently.
     #[serde(default)]
     pairs: Vec<[u32; 4]>,
+    /// How the token states become each head's input (parsers from before it: mean and max).
+    #[serde(default)]
+    pooling: Pooling,
+}
+
+/// How a parser pools a goal's token states.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Pooling {
+    /// One hidden layer over the mean and max of the states, shared by the heads. The mean
+    /// and max keep no word's role: "from the desk to the shelf" pools as "from the shelf to
+    /// the desk".
+    #[default]
+    MeanMax,
+    /// A hidden layer per token, and per head a learnt query that weighs the tokens, beside
+    /// their mean: the destination head can read the word after "to", the object head the
+    /// one after "pick up".
+    Attention,
 }
 
 /// How much less likely a parse is for each pair of its labels no training goal held together
@@ -129,30 +167,42 @@ const UNSEEN_PAIR_LOG_PENALTY: f32 = 2.0;
 /// Labels per head the joint reading weighs (the sliced head has two).
 const CANDIDATES: usize = 4;
 
-/// Mean and max of a goal's token states (T × dim, row-major), so the parse sees every word.
-fn pool(states: &[f32], dim: usize) -> Vec<f32> {
-    let rows = (states.len() / dim.max(1)).max(1);
-    let mut mean = vec![0.0f32; dim];
-    let mut max = vec![f32::NEG_INFINITY; dim];
-    for row in states.chunks(dim) {
-        for (j, &v) in row.iter().enumerate() {
-            mean[j] += v / rows as f32;
-            max[j] = max[j].max(v);
-        }
+/// Goals' token states (each T × dim, row-major) padded to the longest, B × T × dim, with a
+/// mask of their real rows, B × T × 1 (a goal without rows gets one zero row).
+fn batch(blocks: &[&[f32]], dim: usize, device: &Device) -> Result<(Tensor, Tensor)> {
+    let rows = |b: &[f32]| (b.len() / dim.max(1)).max(1);
+    let t = blocks.iter().map(|b| rows(b)).max().unwrap_or(1);
+    let mut states = vec![0.0f32; blocks.len() * t * dim];
+    let mut mask = vec![0.0f32; blocks.len() * t];
+    for (i, b) in blocks.iter().enumerate() {
+        let n = b.len() / dim.max(1) * dim;
+        states[i * t * dim..i * t * dim + n].copy_from_slice(&b[..n]);
+        mask[i * t..i * t + rows(b)].fill(1.0);
     }
-    for m in &mut max {
-        if !m.is_finite() {
-            *m = 0.0;
-        }
-    }
-    mean.extend(max);
-    mean
+    Ok((
+        Tensor::from_vec(states, (blocks.len(), t, dim), device)?,
+        Tensor::from_vec(mask, (blocks.len(), t, 1), device)?,
+    ))
 }
 
-/// Two-layer heads over the pooled states.
+/// The mean of `x` (B × T × D) over its masked rows, B × D.
+fn masked_mean(x: &Tensor, mask: &Tensor) -> Result<Tensor> {
+    Ok(x.broadcast_mul(mask)?
+        .sum(1)?
+        .broadcast_div(&mask.sum(1)?)?)
+}
+
+/// `x` (B × T × K) with its padded rows pushed to −1e9, for a max or a softmax over T.
+fn masked_low(x: &Tensor, mask: &Tensor) -> Result<Tensor> {
+    Ok(x.broadcast_add(&((mask - 1.0)? * 1e9)?)?)
+}
+
+/// A hidden layer and five heads over the pooled states.
 pub struct GoalParser {
     labels: Labels,
     hidden: Linear,
+    /// Attention pooling: one query per head, heads × hidden.
+    queries: Option<Tensor>,
     heads: Vec<Linear>,
     device: Device,
 }
@@ -160,18 +210,47 @@ pub struct GoalParser {
 impl GoalParser {
     fn build(labels: Labels, varmap: &VarMap, device: &Device) -> Result<GoalParser> {
         let vb = VarBuilder::from_varmap(varmap, DType::F32, device);
-        let hidden = linear(2 * labels.dim, labels.hidden, vb.pp("hidden"))?;
+        let (hidden, queries) = match labels.pooling {
+            Pooling::MeanMax => (
+                linear(2 * labels.dim, labels.hidden, vb.pp("hidden"))?,
+                None,
+            ),
+            Pooling::Attention => (
+                linear(labels.dim, labels.hidden, vb.pp("hidden"))?,
+                Some(vb.get_with_hints(
+                    (HEADS.len(), labels.hidden),
+                    "queries",
+                    candle_nn::init::DEFAULT_KAIMING_NORMAL,
+                )?),
+            ),
+        };
+        let head_in = Self::head_width(&labels);
         let heads = labels
             .heads
             .iter()
-            .map(|(name, names)| linear(labels.hidden, names.len(), vb.pp(name)))
+            .map(|(name, names)| linear(head_in, names.len(), vb.pp(name)))
             .collect::<candle_core::Result<Vec<_>>>()?;
         Ok(GoalParser {
             labels,
             hidden,
+            queries,
             heads,
             device: device.clone(),
         })
+    }
+
+    /// The width of each head's input: the hidden layer, or with attention its weighted
+    /// tokens beside their mean.
+    fn head_width(labels: &Labels) -> usize {
+        match labels.pooling {
+            Pooling::MeanMax => labels.hidden,
+            Pooling::Attention => 2 * labels.hidden,
+        }
+    }
+
+    /// How this parser pools.
+    pub fn pooling(&self) -> Pooling {
+        self.labels.pooling
     }
 
     /// Records which labels the `targets` hold together, for the joint reading.
@@ -211,13 +290,33 @@ impl GoalParser {
         !self.labels.pairs.is_empty()
     }
 
-    fn logits(&self, pooled: &Tensor) -> Result<Vec<Tensor>> {
-        let h = self.hidden.forward(pooled)?.relu()?;
-        Ok(self
-            .heads
+    /// Each head's logits (B × labels) for padded states and their mask ([`batch`]).
+    fn logits(&self, states: &Tensor, mask: &Tensor) -> Result<Vec<Tensor>> {
+        let Some(queries) = &self.queries else {
+            let max = masked_low(states, mask)?.max(1)?;
+            let pooled = Tensor::cat(&[masked_mean(states, mask)?, max], 1)?;
+            let h = self.hidden.forward(&pooled)?.relu()?;
+            return Ok(self
+                .heads
+                .iter()
+                .map(|head| head.forward(&h))
+                .collect::<candle_core::Result<Vec<_>>>()?);
+        };
+        let h = self.hidden.forward(states)?.relu()?;
+        let scale = (self.labels.hidden as f64).sqrt();
+        let scores = (h.broadcast_matmul(&queries.t()?)? / scale)?;
+        let weights = candle_nn::ops::softmax(&masked_low(&scores, mask)?, 1)?;
+        // B × heads × hidden: each head's weighted tokens.
+        let read = weights.transpose(1, 2)?.contiguous()?.matmul(&h)?;
+        let mean = masked_mean(&h, mask)?;
+        self.heads
             .iter()
-            .map(|head| head.forward(&h))
-            .collect::<candle_core::Result<Vec<_>>>()?)
+            .enumerate()
+            .map(|(k, head)| {
+                let x = Tensor::cat(&[read.narrow(1, k, 1)?.squeeze(1)?, mean.clone()], 1)?;
+                Ok(head.forward(&x)?)
+            })
+            .collect()
     }
 
     /// Fits the heads on goals' token states (`blocks[i]`: T × `dim`) and their parameters.
@@ -226,6 +325,7 @@ impl GoalParser {
         blocks: &[Vec<f32>],
         dim: usize,
         targets: &[GoalParse],
+        pooling: Pooling,
     ) -> Result<(Self, FitReport)> {
         if blocks.len() != targets.len() || blocks.is_empty() || dim == 0 {
             return Err(PlannerError::Table {
@@ -252,13 +352,30 @@ impl GoalParser {
             }
         }
         let device = Device::Cpu;
-        let pooled: Vec<f32> = blocks.iter().flat_map(|b| pool(b, dim)).collect();
-        let x = Tensor::from_vec(pooled, (blocks.len(), 2 * dim), &device)?;
+        let rows_of = |ids: &[u32]| -> Result<(Tensor, Tensor)> {
+            let picked: Vec<&[f32]> = ids.iter().map(|&i| blocks[i as usize].as_slice()).collect();
+            batch(&picked, dim, &device)
+        };
         let labels = Labels {
             dim,
             hidden: HIDDEN,
             heads,
             pairs: Vec::new(),
+            pooling,
+        };
+        const BATCH: usize = 512;
+        // Batches of goals of like length (sorted within windows of eight batches), so that
+        // little of a batch is padding.
+        // Each batch is positions in `order`.
+        let by_length = |order: &[u32]| -> Vec<Vec<usize>> {
+            let mut out = Vec::new();
+            let positions: Vec<usize> = (0..order.len()).collect();
+            for window in positions.chunks(8 * BATCH) {
+                let mut w = window.to_vec();
+                w.sort_by_key(|&j| blocks[order[j] as usize].len());
+                out.extend(w.chunks(BATCH).map(<[usize]>::to_vec));
+            }
+            out
         };
         let held: Vec<u32> = (0..blocks.len() as u32).filter(|i| i % 10 == 9).collect();
         let kept: Vec<u32> = (0..blocks.len() as u32).filter(|i| i % 10 != 9).collect();
@@ -271,18 +388,17 @@ impl GoalParser {
                     ..Default::default()
                 },
             )?;
-            const BATCH: usize = 512;
             const EPOCHS: usize = 30;
             for epoch in 0..EPOCHS {
                 // A fixed shuffle per epoch (a stride walk), so a fit is reproducible.
                 let n = rows.len();
                 let stride = [7919usize, 104729, 1299709][epoch % 3];
                 let order: Vec<u32> = (0..n).map(|i| rows[(i * stride + epoch) % n]).collect();
-                for chunk in order.chunks(BATCH) {
-                    let ids = Tensor::new(chunk, &device)?;
-                    let xb = x.index_select(&ids, 0)?;
+                for positions in by_length(&order) {
+                    let chunk: Vec<u32> = positions.iter().map(|&j| order[j]).collect();
+                    let (xb, mb) = rows_of(&chunk)?;
                     let mut loss: Option<Tensor> = None;
-                    for (k, logits) in parser.logits(&xb)?.into_iter().enumerate() {
+                    for (k, logits) in parser.logits(&xb, &mb)?.into_iter().enumerate() {
                         let yk: Vec<u32> = chunk.iter().map(|&i| y[k][i as usize]).collect();
                         let l = candle_nn::loss::cross_entropy(
                             &logits,
@@ -304,12 +420,18 @@ impl GoalParser {
             if rows.is_empty() {
                 return Ok((f64::NAN, vec![f64::NAN; HEADS.len()]));
             }
-            let ids = Tensor::new(rows, &device)?;
-            let preds: Vec<Vec<u32>> = parser
-                .logits(&x.index_select(&ids, 0)?)?
-                .iter()
-                .map(|l| l.argmax(D::Minus1)?.to_vec1::<u32>())
-                .collect::<candle_core::Result<_>>()?;
+            // Per head, the prediction for each goal of `rows`, in their order.
+            let mut preds: Vec<Vec<u32>> = vec![vec![0; rows.len()]; HEADS.len()];
+            for positions in by_length(rows) {
+                let chunk: Vec<u32> = positions.iter().map(|&j| rows[j]).collect();
+                let (xb, mb) = rows_of(&chunk)?;
+                for (k, l) in parser.logits(&xb, &mb)?.iter().enumerate() {
+                    let l = l.argmax(D::Minus1)?.to_vec1::<u32>()?;
+                    for (&j, p) in positions.iter().zip(l) {
+                        preds[k][j] = p;
+                    }
+                }
+            }
             let n = rows.len().max(1) as f64;
             let per: Vec<f64> = (0..HEADS.len())
                 .map(|k| {
@@ -357,8 +479,8 @@ impl GoalParser {
                 ),
             });
         }
-        let x = Tensor::from_vec(pool(states, dim), (1, 2 * dim), &self.device)?;
-        self.logits(&x)?
+        let (x, mask) = batch(&[states], dim, &self.device)?;
+        self.logits(&x, &mask)?
             .iter()
             .map(|l| {
                 Ok(candle_nn::ops::log_softmax(l, D::Minus1)?
@@ -480,6 +602,9 @@ impl GoalParser {
     pub fn save(&self, dir: &Path) -> Result<()> {
         let mut tensors: HashMap<String, Tensor> = HashMap::new();
         tensors.insert("hidden.weight".into(), self.hidden.weight().clone());
+        if let Some(q) = &self.queries {
+            tensors.insert("queries".into(), q.clone());
+        }
         if let Some(b) = self.hidden.bias() {
             tensors.insert("hidden.bias".into(), b.clone());
         }
@@ -559,16 +684,24 @@ impl GoalParser {
             }
             Ok(t.to_dtype(DType::F32)?)
         };
+        let (input, queries) = match labels.pooling {
+            Pooling::MeanMax => (2 * labels.dim, None),
+            Pooling::Attention => (
+                labels.dim,
+                Some(get("queries", &[HEADS.len(), labels.hidden])?),
+            ),
+        };
         let hidden = Linear::new(
-            get("hidden.weight", &[labels.hidden, 2 * labels.dim])?,
+            get("hidden.weight", &[labels.hidden, input])?,
             Some(get("hidden.bias", &[labels.hidden])?),
         );
+        let head_in = Self::head_width(&labels);
         let heads = labels
             .heads
             .iter()
             .map(|(name, l)| {
                 Ok(Linear::new(
-                    get(&format!("{name}.weight"), &[l.len(), labels.hidden])?,
+                    get(&format!("{name}.weight"), &[l.len(), head_in])?,
                     Some(get(&format!("{name}.bias"), &[l.len()])?),
                 ))
             })
@@ -576,6 +709,7 @@ impl GoalParser {
         Ok(GoalParser {
             labels,
             hidden,
+            queries,
             heads,
             device: Device::Cpu,
         })
@@ -644,7 +778,7 @@ mod tests {
                 &params(objects[o], dests[d], "", "", sliced),
             ));
         }
-        let (parser, report) = GoalParser::fit(&blocks, dim, &targets).unwrap();
+        let (parser, report) = GoalParser::fit(&blocks, dim, &targets, Pooling::MeanMax).unwrap();
         assert_eq!(report.held_out, 24);
         assert!(report.all_right > 0.95, "{report:?}");
         let dir = tempfile::tempdir().unwrap();
@@ -658,6 +792,53 @@ mod tests {
         std::fs::write(dir.path().join(LABELS_FILE), "{\"dim\":0}").unwrap();
         let err = GoalParser::load(dir.path()).err().unwrap().to_string();
         assert!(err.contains(LABELS_FILE), "{err}");
+    }
+
+    /// "From A to B" against "from B to A": the same two place words, each row marked by the
+    /// word before it (+1 after "to", −1 after "from"). Swapped goals have the same mean and
+    /// max, and every pair is posed both ways equally often, so a mean-max parser names the
+    /// destination of at most half the goals; attention reads the row after "to".
+    #[test]
+    fn attention_reads_which_place_the_goal_moves_to() {
+        let dim = 5;
+        let places = ["Desk", "Shelf", "Sofa", "Bed"];
+        let mut blocks = Vec::new();
+        let mut targets = Vec::new();
+        for i in 0..3840usize {
+            let (from, to) = (i % 4, (i % 4 + 1 + (i / 4) % 3) % 4);
+            let mut states = Vec::new();
+            for (place, role) in [(from, -1.0), (to, 1.0)] {
+                let mut row = vec![0.0f32; dim];
+                row[place] = 1.0;
+                row[4] = role;
+                states.extend(row);
+            }
+            // Word order varies too: half the goals name the destination first.
+            if (i / 12) % 2 == 1 {
+                states.rotate_left(dim);
+            }
+            blocks.push(states);
+            targets.push(GoalParse::from_params(
+                "pick_and_place_simple",
+                &params("Book", places[to], "", "", false),
+            ));
+        }
+        let right = |pooling| {
+            let (parser, _) = GoalParser::fit(&blocks, dim, &targets, pooling).unwrap();
+            let n = blocks
+                .iter()
+                .zip(&targets)
+                .filter(|(b, t)| parser.parse(b).unwrap().destination == t.destination)
+                .count();
+            n as f64 / blocks.len() as f64
+        };
+        let mean_max = right(Pooling::MeanMax);
+        assert!(
+            mean_max <= 0.5,
+            "mean-max cannot tell them apart: {mean_max}"
+        );
+        let attention = right(Pooling::Attention);
+        assert!(attention > 0.99, "attention reads the role: {attention}");
     }
 
     /// A parser written by hand: the object head scores Apple by the first feature and Mug by
@@ -675,6 +856,7 @@ mod tests {
                 ("movable".into(), one("")),
             ],
             pairs,
+            pooling: Pooling::MeanMax,
         };
         let dev = Device::Cpu;
         let mut t: HashMap<String, Tensor> = HashMap::new();
@@ -795,7 +977,7 @@ mod tests {
         let blocks: Vec<Vec<f32>> = (0..20)
             .map(|i| vec![(i % 2) as f32, 1.0 - (i % 2) as f32])
             .collect();
-        let (parser, _) = GoalParser::fit(&blocks, 2, &targets).unwrap();
+        let (parser, _) = GoalParser::fit(&blocks, 2, &targets, Pooling::MeanMax).unwrap();
         // 5 heads: 10 head pairs per target; the two targets share the 3 pairs among task
         // type, sliced and movable, which each have one label here.
         assert_eq!(parser.labels.pairs.len(), 17);

@@ -411,8 +411,13 @@ fn add_goal_lines(
     let parser = if resumed && GoalParser::exists(out) {
         GoalParser::load(out)?
     } else {
-        let (parser, report) = GoalParser::fit(blocks, planner::text_encoder::GOAL_DIM, targets)
-            .context("fitting the goal parser")?;
+        let (parser, report) = GoalParser::fit(
+            blocks,
+            planner::text_encoder::GOAL_DIM,
+            targets,
+            planner::goal_parse::Pooling::Attention,
+        )
+        .context("fitting the goal parser")?;
         let heads: Vec<String> = report
             .per_head
             .iter()
