@@ -364,9 +364,8 @@ impl GoalParser {
             pooling,
         };
         const BATCH: usize = 512;
-        // Batches of goals of like length (sorted within windows of eight batches), so that
-        // little of a batch is padding.
-        // Each batch is positions in `order`.
+        // Batches (positions in `order`) of goals of like length, sorted within windows of
+        // eight batches, so that little of a batch is padding.
         let by_length = |order: &[u32]| -> Vec<Vec<usize>> {
             let mut out = Vec::new();
             let positions: Vec<usize> = (0..order.len()).collect();
