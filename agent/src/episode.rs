@@ -52,6 +52,18 @@ impl Default for LoopOptions {
 const MAX_HIGH_LEVEL_STEPS: usize = 40;
 /// A step that failed this many times in a row ends the episode.
 const MAX_REPEATED_FAILURES: usize = 3;
+/// Other places the planner may name for one object that never came into view, and in all
+/// in one episode (a search that finds nothing should not spend the step budget).
+const MAX_OTHER_PLACES: usize = 3;
+const MAX_REPLANS: usize = 5;
+
+/// A search for a step's object elsewhere: the step that found nothing, the Navigations tried
+/// for it, and whether the next step asked for is the next place.
+struct Search {
+    step: String,
+    tried: Vec<String>,
+    asking: bool,
+}
 
 /// One high-level step as the log records it.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -161,6 +173,31 @@ fn describe(
     }
 }
 
+/// After `step` found no object where the last Navigation of `context` led: drop that
+/// Navigation and what followed it from `context`, record it as tried, and ask for another
+/// place next. False when there is no Navigation to replace, or the places are used up.
+fn other_place(context: &mut Vec<PlanStep>, search: &mut Option<Search>, step: &PlanStep) -> bool {
+    let name = step.to_string();
+    let Some(at) = context.iter().rposition(|s| s.action == "Navigation") else {
+        return false;
+    };
+    let s = match search {
+        Some(s) if s.step == name => s,
+        _ => search.insert(Search {
+            step: name,
+            tried: Vec::new(),
+            asking: false,
+        }),
+    };
+    if s.tried.len() >= MAX_OTHER_PLACES {
+        return false;
+    }
+    s.tried.push(context[at].to_string());
+    s.asking = true;
+    context.truncate(at);
+    true
+}
+
 /// Run one episode on `env`; returns the result and the step log.
 pub fn run_episode<E: Env + ?Sized>(
     env: &mut E,
@@ -209,10 +246,17 @@ pub fn run_episode_with<E: Env + ?Sized>(
         .unwrap_or_default();
 
     let mut done: Vec<PlanStep> = Vec::new();
+    // What the planner reads as completed: `done`, less a Navigation that led where the next
+    // step's object was not (and the steps after it), so the plan reads as if it had gone to
+    // the new place at once, as every training plan does.
+    let mut context: Vec<PlanStep> = Vec::new();
+    let mut search: Option<Search> = None;
+    let mut replans = 0usize;
     let mut log: Vec<HighLevelRecord> = Vec::new();
     let mut repeated = 0usize;
     let mut last_failed: Option<String> = None;
-    let mut ended = "stop".to_string();
+    // What ended the episode: the planner's Stop, a budget, a failing step, or else this.
+    let mut ended = format!("{MAX_HIGH_LEVEL_STEPS} high-level steps were planned");
     for _ in 0..MAX_HIGH_LEVEL_STEPS {
         if body.exhausted() {
             ended = StepFailure::OutOfBudget.to_string();
@@ -230,20 +274,27 @@ pub fn run_episode_with<E: Env + ?Sized>(
                     (Some(t), true) => t.scene_features(),
                     _ => start_scene.clone().unwrap_or_default(),
                 };
-                let names: Vec<String> = done.iter().map(ToString::to_string).collect();
+                let names: Vec<String> = context.iter().map(ToString::to_string).collect();
                 let seen = match (&body.sink, options.scene_update) {
                     (Some(t), true) => &t.seen,
                     _ => &start_seen,
                 };
-                let text = m.next_step_seeing(&scene, seen, &saw, &goal_text, &names)?;
-                if text == "Stop" {
-                    None
-                } else {
-                    parse_step(&text)
+                let text = match search.as_ref().filter(|s| s.asking) {
+                    Some(s) => {
+                        m.next_navigation(&scene, seen, &saw, &goal_text, &names, &s.tried)?
+                    }
+                    None => Some(m.next_step_seeing(&scene, seen, &saw, &goal_text, &names)?),
+                };
+                match text {
+                    Some(t) if t != "Stop" => parse_step(&t),
+                    _ => None,
                 }
             }
         };
-        let Some(step) = step else { break };
+        let Some(step) = step else {
+            ended = "stop".to_string();
+            break;
+        };
         let first_action = body.log.len();
         let outcome = body.execute(&step)?;
         let failure = outcome.as_ref().err().map(ToString::to_string);
@@ -256,9 +307,16 @@ pub fn run_episode_with<E: Env + ?Sized>(
         if let (Some(f), Some(last)) = (hooks.on_step.as_mut(), log.last()) {
             f(last, goal.progress(&body.env().world_state()?));
         }
+        if let Some(s) = search.as_mut() {
+            s.asking = false;
+        }
         match outcome {
             Ok(()) => {
-                done.push(step);
+                if search.as_ref().is_some_and(|s| s.step == step.to_string()) {
+                    search = None;
+                }
+                done.push(step.clone());
+                context.push(step);
                 repeated = 0;
                 last_failed = None;
             }
@@ -269,9 +327,21 @@ pub fn run_episode_with<E: Env + ?Sized>(
             // A Navigation target never found is passed over: the next interaction searches
             // for its own object (a stove burner hidden under the pan to pick up, say).
             Err(StepFailure::NotFound(_)) if step.action == "Navigation" => {
-                done.push(step);
+                done.push(step.clone());
+                context.push(step);
                 repeated = 0;
                 last_failed = None;
+            }
+            // The object is not where the plan went (a tomato looked for on the counter, in
+            // the fridge): re-plan the place, the model naming the next likeliest one.
+            Err(StepFailure::Unseen(_))
+                if matches!(planner, Planner::SceneLlm(_))
+                    && replans < MAX_REPLANS
+                    && other_place(&mut context, &mut search, &step) =>
+            {
+                last_failed = Some(step.to_string());
+                repeated = 0;
+                replans += 1;
             }
             Err(e) => {
                 let name = step.to_string();
@@ -326,4 +396,76 @@ pub fn run_episode_with<E: Env + ?Sized>(
         seconds: started.elapsed().as_secs_f64(),
     };
     Ok((result, log))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn steps(plan: &str) -> Vec<PlanStep> {
+        plan.split(", ")
+            .filter_map(crate::planning::parse_step)
+            .collect()
+    }
+
+    fn names(plan: &[PlanStep]) -> String {
+        plan.iter()
+            .map(ToString::to_string)
+            .collect::<Vec<_>>()
+            .join(", ")
+    }
+
+    #[test]
+    fn another_place_drops_the_last_navigation_and_what_followed_it() {
+        let mut context = steps(
+            "Navigation countertop, PickupObject knife, Navigation fridge, OpenObject fridge",
+        );
+        let mut search = None;
+        let tomato = steps("SliceObject tomato").remove(0);
+        assert!(other_place(&mut context, &mut search, &tomato));
+        assert_eq!(names(&context), "Navigation countertop, PickupObject knife");
+        let s = search.as_ref().expect("a search begins");
+        assert_eq!(s.tried, ["Navigation fridge"]);
+        assert!(s.asking);
+
+        // The next place found nothing either: it joins the tried ones, the search goes on.
+        context.extend(steps("Navigation diningtable"));
+        assert!(other_place(&mut context, &mut search, &tomato));
+        assert_eq!(
+            search.as_ref().map(|s| s.tried.clone()),
+            Some(vec![
+                "Navigation fridge".to_string(),
+                "Navigation diningtable".to_string()
+            ])
+        );
+        context.extend(steps("Navigation sinkbasin"));
+        assert!(other_place(&mut context, &mut search, &tomato));
+        // Three other places in all, then the step fails as before.
+        context.extend(steps("Navigation cabinet"));
+        assert!(!other_place(&mut context, &mut search, &tomato));
+        assert_eq!(
+            names(&context),
+            "Navigation countertop, PickupObject knife, Navigation cabinet"
+        );
+    }
+
+    #[test]
+    fn another_object_starts_its_own_search_and_a_plan_without_navigation_has_none() {
+        let mut context = steps("Navigation fridge");
+        let mut search = None;
+        let apple = steps("PickupObject apple").remove(0);
+        assert!(other_place(&mut context, &mut search, &apple));
+        context.extend(steps("Navigation countertop, PickupObject apple"));
+        let cup = steps("PutObject apple cup").remove(0);
+        assert!(other_place(&mut context, &mut search, &cup));
+        let s = search.as_ref().expect("the cup's search");
+        assert_eq!(s.step, "PutObject apple cup");
+        assert_eq!(s.tried, ["Navigation countertop"]);
+
+        let mut bare = steps("OpenObject drawer");
+        let mut none = None;
+        assert!(!other_place(&mut bare, &mut none, &apple));
+        assert!(none.is_none());
+        assert_eq!(bare.len(), 1);
+    }
 }

@@ -131,6 +131,9 @@ pub struct ModelPlanner {
     masks: std::sync::Mutex<HashMap<StepFilter, std::sync::Arc<StepMask>>>,
     grammar: StepGrammar,
     words: StepWords,
+    /// The receptacle and lamp classes as steps name them (lower-case): the places another
+    /// Navigation may look for an object ([`ModelPlanner::next_navigation`]).
+    places: BTreeSet<String>,
     /// The token that closes a step ([`STEP_END`]).
     step_end: u32,
     /// The 3D tokenizer (its semantic table read once, at load: a missing table is a setup
@@ -172,6 +175,16 @@ pub fn decode_weights(pretrained: bool) -> Result<Option<candle_core::quantized:
         Some("q4_0") => Some(GgmlDType::Q4_0),
         Some("q4_1") => Some(GgmlDType::Q4_1),
         Some(other) => anyhow::bail!("SCENE_LLM_DECODE is {other:?}; use f32, q8_0, q4_0 or q4_1"),
+    })
+}
+
+/// The place a `Navigation` step walks to; a sink is its basin, a bathtub its basin (one
+/// place, tried once).
+fn place(step: &str) -> Option<&str> {
+    step.strip_prefix("Navigation ").map(|p| match p {
+        "sink" => "sinkbasin",
+        "bathtub" => "bathtubbasin",
+        other => other,
     })
 }
 
@@ -247,6 +260,14 @@ impl ModelPlanner {
             masks: std::sync::Mutex::new(HashMap::new()),
             grammar,
             words,
+            // A look_at goal's lamp is a place too: its toggle failing where the plan went
+            // (no desk lamp in sight) sends the agent to another lamp.
+            places: step_classes(constants)
+                .1
+                .iter()
+                .map(|r| r.to_lowercase())
+                .chain(["desklamp", "floorlamp"].map(String::from))
+                .collect(),
             step_end,
         })
     }
@@ -484,6 +505,54 @@ impl ModelPlanner {
         Ok(self
             .decode_step(logits, prefix.dims()[0], &mut cache, mask.as_deref())?
             .0)
+    }
+
+    /// Where else to go: the model's likeliest `Navigation` to a receptacle or lamp the frames
+    /// have shown (`seen`) after `done`, other than those in `tried` (and within the goal's reading, which walks to a lamp only to turn
+    /// it on).
+    /// The loop asks it when a step's object never came into view where the plan led: the
+    /// decoder's next choices of place for the object are where an expert would look next.
+    /// `None` when every Navigation is tried.
+    #[allow(clippy::too_many_arguments)]
+    pub fn next_navigation(
+        &self,
+        scene: &[f32],
+        seen: &BTreeSet<String>,
+        description: &str,
+        goal: &str,
+        done: &[String],
+        tried: &[String],
+    ) -> Result<Option<String>> {
+        let filter = match &self.goal_encoder {
+            Some(e) if self.keeps_to_goal() => self
+                .goal_entry(e, goal)?
+                .read
+                .map(|r| StepFilter::in_scene(&r, planner::goal_steps::MIN_CONFIDENCE, seen)),
+            _ => None,
+        };
+        let tried: Vec<&str> = tried.iter().filter_map(|t| place(t)).collect();
+        // Only where the frames have shown such a place: a kitchen has no ottoman to walk to.
+        let shown: BTreeSet<String> = seen
+            .iter()
+            .filter_map(|c| place(&format!("Navigation {}", c.to_lowercase())).map(String::from))
+            .collect();
+        let allowed = |step: &str| {
+            place(step).is_some_and(|p| {
+                self.places.contains(p) && shown.contains(p) && !tried.contains(&p)
+            }) && filter.as_ref().is_none_or(|f| f.allows(step))
+        };
+        if !self.grammar.steps().iter().any(|s| allowed(s)) {
+            return Ok(None);
+        }
+        let mask = self.grammar.mask(allowed);
+        let spoken: Vec<String> = done.iter().map(|s| self.words.speak(s)).collect();
+        let prefix = self.planning_prefix(scene, description, goal, &spoken)?;
+        let mut cache = Cache::default();
+        let logits = self.next_logits(&prefix, 0, &mut cache)?;
+        Ok(Some(
+            self.decode_step(logits, prefix.dims()[0], &mut cache, Some(&mask))?
+                .0,
+        ))
     }
 
     /// The grammar's greedy step from `logits` (those after position `pos - 1`), feeding its
@@ -794,6 +863,35 @@ mod tests {
     /// and the loop's single steps; free, the decoder leaves it on these goals (the parser
     /// reads a floor lamp where the decoder walks to a desk lamp), and turning the constraint
     /// off gives the free plans back.
+    #[test]
+    fn another_place_is_a_shown_receptacle_not_yet_tried() {
+        let (m, _) = bundled();
+        let goal = "Put a clean rag in the tub.";
+        let description = "a sink ahead, near";
+        let seen: BTreeSet<String> = ["SinkBasin", "Sink", "CounterTop", "Cabinet", "Cloth"]
+            .map(String::from)
+            .into();
+        let ask = |tried: &[&str]| {
+            let tried: Vec<String> = tried.iter().map(|t| t.to_string()).collect();
+            m.next_navigation(&[], &seen, description, goal, &[], &tried)
+                .unwrap()
+        };
+        // Tried at the basin: the sink is that same place, and the cloth is no place.
+        let first = ask(&["Navigation sinkbasin"]).unwrap();
+        assert!(
+            ["Navigation countertop", "Navigation cabinet"].contains(&first.as_str()),
+            "{first}"
+        );
+        let second = ask(&["Navigation sink", first.as_str()]).unwrap();
+        assert!(
+            ["Navigation countertop", "Navigation cabinet"].contains(&second.as_str()),
+            "{second}"
+        );
+        assert_ne!(first, second);
+        // Every shown place tried: none is left, not one the frames never showed.
+        assert_eq!(ask(&["Navigation sink", &first, &second]), None);
+    }
+
     #[test]
     fn kept_to_the_goal_every_step_keeps_to_the_parse() {
         let (mut m, _) = bundled();

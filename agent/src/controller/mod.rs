@@ -68,6 +68,9 @@ pub enum StepFailure {
     Invalid(String),
     /// Every standing pose and candidate object was refused.
     Refused(String),
+    /// The step's object never came into view, from any pose or search: it is not where the
+    /// plan led (the loop asks the planner for another place).
+    Unseen(String),
 }
 
 impl std::fmt::Display for StepFailure {
@@ -77,6 +80,7 @@ impl std::fmt::Display for StepFailure {
             StepFailure::NotFound(c) => write!(f, "no reachable {c} was found"),
             StepFailure::Invalid(s) => write!(f, "not an executable step: {s}"),
             StepFailure::Refused(r) => write!(f, "the simulator refused: {r}"),
+            StepFailure::Unseen(c) => write!(f, "{c} never came into view"),
         }
     }
 }
@@ -452,7 +456,8 @@ impl<'e, E: Env + ?Sized, S: FrameSink> Body<'e, E, S> {
         class: &str,
     ) -> anyhow::Result<Result<(), StepFailure>> {
         let mut avoid: HashSet<Cell> = HashSet::new();
-        let mut last = format!("{class} was not in view");
+        // Stays empty until some object of the class is acted on.
+        let mut last = String::new();
         for attempt in 0..POSE_TRIES {
             if attempt > 0 {
                 avoid.insert(self.obs.pose.cell);
@@ -495,7 +500,11 @@ impl<'e, E: Env + ?Sized, S: FrameSink> Body<'e, E, S> {
                 return Ok(done);
             }
         }
-        Ok(Err(StepFailure::Refused(last)))
+        Ok(Err(if last.is_empty() {
+            StepFailure::Unseen(class.to_string())
+        } else {
+            StepFailure::Refused(last)
+        }))
     }
 
     /// Act on the best two visible candidates; `None` when both were refused.
@@ -591,14 +600,13 @@ impl<'e, E: Env + ?Sized, S: FrameSink> Body<'e, E, S> {
                 continue;
             }
             match self.act(Action::Open(next.clone()))? {
-                Acted::Ok => {
+                // Open already (the agent's own earlier search, say): look inside all the same.
+                Acted::Ok | Acted::Failed(ActionFailure::AlreadyInState { .. }) => {
                     self.last_target = Some(next.clone());
                     self.last_opened = Some(next);
                 }
-                Acted::Failed(f) => {
-                    *last = f.to_string();
-                    continue;
-                }
+                // A container that will not open says nothing of where the object is.
+                Acted::Failed(_) => continue,
                 Acted::OutOfBudget => return Ok(Some(Err(StepFailure::OutOfBudget))),
             }
             if self.bring_into_view(class)? {

@@ -1,0 +1,78 @@
+//! Re-planning in the loop: where a step's object never comes into view, the model names
+//! another place to look, and the detour stays in the executed plan.
+
+use std::sync::Arc;
+
+use agent::data::{default_checkpoint, default_dir, default_trajectories, StaticData};
+use agent::episode::{run_episode, LoopOptions, Planner};
+use agent::planning::ModelPlanner;
+use envs::alfred::{episodes, ground_truth_plan, read_records};
+use envs::Simulator;
+
+#[test]
+#[allow(clippy::unwrap_used)]
+fn a_pickup_that_finds_nothing_asks_the_model_for_another_place() {
+    let statics = StaticData::load(&default_dir()).unwrap();
+    let records = read_records(&default_trajectories()).unwrap();
+    let t = records
+        .iter()
+        .map(|r| r.parse().unwrap())
+        .find(|t| {
+            t.task
+                .contains("pick_and_place_simple-Cloth-None-BathtubBasin-405")
+        })
+        .unwrap();
+    // Annotation 0: "move the red cloth from the cabinet to the tub".
+    let episode = episodes(&[Arc::new(t)], None).remove(0);
+    assert_eq!(episode.repeat_idx, 0);
+    // Where the cloth is, from the data: the expert walks to a cabinet and opens it first.
+    let truth = ground_truth_plan(&episode.trajectory, &statics.constants).unwrap();
+    let truth = truth.to_plan_string();
+    assert!(
+        truth.starts_with("Navigation cabinet, OpenObject cabinet, PickupObject cloth"),
+        "{truth}"
+    );
+
+    let planner = ModelPlanner::load(&default_checkpoint(), &statics.constants).unwrap();
+    let mut sim = Simulator::new(statics.layouts.clone(), statics.constants.clone());
+    let (result, log) = run_episode(
+        &mut sim,
+        &episode,
+        &statics.constants,
+        &Planner::SceneLlm(&planner),
+        &LoopOptions::default(),
+    )
+    .unwrap();
+    let steps: Vec<&str> = log.iter().map(|r| r.step.as_str()).collect();
+
+    // The bundled model walks elsewhere first (the scenario this covers), where no cloth shows.
+    assert!(steps[0].starts_with("Navigation "), "{steps:?}");
+    assert_ne!(steps[0], "Navigation cabinet", "{steps:?}");
+    let missed = log
+        .iter()
+        .position(|r| {
+            r.step == "PickupObject cloth"
+                && r.failure.as_deref() == Some("cloth never came into view")
+        })
+        .unwrap_or_else(|| panic!("no pickup found nothing: {steps:?}"));
+    // The next step is another place, not the same pickup again.
+    let next = steps[missed + 1];
+    assert!(next.starts_with("Navigation "), "{steps:?}");
+    assert_ne!(next, steps[0], "{steps:?}");
+    // It finds the cloth in the end, in a cabinet, and the episode succeeds.
+    let picked = log
+        .iter()
+        .position(|r| r.step == "PickupObject cloth" && r.failure.is_none())
+        .unwrap_or_else(|| panic!("the cloth was never picked up: {steps:?}"));
+    assert!(steps[..picked].contains(&"OpenObject cabinet"), "{steps:?}");
+    assert!(result.success, "{}: {steps:?}", result.ended_because);
+    // The detour is part of what the agent did: the executed plan is not the ground truth.
+    assert!(
+        result.executed_plan.starts_with(steps[0]),
+        "{}",
+        result.executed_plan
+    );
+    assert!(!result.plan_match);
+    assert!(!result.plan_prefix_match);
+    assert!(result.parameters_match);
+}
