@@ -1,7 +1,7 @@
 //! The high-level planners the agent loop asks for "Next-step:": the Scene-LLM checkpoint
 //! (with its egocentric "I saw" query) and the oracle that feeds the ground-truth plan.
 
-use std::collections::{BTreeSet, HashMap, HashSet};
+use std::collections::{BTreeSet, HashMap};
 use std::path::Path;
 
 use anyhow::{Context, Result};
@@ -136,8 +136,6 @@ pub struct ModelPlanner {
     places: BTreeSet<String>,
     /// The token that closes a step ([`STEP_END`]).
     step_end: u32,
-    /// The tokens that close an "I saw" item (`;`, with or without a space marker).
-    item_ends: HashSet<u32>,
     /// The 3D tokenizer (its semantic table read once, at load: a missing table is a setup
     /// error, not every episode's).
     tokens: Tokenizer3d,
@@ -156,20 +154,6 @@ struct GoalEntry {
 /// A description cut at the token cap, back to its last whole item (items are joined by "; ").
 fn whole_items(text: &str) -> &str {
     text.rfind("; ").map_or(text, |at| text[..at].trim_end())
-}
-
-/// The most times in a row the model's own "I saw" says one item.
-const MAX_SAME_ITEMS: usize = 2;
-
-/// Counts `item` after `previous` (the last item and its run length); whether it is one too
-/// many of the same in a row.
-fn said_too_often(previous: &mut (Vec<u32>, usize), item: &[u32]) -> bool {
-    if item == previous.0.as_slice() {
-        previous.1 += 1;
-    } else {
-        *previous = (item.to_vec(), 1);
-    }
-    previous.1 > MAX_SAME_ITEMS
 }
 
 fn max_description_tokens(saw: planner::saw::SawFormat) -> usize {
@@ -266,13 +250,6 @@ impl ModelPlanner {
             None
         };
         let tokens = tokenizer_3d(trainer.state().tokens)?;
-        let item_ends: HashSet<u32> = trainer
-            .tokenizer()
-            .get_vocab(true)
-            .into_iter()
-            .filter(|(t, _)| t.trim_start_matches(['Ġ', '▁', ' ']) == ";")
-            .map(|(_, id)| id)
-            .collect();
         Ok(ModelPlanner {
             tokens,
             trainer,
@@ -292,7 +269,6 @@ impl ModelPlanner {
                 .chain(["desklamp", "floorlamp"].map(String::from))
                 .collect(),
             step_end,
-            item_ends,
         })
     }
 
@@ -475,34 +451,17 @@ impl ModelPlanner {
         let mut out = Vec::new();
         let cap = max_description_tokens(self.trainer.state().saw);
         let mut ended = false;
-        // The last item and how many times in a row it was said.
-        let mut previous: (Vec<u32>, usize) = (Vec::new(), 0);
-        let mut item_start = 0;
         for pos in prefix.dims()[0]..prefix.dims()[0] + cap {
             let best = logits
                 .iter()
                 .enumerate()
                 .max_by(|a, b| a.1.total_cmp(b.1))
                 .map_or(self.trainer.eos(), |(i, _)| i as u32);
-            let last = best == self.trainer.eos();
-            if last || self.item_ends.contains(&best) {
-                // Greedy decoding that says an item a third time in a row goes on saying it to
-                // the cap (the targets do list alike instances one by one, two drawers as two
-                // items): the description ends before it.
-                if said_too_often(&mut previous, &out[item_start..]) {
-                    out.truncate(item_start.saturating_sub(1));
-                    ended = true;
-                    break;
-                }
-                if last {
-                    ended = true;
-                    break;
-                }
-                out.push(best);
-                item_start = out.len();
-            } else {
-                out.push(best);
+            if best == self.trainer.eos() {
+                ended = true;
+                break;
             }
+            out.push(best);
             logits = self.next_logits(&self.embed(&[best])?, pos, &mut cache)?;
         }
         let text = self
@@ -904,20 +863,6 @@ mod tests {
     /// and the loop's single steps; free, the decoder leaves it on these goals (the parser
     /// reads a floor lamp where the decoder walks to a desk lamp), and turning the constraint
     /// off gives the free plans back.
-    #[test]
-    fn a_third_same_item_in_a_row_ends_the_description() {
-        let mut previous = (Vec::new(), 0);
-        let drawer = [5, 6, 7];
-        let shelf = [5, 8];
-        // Two drawers are two items; a shelf between resets the run.
-        assert!(!said_too_often(&mut previous, &drawer));
-        assert!(!said_too_often(&mut previous, &drawer));
-        assert!(!said_too_often(&mut previous, &shelf));
-        assert!(!said_too_often(&mut previous, &drawer));
-        assert!(!said_too_often(&mut previous, &drawer));
-        assert!(said_too_often(&mut previous, &drawer));
-    }
-
     #[test]
     fn another_place_is_a_shown_receptacle_not_yet_tried() {
         let (m, _) = bundled();
