@@ -52,9 +52,9 @@ impl Default for LoopOptions {
 const MAX_HIGH_LEVEL_STEPS: usize = 40;
 /// A step that failed this many times in a row ends the episode.
 const MAX_REPEATED_FAILURES: usize = 3;
-/// Other places the planner may name for one object that never came into view, and in all
-/// in one episode (a search that finds nothing should not spend the step budget).
+/// Other places the planner may name for one step whose object never came into view.
 const MAX_OTHER_PLACES: usize = 3;
+/// Such re-plans in one episode: a search that finds nothing should not spend the step budget.
 const MAX_REPLANS: usize = 5;
 
 /// A search for a step's object elsewhere: the step that found nothing, the Navigations tried

@@ -497,22 +497,33 @@ impl ModelPlanner {
         goal: &str,
         done: &[String],
     ) -> Result<String> {
+        let mask = self.goal_mask(goal, seen)?;
+        self.answer(scene, description, goal, done, mask.as_deref())
+    }
+
+    /// The planning query's greedy answer under the grammar, within `mask` if given.
+    fn answer(
+        &self,
+        scene: &[f32],
+        description: &str,
+        goal: &str,
+        done: &[String],
+        mask: Option<&StepMask>,
+    ) -> Result<String> {
         let spoken: Vec<String> = done.iter().map(|s| self.words.speak(s)).collect();
         let prefix = self.planning_prefix(scene, description, goal, &spoken)?;
         let mut cache = Cache::default();
         let logits = self.next_logits(&prefix, 0, &mut cache)?;
-        let mask = self.goal_mask(goal, seen)?;
         Ok(self
-            .decode_step(logits, prefix.dims()[0], &mut cache, mask.as_deref())?
+            .decode_step(logits, prefix.dims()[0], &mut cache, mask)?
             .0)
     }
 
-    /// Where else to go: the model's likeliest `Navigation` to a receptacle or lamp the frames
-    /// have shown (`seen`) after `done`, other than those in `tried` (and within the goal's reading, which walks to a lamp only to turn
-    /// it on).
-    /// The loop asks it when a step's object never came into view where the plan led: the
-    /// decoder's next choices of place for the object are where an expert would look next.
-    /// `None` when every Navigation is tried.
+    /// Where else to go: the model's likeliest `Navigation` after `done` to a receptacle or lamp
+    /// the frames have shown (`seen`), other than those in `tried`, within the goal's reading
+    /// (which walks to a lamp only to turn it on). The loop asks it when a step's object never
+    /// came into view where the plan led: the decoder's next choices of place for the object
+    /// are where an expert would look next. `None` when no such place is left.
     #[allow(clippy::too_many_arguments)]
     pub fn next_navigation(
         &self,
@@ -545,14 +556,13 @@ impl ModelPlanner {
             return Ok(None);
         }
         let mask = self.grammar.mask(allowed);
-        let spoken: Vec<String> = done.iter().map(|s| self.words.speak(s)).collect();
-        let prefix = self.planning_prefix(scene, description, goal, &spoken)?;
-        let mut cache = Cache::default();
-        let logits = self.next_logits(&prefix, 0, &mut cache)?;
-        Ok(Some(
-            self.decode_step(logits, prefix.dims()[0], &mut cache, Some(&mask))?
-                .0,
-        ))
+        Ok(Some(self.answer(
+            scene,
+            description,
+            goal,
+            done,
+            Some(&mask),
+        )?))
     }
 
     /// The grammar's greedy step from `logits` (those after position `pos - 1`), feeding its

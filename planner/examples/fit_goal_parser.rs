@@ -7,23 +7,19 @@
 
 mod common;
 
-use std::path::PathBuf;
-
 use planner::goal_parse::{GoalParser, Pooling};
 use planner::text_encoder::GOAL_DIM;
 
 fn main() -> Result<(), common::Error> {
-    let mut args = std::env::args_os().skip(1).map(PathBuf::from);
-    let (Some(train), Some(dir)) = (args.next(), args.next()) else {
-        return Err("usage: fit_goal_parser TRAIN.jsonl.gz CHECKPOINT [RUN]".into());
-    };
-    let run = args.next();
-    let (texts, targets) = common::distinct_goals(&train)?;
-    let blocks = common::token_states(&texts, run.as_deref())?;
+    let common::TrainGoals {
+        other: dir,
+        targets,
+        blocks,
+    } = common::train_goals("usage: fit_goal_parser TRAIN.jsonl.gz CHECKPOINT [RUN]")?;
     let (parser, report) = GoalParser::fit(&blocks, GOAL_DIM, &targets, Pooling::Attention)?;
     println!(
         "{} goals; {:.2}% of {} held-out goals read whole ({})",
-        texts.len(),
+        targets.len(),
         100.0 * report.all_right,
         report.held_out,
         report

@@ -7,19 +7,15 @@
 
 mod common;
 
-use std::path::PathBuf;
-
 use planner::goal_parse::{annotated_goals, GoalParser, Pooling};
 use planner::text_encoder::GOAL_DIM;
 
 fn main() -> Result<(), common::Error> {
-    let mut args = std::env::args_os().skip(1).map(PathBuf::from);
-    let (Some(train), Some(valid)) = (args.next(), args.next()) else {
-        return Err("usage: parser_pooling TRAIN.jsonl.gz VALID.jsonl.gz [RUN]".into());
-    };
-    let run = args.next();
-    let (texts, targets) = common::distinct_goals(&train)?;
-    let blocks = common::token_states(&texts, run.as_deref())?;
+    let common::TrainGoals {
+        other: valid,
+        targets,
+        blocks,
+    } = common::train_goals("usage: parser_pooling TRAIN.jsonl.gz VALID.jsonl.gz [RUN]")?;
     let (valid_texts, valid_targets): (Vec<String>, Vec<_>) =
         annotated_goals(&valid)?.into_iter().unzip();
     let valid_states = common::token_states(&valid_texts, None)?;

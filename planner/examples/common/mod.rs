@@ -1,13 +1,37 @@
 //! What the goal-parser examples share: the distinct goals of a split and their token states.
 
 use std::collections::{HashMap, HashSet};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use candle_core::Device;
 use planner::goal_parse::{annotated_goals, GoalParse};
 use planner::text_encoder::TextEncoder;
 
 pub type Error = Box<dyn std::error::Error>;
+
+/// What an example's command line `TRAIN.jsonl.gz OTHER [RUN]` gives: OTHER, and the train
+/// split's distinct goals as their parameters and token states.
+pub struct TrainGoals {
+    pub other: PathBuf,
+    pub targets: Vec<GoalParse>,
+    pub blocks: Vec<Vec<f32>>,
+}
+
+/// Reads the command line (`usage` is the error when a path is missing) and the train goals.
+pub fn train_goals(usage: &str) -> Result<TrainGoals, Error> {
+    let mut args = std::env::args_os().skip(1).map(PathBuf::from);
+    let (Some(train), Some(other)) = (args.next(), args.next()) else {
+        return Err(usage.into());
+    };
+    let run = args.next();
+    let (texts, targets) = distinct_goals(&train)?;
+    let blocks = token_states(&texts, run.as_deref())?;
+    Ok(TrainGoals {
+        other,
+        targets,
+        blocks,
+    })
+}
 
 /// Each distinct goal text of an ALFRED split with the parameters of the first trajectory that
 /// has it, in the file's order (what `scene-llm train --goal-parse` fits on).
