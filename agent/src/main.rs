@@ -184,6 +184,10 @@ enum Command {
         /// reading (as `eval --no-goal-constraint`).
         #[arg(long)]
         no_goal_constraint: bool,
+        /// Keep the model's place before each pickup even where the look-around showed the
+        /// object resting elsewhere (as `eval --no-seen-places`).
+        #[arg(long)]
+        no_seen_places: bool,
     },
     /// Score the model's own "I saw" against the simulator's on the start frame and one other
     /// look-around frame of each trajectory: object precision and recall, support accuracy.
@@ -515,6 +519,7 @@ fn run(cli: Cli) -> Result<()> {
             beam,
             true_description,
             no_goal_constraint,
+            no_seen_places,
         } => {
             let data_dir = data_dir()?;
             let statics = StaticData::load(&data_dir)?;
@@ -528,6 +533,7 @@ fn run(cli: Cli) -> Result<()> {
                     (true_description, "--true-description"),
                     (checkpoint.is_some(), "--checkpoint"),
                     (no_goal_constraint, "--no-goal-constraint"),
+                    (no_seen_places, "--no-seen-places"),
                 ] {
                     anyhow::ensure!(
                         !given,
@@ -549,6 +555,7 @@ fn run(cli: Cli) -> Result<()> {
                     beam,
                     true_description,
                     goal_constraint: !no_goal_constraint,
+                    seen_places: !no_seen_places,
                 },
             )?;
         }

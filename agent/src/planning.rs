@@ -14,6 +14,7 @@ use planner::goal_parse::{GoalParse, GoalParser, ReadGoal};
 use planner::goal_steps::StepFilter;
 use planner::model::{Cache, Ops};
 use planner::prompt::{StepWords, NEXT_STEP, STEP_END};
+use planner::supports::{Places, Supports};
 use planner::text_encoder::TextEncoder;
 use planner::tokens::{TokenRecipe, Tokenizer3d};
 use planner::train::Trainer;
@@ -50,6 +51,41 @@ fn step_classes(constants: &Constants) -> (Vec<String>, Vec<String>) {
     let mut receptacles: Vec<String> = constants.receptacles.clone();
     receptacles.extend(["Sink", "Bathtub"].map(String::from));
     (objects, receptacles)
+}
+
+/// The classes a seen object may rest on ([`planner::supports`]).
+pub fn places(constants: &Constants) -> Places {
+    Places::new(
+        &constants.receptacles,
+        &constants.movable_receptacles,
+        &constants.openable_class_list,
+    )
+}
+
+/// Where to go for a pickup of `object`: `target` when the frames have shown such an object
+/// resting there (or none resting anywhere), else the place most of them were seen on
+/// (lower-case, as plans name it). The language can only guess where things are; the frames
+/// show it.
+pub fn place_for_pickup(target: &str, object: &str, supports: &Supports) -> Option<String> {
+    let on = supports.of_class(object);
+    if on.iter().any(|(s, _)| s.eq_ignore_ascii_case(target)) {
+        return None;
+    }
+    on.first().map(|(s, _)| s.to_lowercase())
+}
+
+/// [`place_for_pickup`] on every `Navigation` of a plan that a pickup follows.
+pub fn ground_pickups(plan: &mut [String], supports: &Supports) {
+    for i in 1..plan.len() {
+        let (Some(nav), Some(pick)) = (parse_step(&plan[i - 1]), parse_step(&plan[i])) else {
+            continue;
+        };
+        if nav.action == "Navigation" && pick.action == "PickupObject" {
+            if let Some(place) = place_for_pickup(&nav.object, &pick.object, supports) {
+                plan[i - 1] = format!("Navigation {place}");
+            }
+        }
+    }
 }
 
 /// `"PutObject mug sink"` → the step (names kept lower-case; the controller matches any case).

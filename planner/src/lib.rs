@@ -15,6 +15,7 @@ pub mod points;
 pub mod prompt;
 pub mod saw;
 pub mod semantic;
+pub mod supports;
 pub mod symbolic;
 pub mod text_encoder;
 pub mod tokens;

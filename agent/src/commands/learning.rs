@@ -51,6 +51,8 @@ struct EpisodeInput {
     frames: Vec<(Vec<f32>, String)>,
     /// The object classes the look-around showed.
     seen: std::collections::BTreeSet<String>,
+    /// What the look-around showed each object resting on.
+    supports: planner::supports::Supports,
 }
 
 fn episode_inputs(
@@ -77,6 +79,7 @@ fn inputs_of(
     }
     let sim = Simulator::new(statics.layouts.clone(), statics.constants.clone());
     let tokens = tokenizer_3d(recipe)?;
+    let places = agent::planning::places(&statics.constants);
     let progress = bar(records.len(), "trajectories looked around")?;
     let out: Vec<Result<EpisodeInput>> = records
         .par_iter()
@@ -90,9 +93,11 @@ fn inputs_of(
                 let frames = planner::loop_data::look_around(sim)?;
                 let mut memory = tokens.memory()?;
                 let mut seen = std::collections::BTreeSet::new();
+                let mut supports = planner::supports::Supports::default();
                 for f in &frames {
                     memory.update(&tokens.frame_voxels(f)?)?;
                     seen.extend(f.visible_classes());
+                    supports.frame(f, &places);
                 }
                 // A look-around changes nothing: every frame shows the start state.
                 let description = describe(&frames[0], &state, saw);
@@ -115,6 +120,7 @@ fn inputs_of(
                     state,
                     frames: frame_pairs,
                     seen,
+                    supports,
                 })
             },
         )
@@ -1038,6 +1044,10 @@ pub struct HlpReport {
     /// existed: no).
     #[serde(default)]
     pub goal_constraint: bool,
+    /// Sent each pickup's Navigation where the look-around showed the object (files from
+    /// before it existed: no).
+    #[serde(default)]
+    pub seen_places: bool,
     /// With `--goals`: the same episodes under their original words, and the unknown words.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub wording: Option<WordingReport>,
@@ -1139,6 +1149,9 @@ pub struct PlanOptions<'a> {
     pub true_description: bool,
     /// Decode only steps that keep to the goal parser's reading.
     pub goal_constraint: bool,
+    /// Send each pickup's Navigation where the look-around showed the object resting
+    /// (`planning::ground_pickups`; the scene-llm planner only).
+    pub seen_places: bool,
 }
 
 /// One line of a reworded-goals file (`data/paraphrases/valid_seen.jsonl`).
@@ -1193,6 +1206,7 @@ pub fn plan(statics: &StaticData, data: &Path, options: &PlanOptions) -> Result<
         beam,
         true_description,
         goal_constraint,
+        seen_places,
     } = *options;
     if let Some(j) = json {
         agent::files::check_output_file(j, "--json")?;
@@ -1341,8 +1355,13 @@ pub fn plan(statics: &StaticData, data: &Path, options: &PlanOptions) -> Result<
                         PlannerKind::SceneLlm => &input.seen,
                         _ => &none,
                     };
-                    m.static_plan_seeing(scene, seen, &descriptions[i], goal, beam)?
-                        .0
+                    let mut plan = m
+                        .static_plan_seeing(scene, seen, &descriptions[i], goal, beam)?
+                        .0;
+                    if kind == PlannerKind::SceneLlm && seen_places {
+                        agent::planning::ground_pickups(&mut plan, &input.supports);
+                    }
+                    plan
                 }
                 None => {
                     let g = envs::alfred::Goal::from_trajectory(t)?;
@@ -1386,6 +1405,25 @@ pub fn plan(statics: &StaticData, data: &Path, options: &PlanOptions) -> Result<
                     );
                     if let Some(Ok(Some(p))) = model.as_ref().map(|m| m.parse_goal(goal)) {
                         println!("  goal parse: {}", p.sentence());
+                    }
+                    // What the look-around showed each picked-up class resting on.
+                    let mut picked: Vec<String> = done
+                        .iter()
+                        .filter_map(|s| agent::planning::parse_step(s))
+                        .filter(|s| s.action == "PickupObject")
+                        .map(|s| s.object)
+                        .collect();
+                    picked.dedup();
+                    for class in picked {
+                        let on: Vec<String> = input
+                            .supports
+                            .of_class(&class)
+                            .iter()
+                            .map(|(s, n)| format!("{} ×{n}", s.to_lowercase()))
+                            .collect();
+                        if !on.is_empty() {
+                            println!("  seen resting: {class} on {}", on.join(", "));
+                        }
                     }
                     if let Some(c) = ceiling.as_ref().filter(|_| !first_steps.is_empty()) {
                         let counts: Vec<String> = first_steps
@@ -1475,6 +1513,7 @@ pub fn plan(statics: &StaticData, data: &Path, options: &PlanOptions) -> Result<
         beam,
         true_description,
         goal_constraint: model.as_ref().is_some_and(ModelPlanner::keeps_to_goal),
+        seen_places: seen_places && kind == PlannerKind::SceneLlm,
         wording: match (&rewordings, &model) {
             (Some(all), model) => {
                 let original: Vec<(bool, bool)> =
