@@ -28,6 +28,8 @@ for p in scene-llm text-only symbolic; do
 done
 # The decoder free to leave the goal parser's reading (planner::goal_steps).
 timed hlp-free $bin plan --no-goal-constraint --json "$out/hlp-free.json"
+# The model's own place before each pickup, where the look-around showed the object elsewhere.
+timed hlp-no-seen-places $bin plan --no-seen-places --json "$out/hlp-no-seen-places.json"
 # The simulator's "I saw" instead of the model's own (an upper bound), the reworded goals
 # beside their original words, and the model's own "I saw" against the truth.
 timed hlp-true-saw $bin plan --true-description --json "$out/hlp-true-saw.json"
@@ -39,6 +41,8 @@ timed eval-scene-llm $bin eval --workers "$(nproc)" \
     --results "$out/eval-scene-llm.jsonl" --json "$out/eval-scene-llm.json"
 timed eval-free $bin eval --workers "$(nproc)" --no-goal-constraint \
     --results "$out/eval-free.jsonl" --json "$out/eval-free.json"
+timed eval-no-seen-places $bin eval --workers "$(nproc)" --no-seen-places \
+    --results "$out/eval-no-seen-places.jsonl" --json "$out/eval-no-seen-places.json"
 # The ablations on every fourth episode (205), beside the full loop on the same episodes.
 for variant in "" --no-egocentric-update --no-scene-update; do
     name=eval-quarter${variant:+-${variant#--no-}}

@@ -34,6 +34,10 @@ pub struct LoopOptions {
     /// Results files from before it existed were decoded without it.
     #[serde(default)]
     pub goal_constraint: bool,
+    /// Send a Navigation the model follows with a pickup where the frames have shown such an
+    /// object resting (`planning::place_for_pickup`). Results files from before: without.
+    #[serde(default)]
+    pub seen_places: bool,
     pub limits: Limits,
 }
 
@@ -43,6 +47,7 @@ impl Default for LoopOptions {
             egocentric_update: true,
             scene_update: true,
             goal_constraint: true,
+            seen_places: true,
             limits: Limits::default(),
         }
     }
@@ -229,7 +234,10 @@ pub fn run_episode_with<E: Env + ?Sized>(
     let truth_steps: Vec<PlanStep> = truth.steps().cloned().collect();
     env.reset(episode)?;
     let tracker = match planner {
-        Planner::SceneLlm(m) => Some(SceneTracker::new(m.tokenizer_3d()?)?),
+        Planner::SceneLlm(m) => Some(SceneTracker::new(
+            m.tokenizer_3d()?,
+            m.support_classes().clone(),
+        )?),
         Planner::Oracle => None,
     };
     let mut body = Body::new(env, tracker, options.limits)?;
@@ -243,6 +251,11 @@ pub fn run_episode_with<E: Env + ?Sized>(
         .sink
         .as_ref()
         .map(|t| t.seen.clone())
+        .unwrap_or_default();
+    let start_supports = body
+        .sink
+        .as_ref()
+        .map(|t| t.supports.clone())
         .unwrap_or_default();
 
     let mut done: Vec<PlanStep> = Vec::new();
@@ -275,14 +288,17 @@ pub fn run_episode_with<E: Env + ?Sized>(
                     _ => start_scene.clone().unwrap_or_default(),
                 };
                 let names: Vec<String> = context.iter().map(ToString::to_string).collect();
-                let seen = match (&body.sink, options.scene_update) {
-                    (Some(t), true) => &t.seen,
-                    _ => &start_seen,
+                let (seen, supports) = match (&body.sink, options.scene_update) {
+                    (Some(t), true) => (&t.seen, &t.supports),
+                    _ => (&start_seen, &start_supports),
                 };
                 let text = match search.as_ref().filter(|s| s.asking) {
                     Some(s) => {
                         m.next_navigation(&scene, seen, &saw, &goal_text, &names, &s.tried)?
                     }
+                    None if options.seen_places => Some(
+                        m.next_step_grounded(&scene, seen, supports, &saw, &goal_text, &names)?,
+                    ),
                     None => Some(m.next_step_seeing(&scene, seen, &saw, &goal_text, &names)?),
                 };
                 match text {

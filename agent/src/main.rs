@@ -252,6 +252,10 @@ enum Command {
         /// reading (another object, destination or appliance than the parse names).
         #[arg(long)]
         no_goal_constraint: bool,
+        /// Keep the model's place before each pickup even where the frames have shown the
+        /// object resting elsewhere.
+        #[arg(long)]
+        no_seen_places: bool,
         /// Where episodes run: the built-in simulator, or AI2-THOR through the ai2thor
         /// Python client (build with `--features thor`).
         #[arg(long, value_enum, default_value = "builtin")]
@@ -591,6 +595,7 @@ fn run(cli: Cli) -> Result<()> {
             no_egocentric_update,
             no_scene_update,
             no_goal_constraint,
+            no_seen_places,
             logs,
             env,
             thor_config,
@@ -626,6 +631,9 @@ fn run(cli: Cli) -> Result<()> {
                 if no_goal_constraint {
                     name.push_str("-no-goal-constraint");
                 }
+                if no_seen_places {
+                    name.push_str("-no-seen-places");
+                }
                 if env == eval::EnvKind::Thor {
                     name.push_str("-thor");
                 }
@@ -652,6 +660,7 @@ fn run(cli: Cli) -> Result<()> {
                     egocentric_update: !no_egocentric_update,
                     scene_update: !no_scene_update,
                     goal_constraint: !no_goal_constraint && planner == eval::LoopPlanner::SceneLlm,
+                    seen_places: !no_seen_places && planner == eval::LoopPlanner::SceneLlm,
                     ..Default::default()
                 },
                 backend,

@@ -64,24 +64,35 @@ pub fn places(constants: &Constants) -> Places {
 
 /// Where to go for a pickup of `object`: `target` when the frames have shown such an object
 /// resting there (or none resting anywhere), else the place most of them were seen on
-/// (lower-case, as plans name it). The language can only guess where things are; the frames
-/// show it.
-pub fn place_for_pickup(target: &str, object: &str, supports: &Supports) -> Option<String> {
+/// (lower-case, as plans name it), other than the goal's destination (`goal_place`: another
+/// instance already there is not the one to move). The language can only guess where things
+/// are; the frames show it. A Navigation to the object itself (one on the floor) is kept.
+pub fn place_for_pickup(
+    target: &str,
+    object: &str,
+    goal_place: Option<&str>,
+    supports: &Supports,
+) -> Option<String> {
+    if target.eq_ignore_ascii_case(object) {
+        return None;
+    }
     let on = supports.of_class(object);
     if on.iter().any(|(s, _)| s.eq_ignore_ascii_case(target)) {
         return None;
     }
-    on.first().map(|(s, _)| s.to_lowercase())
+    on.iter()
+        .find(|(s, _)| !goal_place.is_some_and(|g| s.eq_ignore_ascii_case(g)))
+        .map(|(s, _)| s.to_lowercase())
 }
 
 /// [`place_for_pickup`] on every `Navigation` of a plan that a pickup follows.
-pub fn ground_pickups(plan: &mut [String], supports: &Supports) {
+pub fn ground_pickups(plan: &mut [String], goal_place: Option<&str>, supports: &Supports) {
     for i in 1..plan.len() {
         let (Some(nav), Some(pick)) = (parse_step(&plan[i - 1]), parse_step(&plan[i])) else {
             continue;
         };
         if nav.action == "Navigation" && pick.action == "PickupObject" {
-            if let Some(place) = place_for_pickup(&nav.object, &pick.object, supports) {
+            if let Some(place) = place_for_pickup(&nav.object, &pick.object, goal_place, supports) {
                 plan[i - 1] = format!("Navigation {place}");
             }
         }
@@ -115,15 +126,20 @@ pub struct SceneTracker {
     pub memory: SceneMemory,
     /// Every object class some frame has shown.
     pub seen: BTreeSet<String>,
+    /// What the frames have shown each object resting on.
+    pub supports: Supports,
+    places: Places,
 }
 
 impl SceneTracker {
-    pub fn new(tokens: Tokenizer3d) -> Result<SceneTracker> {
+    pub fn new(tokens: Tokenizer3d, places: Places) -> Result<SceneTracker> {
         let memory = tokens.memory()?;
         Ok(SceneTracker {
             tokens,
             memory,
             seen: BTreeSet::new(),
+            supports: Supports::default(),
+            places,
         })
     }
 
@@ -137,6 +153,7 @@ impl FrameSink for SceneTracker {
         let v = self.tokens.frame_voxels(obs)?;
         self.memory.update(&v)?;
         self.seen.extend(obs.visible_classes());
+        self.supports.frame(obs, &self.places);
         Ok(())
     }
 }
@@ -172,6 +189,8 @@ pub struct ModelPlanner {
     places: BTreeSet<String>,
     /// The token that closes a step ([`STEP_END`]).
     step_end: u32,
+    /// The classes a seen object may rest on.
+    support_classes: Places,
     /// The 3D tokenizer (its semantic table read once, at load: a missing table is a setup
     /// error, not every episode's).
     tokens: Tokenizer3d,
@@ -305,6 +324,7 @@ impl ModelPlanner {
                 .chain(["desklamp", "floorlamp"].map(String::from))
                 .collect(),
             step_end,
+            support_classes: places(constants),
         })
     }
 
@@ -546,13 +566,86 @@ impl ModelPlanner {
         done: &[String],
         mask: Option<&StepMask>,
     ) -> Result<String> {
+        Ok(self
+            .answer_and_next(scene, description, goal, done, mask, &|_| false)?
+            .0)
+    }
+
+    /// [`ModelPlanner::answer`], and where `peek` holds for the answer, the step the model
+    /// would plan after it, on the same cache (as a static plan goes on).
+    fn answer_and_next(
+        &self,
+        scene: &[f32],
+        description: &str,
+        goal: &str,
+        done: &[String],
+        mask: Option<&StepMask>,
+        peek: &dyn Fn(&str) -> bool,
+    ) -> Result<(String, Option<String>)> {
         let spoken: Vec<String> = done.iter().map(|s| self.words.speak(s)).collect();
         let prefix = self.planning_prefix(scene, description, goal, &spoken)?;
         let mut cache = Cache::default();
         let logits = self.next_logits(&prefix, 0, &mut cache)?;
-        Ok(self
-            .decode_step(logits, prefix.dims()[0], &mut cache, mask)?
-            .0)
+        let (step, tokens) = self.decode_step(logits, prefix.dims()[0], &mut cache, mask)?;
+        if !peek(&step) {
+            return Ok((step, None));
+        }
+        let between: Vec<u32> = std::iter::once(self.step_end)
+            .chain(vocab::encode(self.trainer.tokenizer(), NEXT_STEP)?)
+            .collect();
+        let pos = prefix.dims()[0] + tokens;
+        let logits = self.next_logits(&self.embed(&between)?, pos, &mut cache)?;
+        let (next, _) = self.decode_step(logits, pos + between.len(), &mut cache, mask)?;
+        Ok((step, Some(next)))
+    }
+
+    /// [`ModelPlanner::next_step_seeing`] where the frames have shown what objects rest on
+    /// (`supports`): a Navigation the model would follow with a pickup goes where such an
+    /// object was seen ([`place_for_pickup`]).
+    pub fn next_step_grounded(
+        &self,
+        scene: &[f32],
+        seen: &BTreeSet<String>,
+        supports: &Supports,
+        description: &str,
+        goal: &str,
+        done: &[String],
+    ) -> Result<String> {
+        let mask = self.goal_mask(goal, seen)?;
+        let goal_place = self.parse_goal(goal)?.map(|p| p.destination);
+        // Only a Navigation that some pickup the goal allows would send elsewhere is worth
+        // decoding the next step for.
+        let peek = |step: &str| {
+            parse_step(step).is_some_and(|nav| {
+                nav.action == "Navigation"
+                    && self.grammar.kept(mask.as_deref()).any(|s| {
+                        s.strip_prefix("PickupObject ").is_some_and(|object| {
+                            place_for_pickup(&nav.object, object, goal_place.as_deref(), supports)
+                                .is_some()
+                        })
+                    })
+            })
+        };
+        let (step, next) =
+            self.answer_and_next(scene, description, goal, done, mask.as_deref(), &peek)?;
+        let (Some(nav), Some(pick)) = (parse_step(&step), next.as_deref().and_then(parse_step))
+        else {
+            return Ok(step);
+        };
+        if pick.action != "PickupObject" {
+            return Ok(step);
+        }
+        Ok(
+            match place_for_pickup(&nav.object, &pick.object, goal_place.as_deref(), supports) {
+                Some(place) => format!("Navigation {place}"),
+                None => step,
+            },
+        )
+    }
+
+    /// The classes a seen object may rest on, for a [`SceneTracker`].
+    pub fn support_classes(&self) -> &Places {
+        &self.support_classes
     }
 
     /// Where else to go: the model's likeliest `Navigation` after `done` to a receptacle or lamp
@@ -903,6 +996,73 @@ mod tests {
             assert_eq!(plan, asked, "{goal}");
             assert!(!plan.is_empty(), "{goal}");
         }
+    }
+
+    /// A Navigation before a pickup goes where the frames showed the object (through the
+    /// bowl it sits in), unless the model's place holds one, it walks to the object itself, or
+    /// the only one seen is at the goal's destination.
+    #[test]
+    fn a_pickup_goes_where_the_frames_showed_the_object() {
+        use envs::geometry::{Camera, Pose};
+        use envs::{Instance, ObjectId, Observation};
+        let (_, constants) = bundled();
+        let places = places(&constants);
+        let column = |classes: &[&str], ids: &[u32]| Observation {
+            pose: Pose {
+                cell: (0, 0),
+                y_m: 0.9,
+                heading: 0,
+                horizon_deg: 30,
+            },
+            camera: Camera::new(nalgebra::Point3::new(0.0, 1.5, 0.0), 0.0, 30.0),
+            frame: envs::render::Frame {
+                width: 1,
+                height: ids.len(),
+                rgb: vec![0; 3 * ids.len()],
+                depth_m: vec![1.0; ids.len()],
+                instance: ids.to_vec(),
+            },
+            instances: classes
+                .iter()
+                .enumerate()
+                .map(|(i, c)| Instance {
+                    object: (i > 0).then(|| ObjectId(format!("{c}|{i}"))),
+                    class: c.to_string(),
+                })
+                .collect(),
+        };
+        let mut supports = Supports::default();
+        supports.frame(
+            &column(&["Floor", "Apple", "Bowl", "DiningTable"], &[1, 2, 3]),
+            &places,
+        );
+        supports.frame(
+            &column(&["Floor", "Mug", "CoffeeMachine"], &[1, 2]),
+            &places,
+        );
+        let go = |target: &str, object: &str, goal: Option<&str>| {
+            place_for_pickup(target, object, goal, &supports)
+        };
+        assert_eq!(go("countertop", "apple", None), Some("diningtable".into()));
+        assert_eq!(go("diningtable", "apple", None), None);
+        assert_eq!(go("apple", "apple", None), None);
+        assert_eq!(go("countertop", "tomato", None), None, "no tomato was seen");
+        assert_eq!(go("countertop", "mug", Some("CoffeeMachine")), None);
+        assert_eq!(go("countertop", "mug", None), Some("coffeemachine".into()));
+        let mut plan: Vec<String> = [
+            "Navigation countertop",
+            "PickupObject apple",
+            "Navigation countertop",
+            "PutObject apple countertop",
+        ]
+        .map(String::from)
+        .to_vec();
+        ground_pickups(&mut plan, None, &supports);
+        assert_eq!(plan[0], "Navigation diningtable");
+        assert_eq!(
+            plan[2], "Navigation countertop",
+            "a put's place is the goal's"
+        );
     }
 
     /// Kept to the goal, every step of a plan passes the parse's filter, in static plans, beams

@@ -1,30 +1,18 @@
 //! Re-planning in the loop: where a step's object never comes into view, the model names
 //! another place to look, and the detour stays in the executed plan.
 
-use std::sync::Arc;
+mod common;
 
-use agent::data::{default_checkpoint, default_dir, default_trajectories, StaticData};
 use agent::episode::{run_episode, LoopOptions, Planner};
-use agent::planning::ModelPlanner;
-use envs::alfred::{episodes, ground_truth_plan, read_records};
+use envs::alfred::ground_truth_plan;
 use envs::Simulator;
 
 #[test]
 #[allow(clippy::unwrap_used)]
 fn a_pickup_that_finds_nothing_asks_the_model_for_another_place() {
-    let statics = StaticData::load(&default_dir()).unwrap();
-    let records = read_records(&default_trajectories()).unwrap();
-    let t = records
-        .iter()
-        .map(|r| r.parse().unwrap())
-        .find(|t| {
-            t.task
-                .contains("pick_and_place_simple-Cloth-None-BathtubBasin-405")
-        })
-        .unwrap();
     // Annotation 0: "move the red cloth from the cabinet to the tub".
-    let episode = episodes(&[Arc::new(t)], None).remove(0);
-    assert_eq!(episode.repeat_idx, 0);
+    let (statics, planner, episode) =
+        common::bundled_episode("pick_and_place_simple-Cloth-None-BathtubBasin-405");
     // Where the cloth is, from the data: the expert walks to a cabinet and opens it first.
     let truth = ground_truth_plan(&episode.trajectory, &statics.constants).unwrap();
     let truth = truth.to_plan_string();
@@ -33,7 +21,6 @@ fn a_pickup_that_finds_nothing_asks_the_model_for_another_place() {
         "{truth}"
     );
 
-    let planner = ModelPlanner::load(&default_checkpoint(), &statics.constants).unwrap();
     let mut sim = Simulator::new(statics.layouts.clone(), statics.constants.clone());
     let (result, log) = run_episode(
         &mut sim,

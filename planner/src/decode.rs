@@ -111,6 +111,15 @@ impl StepGrammar {
         &self.steps
     }
 
+    /// The steps decoding within `mask` may end on (all of them without one).
+    pub fn kept<'a>(&'a self, mask: Option<&'a StepMask>) -> impl Iterator<Item = &'a str> + 'a {
+        self.steps
+            .iter()
+            .zip(&self.paths)
+            .filter(move |(_, path)| mask.is_none_or(|m| path.last().is_some_and(|&n| m.ends[n])))
+            .map(|(s, _)| s.as_str())
+    }
+
     /// The tokens allowed after the partial step at trie node `node` (the root, `0`, is an
     /// empty step), each with the node it leads to: `None` for the end token, offered where a
     /// step is complete. Within `mask`, only those that lead to a step it keeps.
@@ -244,6 +253,21 @@ mod tests {
 
     /// Within a mask, the same scores that favour a step it drops decode to the best step it
     /// keeps, and the beam's view of the trie offers only the kept branches.
+    #[test]
+    fn kept_lists_the_steps_a_mask_allows_and_every_step_without_one() {
+        let objects = vec!["Apple".to_string(), "Mug".to_string()];
+        let receptacles = vec!["Fridge".to_string(), "Sink".to_string()];
+        let mut vocab: Vec<&str> = vec!["Stop"];
+        vocab.extend(STEP_ACTIONS);
+        vocab.extend(["apple", "mug", "fridge", "sink"]);
+        let steps = valid_steps(&objects, &receptacles);
+        let grammar = StepGrammar::new(steps.clone(), 0, words(&vocab)).unwrap();
+        let mask = grammar.mask(|s| s.starts_with("PickupObject") || s == "Stop");
+        let kept: Vec<&str> = grammar.kept(Some(&mask)).collect();
+        assert_eq!(kept, ["Stop", "PickupObject apple", "PickupObject mug"]);
+        assert_eq!(grammar.kept(None).count(), steps.len());
+    }
+
     #[test]
     fn a_mask_keeps_decoding_to_the_steps_it_allows() {
         let objects = vec!["Apple".to_string(), "Mug".to_string()];

@@ -58,55 +58,84 @@ fn place_class(class: &str) -> &str {
     }
 }
 
+/// What an instance of a frame is, for the scan.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Kind {
+    /// The floor, a wall, nothing: the scan stops, no support.
+    Background,
+    /// An object that may rest on something.
+    Object,
+    /// A movable receptacle: an object may rest on it, and the scan looks through it.
+    Movable,
+    /// A place an object may rest on.
+    Place,
+    /// A place that opens: the scan stops, no support.
+    Closed,
+}
+
 impl Supports {
     /// Add one frame's votes.
     pub fn frame(&mut self, obs: &Observation, places: &Places) {
         let f = &obs.frame;
         let (w, h) = (f.width, f.height);
-        let class_of = |i: u32| obs.instances.get(i as usize);
+        let kinds: Vec<Kind> = obs
+            .instances
+            .iter()
+            .map(|inst| {
+                let class = place_class(&inst.class);
+                match () {
+                    _ if inst.object.is_none() => Kind::Background,
+                    _ if places.movable.contains(&inst.class) => Kind::Movable,
+                    _ if places.closed.contains(class) => Kind::Closed,
+                    _ if places.places.contains(class) => Kind::Place,
+                    _ => Kind::Object,
+                }
+            })
+            .collect();
+        let kind = |i: u32| kinds.get(i as usize).copied().unwrap_or(Kind::Background);
+        // (object instance, support instance) → pixels, for this frame.
+        let mut votes: HashMap<(u32, u32), u32> = HashMap::new();
         for y in 0..h.saturating_sub(1) {
             for x in 0..w {
                 let at = y * w + x;
                 let me = f.instance[at];
-                if f.instance[at + w] == me {
-                    continue;
-                }
-                let Some(inst) = class_of(me) else { continue };
-                let Some(id) = &inst.object else { continue };
-                if places.places.contains(place_class(&inst.class)) {
+                if f.instance[at + w] == me || !matches!(kind(me), Kind::Object | Kind::Movable) {
                     continue;
                 }
                 // Down the column through what it sits in; the first other thing is its support.
                 let mut last_depth = f.depth_m[at];
-                let mut support = None;
                 for row in y + 1..(y + 1 + SCAN_ROWS).min(h) {
                     let p = row * w + x;
                     let i = f.instance[p];
-                    let Some(below) = class_of(i) else { break };
                     if (f.depth_m[p] - last_depth).abs() > MAX_DEPTH_STEP_M {
                         break;
                     }
                     last_depth = f.depth_m[p];
-                    if i == me || places.movable.contains(&below.class) {
-                        continue;
-                    }
-                    let class = place_class(&below.class);
-                    if below.object.is_some()
-                        && places.places.contains(class)
-                        && !places.closed.contains(class)
-                    {
-                        support = Some(class);
+                    match kind(i) {
+                        _ if i == me => continue,
+                        Kind::Movable => continue,
+                        Kind::Place => *votes.entry((me, i)).or_default() += 1,
+                        _ => {}
                     }
                     break;
                 }
-                if let Some(s) = support {
-                    let entry = self
-                        .votes
-                        .entry(id.clone())
-                        .or_insert_with(|| (inst.class.clone(), BTreeMap::new()));
-                    *entry.1.entry(s.to_string()).or_default() += 1;
-                }
             }
+        }
+        for ((i, j), n) in votes {
+            let (Some(inst), Some(place)) =
+                (obs.instances.get(i as usize), obs.instances.get(j as usize))
+            else {
+                continue;
+            };
+            let Some(id) = &inst.object else { continue };
+            let entry = self
+                .votes
+                .entry(id.clone())
+                .or_insert_with(|| (inst.class.clone(), BTreeMap::new()));
+            *entry
+                .1
+                .entry(place_class(&place.class).to_string())
+                .or_default() += n;
         }
     }
 
@@ -139,5 +168,85 @@ impl Supports {
     /// Every object with a support, and its class.
     pub fn objects(&self) -> impl Iterator<Item = (&ObjectId, &str)> {
         self.votes.iter().map(|(id, (c, _))| (id, c.as_str()))
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use envs::geometry::{Camera, Pose};
+    use envs::render::Frame;
+    use envs::Instance;
+    use nalgebra::Point3;
+
+    fn places() -> Places {
+        let s = |v: &[&str]| v.iter().map(|c| c.to_string()).collect::<Vec<_>>();
+        Places::new(
+            &s(&["CounterTop", "Drawer", "Bowl", "SinkBasin"]),
+            &s(&["Bowl"]),
+            &s(&["Drawer"]),
+        )
+    }
+
+    /// A one-column frame: `column` top to bottom as instance indices into `instances` (the
+    /// first is the floor), every pixel at `depth` metres.
+    pub(crate) fn frame(classes: &[&str], column: &[u32], depth: &[f32]) -> Observation {
+        let instances = classes
+            .iter()
+            .enumerate()
+            .map(|(i, c)| Instance {
+                object: (i > 0).then(|| ObjectId(format!("{c}|{i}"))),
+                class: c.to_string(),
+            })
+            .collect();
+        Observation {
+            pose: Pose {
+                cell: (0, 0),
+                y_m: 0.9,
+                heading: 0,
+                horizon_deg: 30,
+            },
+            camera: Camera::new(Point3::new(0.0, 1.5, 0.0), 0.0, 30.0),
+            frame: Frame {
+                width: 1,
+                height: column.len(),
+                rgb: vec![0; 3 * column.len()],
+                depth_m: depth.to_vec(),
+                instance: column.to_vec(),
+            },
+            instances,
+        }
+    }
+
+    #[test]
+    fn an_object_rests_on_the_place_below_it_through_the_bowl_it_is_in() {
+        let classes = ["Floor", "Apple", "Bowl", "CounterTop"];
+        let mut s = Supports::default();
+        // Apple, apple, bowl, counter, counter: the bowl is looked through.
+        s.frame(&frame(&classes, &[1, 1, 2, 3, 3], &[1.0; 5]), &places());
+        assert_eq!(s.of_class("apple"), vec![("CounterTop".to_string(), 1)]);
+        assert_eq!(s.of_object(&ObjectId("Apple|1".into())), Some("CounterTop"));
+    }
+
+    #[test]
+    fn a_closed_front_a_far_surface_and_the_floor_are_no_supports() {
+        let classes = ["Floor", "Apple", "Drawer", "CounterTop"];
+        let mut s = Supports::default();
+        s.frame(&frame(&classes, &[1, 2, 3], &[1.0; 3]), &places());
+        // The counter 2 m behind the apple's lowest pixel: the apple hangs in front of it.
+        s.frame(&frame(&classes, &[1, 3], &[1.0, 3.0]), &places());
+        s.frame(&frame(&classes, &[1, 0], &[1.0, 1.0]), &places());
+        assert!(s.of_class("Apple").is_empty());
+    }
+
+    #[test]
+    fn a_sink_is_named_by_its_basin_and_votes_add_up_over_frames() {
+        let classes = ["Floor", "Mug", "Sink", "CounterTop"];
+        let mut s = Supports::default();
+        s.frame(&frame(&classes, &[1, 2], &[1.0; 2]), &places());
+        s.frame(&frame(&classes, &[1, 2], &[1.0; 2]), &places());
+        s.frame(&frame(&classes, &[1, 3], &[1.0; 2]), &places());
+        assert_eq!(s.of_object(&ObjectId("Mug|1".into())), Some("SinkBasin"));
     }
 }

@@ -1359,7 +1359,12 @@ pub fn plan(statics: &StaticData, data: &Path, options: &PlanOptions) -> Result<
                         .static_plan_seeing(scene, seen, &descriptions[i], goal, beam)?
                         .0;
                     if kind == PlannerKind::SceneLlm && seen_places {
-                        agent::planning::ground_pickups(&mut plan, &input.supports);
+                        let goal_place = m.parse_goal(goal)?.map(|p| p.destination);
+                        agent::planning::ground_pickups(
+                            &mut plan,
+                            goal_place.as_deref(),
+                            &input.supports,
+                        );
                     }
                     plan
                 }
