@@ -83,12 +83,16 @@ impl Supports {
             .iter()
             .map(|inst| {
                 let class = place_class(&inst.class);
-                match () {
-                    _ if inst.object.is_none() => Kind::Background,
-                    _ if places.movable.contains(&inst.class) => Kind::Movable,
-                    _ if places.closed.contains(class) => Kind::Closed,
-                    _ if places.places.contains(class) => Kind::Place,
-                    _ => Kind::Object,
+                if inst.object.is_none() {
+                    Kind::Background
+                } else if places.movable.contains(&inst.class) {
+                    Kind::Movable
+                } else if places.closed.contains(class) {
+                    Kind::Closed
+                } else if places.places.contains(class) {
+                    Kind::Place
+                } else {
+                    Kind::Object
                 }
             })
             .collect();
