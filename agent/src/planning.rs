@@ -590,9 +590,7 @@ impl ModelPlanner {
         if !peek(&step) {
             return Ok((step, None));
         }
-        let between: Vec<u32> = std::iter::once(self.step_end)
-            .chain(vocab::encode(self.trainer.tokenizer(), NEXT_STEP)?)
-            .collect();
+        let between = self.between_steps()?;
         let pos = prefix.dims()[0] + tokens;
         let logits = self.next_logits(&self.embed(&between)?, pos, &mut cache)?;
         let (next, _) = self.decode_step(logits, pos + between.len(), &mut cache, mask)?;
@@ -847,10 +845,15 @@ impl ModelPlanner {
         let prefix = self.planning_prefix(scene, description, goal, &[])?;
         let mut cache = Cache::default();
         let log_probs = log_softmax(&self.next_logits(&prefix, 0, &mut cache)?);
-        let between: Vec<u32> = std::iter::once(self.step_end)
+        Ok((cache, prefix.dims()[0], log_probs, self.between_steps()?))
+    }
+
+    /// The tokens given between a completed step and the next: its closing token, then
+    /// `. Next-step:`.
+    fn between_steps(&self) -> Result<Vec<u32>> {
+        Ok(std::iter::once(self.step_end)
             .chain(vocab::encode(self.trainer.tokenizer(), NEXT_STEP)?)
-            .collect();
-        Ok((cache, prefix.dims()[0], log_probs, between))
+            .collect())
     }
 
     /// The log-probability the model gives `plan` followed by `Stop` (the sum over every step's

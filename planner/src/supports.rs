@@ -1,7 +1,7 @@
 //! What the agent's own frames show each object resting on: below an object's lowest pixels in
 //! a column, past any movable receptacle it sits in (an apple in a bowl), the first place at a
-//! nearby depth is its support. Votes gather over every frame, so a view from the side that
-//! sees the cabinet front under a counter's edge is outweighed by the views that see the top.
+//! nearby depth is its support. Votes gather over every frame, and a closed drawer or cabinet
+//! is never one (see [`Places::closed`]).
 //! The plans name this place as the Navigation before a pickup ("Navigation diningtable,
 //! PickupObject apple"), which the language alone can only guess.
 
