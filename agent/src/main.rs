@@ -140,6 +140,14 @@ enum Command {
         /// give them 30% of the planning slots of a batch.
         #[arg(long, default_value_t = 0)]
         loop_steps: usize,
+        /// Add up to N more frame–language pairs per train trajectory: the frame after each
+        /// of the expert's interactions (new states: open, sliced, in the hand), then more
+        /// look-around frames (beside the two every trajectory gives).
+        #[arg(long, default_value_t = 0)]
+        frame_steps: usize,
+        /// Percent of a stage-2 batch given to frame–language pairs.
+        #[arg(long, default_value_t = 15, value_parser = clap::value_parser!(u64).range(1..100))]
+        frame_share: u64,
         /// Fit the goal parser (small heads over the goal tokens' states naming the task type,
         /// object, destination and movable receptacle) and write its sentence into every
         /// planning prompt (` Goal: put a hot apple in the fridge.`); needs --goal-tokens.
@@ -480,6 +488,8 @@ fn run(cli: Cli) -> Result<()> {
             goal_tokens,
             saw,
             loop_steps,
+            frame_steps,
+            frame_share,
             goal_parse,
             backbone,
         } => {
@@ -507,6 +517,8 @@ fn run(cli: Cli) -> Result<()> {
                     SawArg::Grounded => planner::saw::SawFormat::Grounded,
                 },
                 loop_steps,
+                frame_steps,
+                frame_share,
                 goal_parse,
                 backbone,
             };

@@ -164,3 +164,61 @@ pub fn loop_steps(
     out.push(record(sim, tokens, &memory, plan.steps().count(), false)?);
     Ok(out)
 }
+
+/// One frame–language pair: the frame's tokens in camera coordinates (the egocentric query)
+/// and its ground-truth "I saw".
+#[derive(Clone, Debug, PartialEq)]
+pub struct FrameText {
+    pub features: Vec<f32>,
+    pub description: String,
+}
+
+/// Frames for the "I saw" beyond the start (the paper's §3.3 trains on many more frames than
+/// one per scene): the look-around frames after the first, then the frame after each of the
+/// expert's interactions, where the states the grounded texts name change (an open fridge, an
+/// apple in the hand, a sliced loaf). At most `cap`, spread evenly over those; a trajectory the
+/// simulator cannot replay gives only its look-around frames.
+pub fn interaction_frames(
+    sim: &mut Simulator,
+    tokens: &mut Tokenizer3d,
+    t: &Trajectory,
+    saw: SawFormat,
+    cap: usize,
+) -> Result<Vec<FrameText>> {
+    let actions = expert_actions(t)?;
+    let interactions: Vec<usize> = (0..actions.len())
+        .filter(|&i| actions[i].target().is_some())
+        .collect();
+    // The states only a replay reaches come first; the look-around fills the rest.
+    let take = cap.min(interactions.len());
+    let wanted: Vec<usize> = (0..take)
+        .map(|j| interactions[j * interactions.len() / take])
+        .collect();
+    let mut out = Vec::with_capacity(cap);
+    sim.reset_trajectory(t)?;
+    for (i, action) in actions.iter().enumerate() {
+        if sim.step(action)?.failure.is_some() {
+            out.clear();
+            break;
+        }
+        if wanted.contains(&i) {
+            let obs = sim.observe()?;
+            out.push(FrameText {
+                features: tokens.frame_features(&obs)?,
+                description: describe(&obs, &sim.world_state()?, saw),
+            });
+        }
+    }
+    sim.reset_trajectory(t)?;
+    let state = sim.world_state()?;
+    let looked: Vec<Observation> = look_around(sim)?.into_iter().skip(1).collect();
+    let rest = (cap - out.len()).min(looked.len());
+    for j in 0..rest {
+        let obs = &looked[j * looked.len() / rest];
+        out.push(FrameText {
+            features: tokens.frame_features(obs)?,
+            description: describe(obs, &state, saw),
+        });
+    }
+    Ok(out)
+}

@@ -25,7 +25,7 @@ use serde::{Deserialize, Serialize};
 use agent::data::StaticData;
 use agent::pictures;
 use agent::planning::{step_words, tokenizer_3d, ModelPlanner};
-use planner::tokens::TokenRecipe;
+use planner::tokens::{TokenRecipe, Tokenizer3d};
 
 fn bar(len: usize, what: &str) -> Result<ProgressBar> {
     let bar = ProgressBar::new(len as u64);
@@ -247,6 +247,10 @@ pub struct TrainArgs {
     pub saw: SawFormat,
     /// The loop's own queries per train trajectory to add (0: none).
     pub loop_steps: usize,
+    /// More frame–language pairs per train trajectory to add (0: none).
+    pub frame_steps: usize,
+    /// Percent of a stage-2 batch given to frame–language pairs.
+    pub frame_share: u64,
     /// Write the goal parser's sentence into the planning prompts (needs `goal_tokens`).
     pub goal_parse: bool,
     /// Which language model, and how stage 2 trains it.
@@ -413,9 +417,15 @@ fn add_goal_lines(
     targets: &[GoalParse],
     out: &Path,
     resumed: bool,
+    init: Option<&Path>,
 ) -> Result<()> {
     let parser = if resumed && GoalParser::exists(out) {
         GoalParser::load(out)?
+    } else if let Some(init) = init.filter(|i| GoalParser::exists(i)) {
+        // The decoder being continued was trained on this parser's sentences.
+        let parser = GoalParser::load(init)?;
+        parser.save(out)?;
+        parser
     } else {
         let (parser, report) = GoalParser::fit(
             blocks,
@@ -562,8 +572,10 @@ pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
         agent::files::write_atomic(&key_path, serde_json::to_string_pretty(&key)?.as_bytes())?;
         (pairs, features)
     };
-    if args.loop_steps > 0 {
-        let (mut extra, blocks) = loop_pairs(statics, args)?;
+    let loops = (args.loop_steps > 0).then(|| loop_pairs(statics, args));
+    let frames = (args.frame_steps > 0).then(|| more_frame_pairs(statics, args));
+    for more in [loops, frames].into_iter().flatten() {
+        let (mut extra, blocks) = more?;
         for p in &mut extra {
             p.features = p.features.map(|i| i + features.len());
         }
@@ -591,7 +603,14 @@ pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
     let goals = if args.goal_tokens {
         let (blocks, targets) = goal_blocks(&mut pairs, &args.data, &args.out)?;
         if args.goal_parse {
-            add_goal_lines(&mut pairs, &blocks, &targets, &args.out, resumed)?;
+            add_goal_lines(
+                &mut pairs,
+                &blocks,
+                &targets,
+                &args.out,
+                resumed,
+                args.init.as_deref(),
+            )?;
         }
         blocks
     } else {
@@ -767,6 +786,7 @@ pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
                     &loop_pairs,
                     &features,
                     &goals,
+                    args.frame_share,
                 )
             })
             .collect();
@@ -822,8 +842,6 @@ pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
 /// `train --lr` of a new run.
 pub const DEFAULT_LR: f64 = 1e-3;
 
-/// Share of frame pairs in a stage-2 batch (stage 1 trains on frame pairs only).
-const FRAME_SHARE_PERCENT: u64 = 15;
 /// Share of planning pairs whose 3D tokens are dropped, so one checkpoint also serves the
 /// text-only ablation.
 const TEXT_ONLY_PERCENT: u64 = 20;
@@ -832,14 +850,17 @@ const LOOP_SHARE_PERCENT: u64 = 30;
 /// The task type of the loop's queries.
 const LOOP_PAIR: &str = "loop";
 
-/// The loop's queries along every expert trajectory (`planner::loop_data`), at most
-/// `--loop-steps` per trajectory (spread over its plan), each under one of its annotations in
-/// turn; cached in OUT by format and count. Feature indices count from 0 in the returned blocks.
-fn loop_pairs(
+/// Pairs made by replaying every train trajectory (`per_record` gives each one's pairs and
+/// their feature blocks), cached in OUT as NAME.jsonl and NAME.safetensors under the run's
+/// cache key. Feature indices count from 0 in the returned blocks.
+fn replayed_pairs(
     statics: &StaticData,
     args: &TrainArgs,
+    name: &str,
+    what: &str,
+    per_record: impl Fn(&mut Simulator, &mut Tokenizer3d, &Trajectory) -> Result<Vec<(PlanningPair, Vec<f32>)>>
+        + Sync,
 ) -> Result<(Vec<PlanningPair>, Vec<Vec<f32>>)> {
-    let name = format!("loop-{}-{}", args.saw.name(), args.loop_steps);
     let (pairs_path, features_path) = (
         args.out.join(format!("{name}.jsonl")),
         args.out.join(format!("{name}.safetensors")),
@@ -861,50 +882,15 @@ fn loop_pairs(
     }
     let sim = Simulator::new(statics.layouts.clone(), statics.constants.clone());
     let tokens = tokenizer_3d(args.tokens)?;
-    let words = step_words(&statics.constants);
-    let progress = bar(
-        records.len(),
-        "trajectories replayed for the loop's queries",
-    )?;
+    let progress = bar(records.len(), what)?;
     let per: Vec<Result<Vec<(PlanningPair, Vec<f32>)>>> = records
         .par_iter()
         .map_init(
             || (sim.clone(), tokens.clone()),
             |(sim, tokens), r| {
-                let t = r.parse()?;
-                let plan = ground_truth_plan(&t, &statics.constants)?;
-                let spoken: Vec<String> =
-                    plan.steps().map(|s| words.speak(&s.to_string())).collect();
-                let all = planner::loop_data::loop_steps(sim, tokens, &t, &plan, args.saw)?;
-                let keep = args.loop_steps.min(all.len());
-                let anns = &t.turk_annotations.anns;
-                let out = (0..keep)
-                    .filter_map(|j| {
-                        let step = &all[j * all.len() / keep.max(1)];
-                        let ann = anns.get(j % anns.len().max(1))?;
-                        let answer = spoken.get(step.done).map_or("Stop", String::as_str);
-                        Some((
-                            PlanningPair {
-                                task: t.task.clone(),
-                                repeat_idx: j % anns.len(),
-                                task_type: LOOP_PAIR.to_string(),
-                                prompt: planner::prompt::planning_query(
-                                    &step.description,
-                                    &ann.task_desc,
-                                    &spoken[..step.done.min(spoken.len())],
-                                )
-                                .after,
-                                answer: format!("{answer}{}", planner::prompt::STEP_END),
-                                follow: Vec::new(),
-                                features: None,
-                                goal: None,
-                            },
-                            step.scene.clone(),
-                        ))
-                    })
-                    .collect();
+                let out = per_record(sim, tokens, &r.parse()?);
                 progress.inc(1);
-                Ok(out)
+                out
             },
         )
         .collect();
@@ -924,6 +910,76 @@ fn loop_pairs(
     Ok((pairs, blocks))
 }
 
+/// The loop's queries along every expert trajectory (`planner::loop_data`), at most
+/// `--loop-steps` per trajectory (spread over its plan), each under one of its annotations in
+/// turn.
+fn loop_pairs(
+    statics: &StaticData,
+    args: &TrainArgs,
+) -> Result<(Vec<PlanningPair>, Vec<Vec<f32>>)> {
+    let words = step_words(&statics.constants);
+    replayed_pairs(
+        statics,
+        args,
+        &format!("loop-{}-{}", args.saw.name(), args.loop_steps),
+        "trajectories replayed for the loop's queries",
+        |sim, tokens, t| {
+            let plan = ground_truth_plan(t, &statics.constants)?;
+            let spoken: Vec<String> = plan.steps().map(|s| words.speak(&s.to_string())).collect();
+            let all = planner::loop_data::loop_steps(sim, tokens, t, &plan, args.saw)?;
+            let keep = args.loop_steps.min(all.len());
+            let anns = &t.turk_annotations.anns;
+            Ok((0..keep)
+                .filter_map(|j| {
+                    let step = &all[j * all.len() / keep.max(1)];
+                    let ann = anns.get(j % anns.len().max(1))?;
+                    let answer = spoken.get(step.done).map_or("Stop", String::as_str);
+                    Some((
+                        PlanningPair {
+                            task: t.task.clone(),
+                            repeat_idx: j % anns.len(),
+                            task_type: LOOP_PAIR.to_string(),
+                            prompt: planner::prompt::planning_query(
+                                &step.description,
+                                &ann.task_desc,
+                                &spoken[..step.done.min(spoken.len())],
+                            )
+                            .after,
+                            answer: format!("{answer}{}", planner::prompt::STEP_END),
+                            follow: Vec::new(),
+                            features: None,
+                            goal: None,
+                        },
+                        step.scene.clone(),
+                    ))
+                })
+                .collect())
+        },
+    )
+}
+
+/// `--frame-steps` more frame–language pairs per train trajectory
+/// (`planner::loop_data::interaction_frames`).
+fn more_frame_pairs(
+    statics: &StaticData,
+    args: &TrainArgs,
+) -> Result<(Vec<PlanningPair>, Vec<Vec<f32>>)> {
+    replayed_pairs(
+        statics,
+        args,
+        &format!("frames-{}-{}", args.saw.name(), args.frame_steps),
+        "trajectories replayed for frames",
+        |sim, tokens, t| {
+            let frames =
+                planner::loop_data::interaction_frames(sim, tokens, t, args.saw, args.frame_steps)?;
+            Ok(frames
+                .into_iter()
+                .map(|f| (frame_pair(&t.task, 0, &f.description), f.features))
+                .collect())
+        },
+    )
+}
+
 /// A deterministic pseudo-random example per (step, slot): a resumed run draws the same ones.
 fn sample(
     step: usize,
@@ -935,10 +991,11 @@ fn sample(
     loop_pairs: &[&PlanningPair],
     features: &[Vec<f32>],
     goals: &[Vec<f32>],
+    frame_share_percent: u64,
 ) -> Example {
     let h = (step as u64 * 1_000_003 + slot as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ seed;
     let h2 = h.rotate_left(29).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-    let frame = stage == Stage::One || h2 % 100 < FRAME_SHARE_PERCENT;
+    let frame = stage == Stage::One || h2 % 100 < frame_share_percent;
     let from_loop = !frame && !loop_pairs.is_empty() && (h2 / 10_000) % 100 < LOOP_SHARE_PERCENT;
     let p = if frame {
         frame_pairs[(h % frame_pairs.len() as u64) as usize]
