@@ -771,24 +771,19 @@ pub fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
     let last = args.until.unwrap_or(args.steps).min(args.steps);
     let start = trainer.step_count();
     agent::interrupt::install()?;
+    let pools = Pools {
+        plan: &plan_pairs,
+        frame: &frame_pairs,
+        looped: &loop_pairs,
+        features: &features,
+        goals: &goals,
+        frame_share_percent: args.frame_share,
+    };
     while trainer.step_count() < last {
         let step = trainer.step_count();
         // A deterministic pseudo-random batch per step (resumable: depends on the step only).
         let batch: Vec<Example> = (0..args.batch)
-            .map(|i| {
-                sample(
-                    step,
-                    i,
-                    args.seed,
-                    stage,
-                    &plan_pairs,
-                    &frame_pairs,
-                    &loop_pairs,
-                    &features,
-                    &goals,
-                    args.frame_share,
-                )
-            })
+            .map(|i| pools.sample(step, i, args.seed, stage))
             .collect();
         let loss = trainer.step(&batch)?;
         writeln!(
@@ -980,44 +975,49 @@ fn more_frame_pairs(
     )
 }
 
-/// A deterministic pseudo-random example per (step, slot): a resumed run draws the same ones.
-fn sample(
-    step: usize,
-    slot: usize,
-    seed: u64,
-    stage: Stage,
-    plan_pairs: &[&PlanningPair],
-    frame_pairs: &[&PlanningPair],
-    loop_pairs: &[&PlanningPair],
-    features: &[Vec<f32>],
-    goals: &[Vec<f32>],
+/// What a batch draws from.
+struct Pools<'a> {
+    plan: &'a [&'a PlanningPair],
+    frame: &'a [&'a PlanningPair],
+    looped: &'a [&'a PlanningPair],
+    features: &'a [Vec<f32>],
+    goals: &'a [Vec<f32>],
+    /// Percent of a stage-2 batch's slots given to frame pairs.
     frame_share_percent: u64,
-) -> Example {
-    let h = (step as u64 * 1_000_003 + slot as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ seed;
-    let h2 = h.rotate_left(29).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-    let frame = stage == Stage::One || h2 % 100 < frame_share_percent;
-    let from_loop = !frame && !loop_pairs.is_empty() && (h2 / 10_000) % 100 < LOOP_SHARE_PERCENT;
-    let p = if frame {
-        frame_pairs[(h % frame_pairs.len() as u64) as usize]
-    } else if from_loop {
-        loop_pairs[(h % loop_pairs.len() as u64) as usize]
-    } else {
-        plan_pairs[(h % plan_pairs.len() as u64) as usize]
-    };
-    let drop = !frame && (h2 / 100) % 100 < TEXT_ONLY_PERCENT;
-    Example {
-        features: match p.features {
-            Some(i) if !drop => features[i].clone(),
-            _ => Vec::new(),
-        },
-        goal: p
-            .goal
-            .and_then(|i| goals.get(i))
-            .cloned()
-            .unwrap_or_default(),
-        prompt: p.prompt.clone(),
-        answer: p.answer.clone(),
-        follow: p.follow.clone(),
+}
+
+impl Pools<'_> {
+    /// A deterministic pseudo-random example per (step, slot): a resumed run draws the same
+    /// ones.
+    fn sample(&self, step: usize, slot: usize, seed: u64, stage: Stage) -> Example {
+        let h = (step as u64 * 1_000_003 + slot as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ seed;
+        let h2 = h.rotate_left(29).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        let frame = stage == Stage::One || h2 % 100 < self.frame_share_percent;
+        let from_loop =
+            !frame && !self.looped.is_empty() && (h2 / 10_000) % 100 < LOOP_SHARE_PERCENT;
+        let pool = if frame {
+            self.frame
+        } else if from_loop {
+            self.looped
+        } else {
+            self.plan
+        };
+        let p = pool[(h % pool.len() as u64) as usize];
+        let drop = !frame && (h2 / 100) % 100 < TEXT_ONLY_PERCENT;
+        Example {
+            features: match p.features {
+                Some(i) if !drop => self.features[i].clone(),
+                _ => Vec::new(),
+            },
+            goal: p
+                .goal
+                .and_then(|i| self.goals.get(i))
+                .cloned()
+                .unwrap_or_default(),
+            prompt: p.prompt.clone(),
+            answer: p.answer.clone(),
+            follow: p.follow.clone(),
+        }
     }
 }
 
