@@ -626,19 +626,14 @@ impl ModelPlanner {
         };
         let (step, next) =
             self.answer_and_next(scene, description, goal, done, mask.as_deref(), &peek)?;
-        let (Some(nav), Some(pick)) = (parse_step(&step), next.as_deref().and_then(parse_step))
-        else {
+        let Some(next) = next else {
             return Ok(step);
         };
-        if pick.action != "PickupObject" {
-            return Ok(step);
-        }
-        Ok(
-            match place_for_pickup(&nav.object, &pick.object, goal_place.as_deref(), supports) {
-                Some(place) => format!("Navigation {place}"),
-                None => step,
-            },
-        )
+        // The same rule a static plan applies, on the answer and the step after it.
+        let mut two = [step, next];
+        ground_pickups(&mut two, goal_place.as_deref(), supports);
+        let [step, _] = two;
+        Ok(step)
     }
 
     /// The classes a seen object may rest on, for a [`SceneTracker`].
