@@ -185,7 +185,10 @@ pub struct ModelPlanner {
     grammar: StepGrammar,
     words: StepWords,
     /// The receptacle and lamp classes as steps name them (lower-case): the places another
-    /// Navigation may look for an object ([`ModelPlanner::next_navigation`]).
+    /// Navigation may look for an object ([`ModelPlanner::next_navigation`]). Not the movable
+    /// receptacles: ALFRED's plans walk to a pot or a mug only for that pot or mug itself,
+    /// never to find something else in it (a potato looked for in a mug, a pot taken for the
+    /// pan that is in the fridge).
     places: BTreeSet<String>,
     /// The token that closes a step ([`STEP_END`]).
     step_end: u32,
@@ -320,6 +323,7 @@ impl ModelPlanner {
             places: step_classes(constants)
                 .1
                 .iter()
+                .filter(|r| !constants.movable_receptacles.contains(r))
                 .map(|r| r.to_lowercase())
                 .chain(["desklamp", "floorlamp"].map(String::from))
                 .collect(),
@@ -685,6 +689,29 @@ impl ModelPlanner {
             done,
             Some(&mask),
         )?))
+    }
+
+    /// Whether `class` (as plans name it, any case) is a place a search may walk to.
+    pub fn is_place(&self, class: &str) -> bool {
+        self.places.contains(&class.to_lowercase())
+    }
+
+    /// The model's choice among `options` (steps as plans write them); the last option where
+    /// the grammar holds none of them.
+    pub fn choose_among(
+        &self,
+        scene: &[f32],
+        description: &str,
+        goal: &str,
+        done: &[String],
+        options: &[String],
+    ) -> Result<String> {
+        let allowed = |step: &str| options.iter().any(|o| o.eq_ignore_ascii_case(step));
+        if !self.grammar.steps().iter().any(|s| allowed(s)) {
+            return options.last().cloned().context("choose_among: no options");
+        }
+        let mask = self.grammar.mask(allowed);
+        self.answer(scene, description, goal, done, Some(&mask))
     }
 
     /// The grammar's greedy step from `logits` (those after position `pos - 1`), feeding its
@@ -1072,15 +1099,25 @@ mod tests {
         let (m, _) = bundled();
         let goal = "Put a clean rag in the tub.";
         let description = "a sink ahead, near";
-        let seen: BTreeSet<String> = ["SinkBasin", "Sink", "CounterTop", "Cabinet", "Cloth"]
-            .map(String::from)
-            .into();
+        // A pot and a mug were seen too: a plan walks to one only for it, never to look in it.
+        let seen: BTreeSet<String> = [
+            "SinkBasin",
+            "Sink",
+            "CounterTop",
+            "Cabinet",
+            "Cloth",
+            "Pot",
+            "Mug",
+        ]
+        .map(String::from)
+        .into();
         let ask = |tried: &[&str]| {
             let tried: Vec<String> = tried.iter().map(|t| t.to_string()).collect();
             m.next_navigation(&[], &seen, description, goal, &[], &tried)
                 .unwrap()
         };
-        // Tried at the basin: the sink is that same place, and the cloth is no place.
+        // Tried at the basin: the sink is that same place, and the cloth, pot and mug are no
+        // places.
         let first = ask(&["Navigation sinkbasin"]).unwrap();
         assert!(
             ["Navigation countertop", "Navigation cabinet"].contains(&first.as_str()),

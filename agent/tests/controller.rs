@@ -252,3 +252,64 @@ fn an_object_the_map_sampling_misses_is_still_filed() {
     map.update(&o);
     assert!(map.objects_of("creditcard").len() == 1);
 }
+
+#[test]
+#[allow(clippy::unwrap_used)]
+fn a_pickup_after_a_put_takes_the_receptacle_put_into() {
+    // Two pots stand in this fridge. The sponge goes into one of them; the pot picked up next
+    // is that one, not the other (the goal wants the sponge in the pot in the sink).
+    let (mut sim, _) = start("pick_and_place_with_movable_recep-DishSponge-Pot-SinkBasin-1");
+    let state = sim.world_state().unwrap();
+    let pots_in_fridge = state
+        .objects
+        .iter()
+        .filter(|o| o.object_type == "Pot")
+        .filter(|o| {
+            o.parent_receptacles
+                .iter()
+                .any(|p| p.0.starts_with("Fridge"))
+        })
+        .count();
+    assert_eq!(pots_in_fridge, 2);
+    let mut body = Body::new(&mut sim, (), Limits::default()).unwrap();
+    // The steps of the loop's search for the pot (annotation 1): the pot is looked for at the
+    // basin and the counter before the fridge, and the sponge goes in from where the agent
+    // stands then, where the other pot shows larger.
+    for (step, must) in [
+        ("Navigation sinkbasin", true),
+        ("PickupObject dishsponge", true),
+        ("Navigation pot", false),
+        ("PutObject dishsponge pot", false),
+        ("Navigation sinkbasin", true),
+        ("PutObject dishsponge pot", false),
+        ("Navigation countertop", true),
+        ("PutObject dishsponge pot", false),
+        ("Navigation fridge", true),
+        ("OpenObject fridge", true),
+        ("PutObject dishsponge pot", true),
+        ("PickupObject pot", true),
+    ] {
+        let s = agent::planning::parse_step(step).unwrap();
+        let done = body.execute(&s).unwrap();
+        assert!(!must || done.is_ok(), "{step}: {done:?}");
+    }
+    let last = |kind: fn(&envs::Action) -> Option<&envs::ObjectId>| {
+        body.log
+            .iter()
+            .filter(|l| l.failure.is_none())
+            .filter_map(|l| kind(&l.action))
+            .last()
+            .cloned()
+            .unwrap()
+    };
+    let put = last(|a| match a {
+        envs::Action::Put(id) => Some(id),
+        _ => None,
+    });
+    let picked = last(|a| match a {
+        envs::Action::Pickup(id) => Some(id),
+        _ => None,
+    });
+    assert!(put.0.starts_with("Pot|"), "{put:?}");
+    assert_eq!(picked, put);
+}

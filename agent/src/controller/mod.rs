@@ -706,7 +706,18 @@ impl<'e, E: Env + ?Sized, S: FrameSink> Body<'e, E, S> {
             add_visible(&mut ranked);
             let recent = self.recent_put.as_ref();
             ranked.retain(|id| Some(id) == recent || !self.placed.contains(id));
-            if let Some(r) = recent.filter(|r| ranked.contains(r)) {
+            // Or the receptacle it was put into (a pot with the sponge just put in it, beside
+            // another pot in the fridge).
+            let kind = mask::frame_class(class);
+            let holder = self
+                .put_into
+                .last()
+                .map(|(r, _)| r)
+                .filter(|r| r.object_type().eq_ignore_ascii_case(&kind));
+            let first = recent
+                .filter(|r| ranked.contains(r))
+                .or(holder.filter(|r| ranked.contains(r)));
+            if let Some(r) = first {
                 ranked.retain(|id| id != r);
                 ranked.insert(0, r.clone());
             }
