@@ -73,6 +73,8 @@ struct Search {
     tried: Vec<String>,
     asking: bool,
     finds: bool,
+    /// No frame has shown what it finds: it is likelier inside something closed.
+    hidden: bool,
     reached: Option<Reached>,
 }
 
@@ -256,6 +258,7 @@ fn other_place(
             tried: Vec::new(),
             asking: false,
             finds,
+            hidden: false,
             reached: None,
         }),
     };
@@ -366,9 +369,9 @@ pub fn run_episode_with<E: Env + ?Sized>(
                     .as_ref()
                     .and_then(|s| s.retry_options(&constants.openable_class_list));
                 let text = match (search.as_ref().filter(|s| s.asking), retry) {
-                    (Some(s), _) => {
-                        m.next_navigation(&scene, seen, &saw, &goal_text, &names, &s.tried)?
-                    }
+                    (Some(s), _) => m.next_navigation(
+                        &scene, seen, &saw, &goal_text, &names, &s.tried, s.hidden,
+                    )?,
                     (None, Some(options)) => {
                         Some(m.choose_among(&scene, &saw, &goal_text, &names, &options)?)
                     }
@@ -442,7 +445,15 @@ pub fn run_episode_with<E: Env + ?Sized>(
                 if replans < MAX_REPLANS
                     && match planner {
                         Planner::SceneLlm(m) => {
-                            other_place(&mut context, &mut search, &step, !m.is_place(&class))
+                            let finds = !m.is_place(&class);
+                            let shown = body.sink.as_ref().is_some_and(|t| {
+                                t.seen.iter().any(|c| c.eq_ignore_ascii_case(&class))
+                            });
+                            let asked = other_place(&mut context, &mut search, &step, finds);
+                            if let Some(s) = search.as_mut() {
+                                s.hidden = finds && !shown;
+                            }
+                            asked
                         }
                         Planner::Oracle => false,
                     } =>

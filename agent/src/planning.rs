@@ -659,6 +659,7 @@ impl ModelPlanner {
         goal: &str,
         done: &[String],
         tried: &[String],
+        inside_first: bool,
     ) -> Result<Option<String>> {
         let filter = match &self.goal_encoder {
             Some(e) if self.keeps_to_goal() => self
@@ -681,7 +682,22 @@ impl ModelPlanner {
         if !self.grammar.steps().iter().any(|s| allowed(s)) {
             return Ok(None);
         }
-        let mask = self.grammar.mask(allowed);
+        // A thing never seen anywhere is likelier inside something closed than on a surface
+        // the frames have swept.
+        let inside = |step: &str| {
+            allowed(step)
+                && place(step).is_some_and(|p| {
+                    self.support_classes
+                        .closed
+                        .iter()
+                        .any(|c| c.eq_ignore_ascii_case(p))
+                })
+        };
+        let mask = if inside_first && self.grammar.steps().iter().any(|s| inside(s)) {
+            self.grammar.mask(inside)
+        } else {
+            self.grammar.mask(allowed)
+        };
         Ok(Some(self.answer(
             scene,
             description,
@@ -1113,7 +1129,7 @@ mod tests {
         .into();
         let ask = |tried: &[&str]| {
             let tried: Vec<String> = tried.iter().map(|t| t.to_string()).collect();
-            m.next_navigation(&[], &seen, description, goal, &[], &tried)
+            m.next_navigation(&[], &seen, description, goal, &[], &tried, false)
                 .unwrap()
         };
         // Tried at the basin: the sink is that same place, and the cloth, pot and mug are no
@@ -1131,6 +1147,16 @@ mod tests {
         assert_ne!(first, second);
         // Every shown place tried: none is left, not one the frames never showed.
         assert_eq!(ask(&["Navigation sink", &first, &second]), None);
+        // For a thing no frame has shown, the shown places that open come first: the cabinet,
+        // where the model alone walks to the counter.
+        let hidden = m
+            .next_navigation(&[], &seen, description, goal, &[], &[], true)
+            .unwrap();
+        assert_eq!(hidden.as_deref(), Some("Navigation cabinet"));
+        let free = m
+            .next_navigation(&[], &seen, description, goal, &[], &[], false)
+            .unwrap();
+        assert_eq!(free.as_deref(), Some("Navigation countertop"));
     }
 
     #[test]

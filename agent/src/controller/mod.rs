@@ -109,7 +109,8 @@ pub struct Body<'e, E: Env + ?Sized, S: FrameSink> {
     /// nothing in it looks in the others of its class (the expert may have opened another).
     last_opened: Option<ObjectId>,
     /// The receptacles this agent put something into: a later Navigation to or put into that
-    /// class goes to the same one (both objects of a pair in one receptacle, as the goal asks).
+    /// class goes to the same one (both objects of a pair in one receptacle, as the goal asks),
+    /// and a pickup of that class right after takes it (the pot the sponge went into).
     put_into: Vec<(ObjectId, Pose)>,
     /// The class of the last Navigation: a pickup that finds nothing where it led looks on the
     /// other known objects of that class (the expert's side table may be the other one).
