@@ -246,6 +246,7 @@ fn other_place(
     search: &mut Option<Search>,
     step: &PlanStep,
     finds: bool,
+    hidden: bool,
 ) -> bool {
     let name = step.to_string();
     let Some(at) = context.iter().rposition(|s| s.action == "Navigation") else {
@@ -258,10 +259,11 @@ fn other_place(
             tried: Vec::new(),
             asking: false,
             finds,
-            hidden: false,
+            hidden,
             reached: None,
         }),
     };
+    s.hidden = hidden;
     // The context may read the walk to the place reached as the plan's first walk.
     let walked = s.reached.take().map_or_else(
         || context[at].to_string(),
@@ -449,11 +451,7 @@ pub fn run_episode_with<E: Env + ?Sized>(
                             let shown = body.sink.as_ref().is_some_and(|t| {
                                 t.seen.iter().any(|c| c.eq_ignore_ascii_case(&class))
                             });
-                            let asked = other_place(&mut context, &mut search, &step, finds);
-                            if let Some(s) = search.as_mut() {
-                                s.hidden = finds && !shown;
-                            }
-                            asked
+                            other_place(&mut context, &mut search, &step, finds, finds && !shown)
                         }
                         Planner::Oracle => false,
                     } =>
@@ -540,7 +538,7 @@ mod tests {
         let mut context = steps("Navigation countertop, PickupObject knife, Navigation potato");
         let mut search = None;
         let slice = steps("SliceObject potato").remove(0);
-        assert!(other_place(&mut context, &mut search, &slice, true));
+        assert!(other_place(&mut context, &mut search, &slice, true, false));
         let s = search.as_mut().expect("a search begins");
         // Still walking: no retry yet.
         assert_eq!(s.retry_options(&openable), None);
@@ -574,7 +572,7 @@ mod tests {
         );
         // The step finds nothing there either: the next place is asked for, not the step.
         context.extend(steps("Navigation sinkbasin"));
-        assert!(other_place(&mut context, &mut search, &slice, true));
+        assert!(other_place(&mut context, &mut search, &slice, true, false));
         let s = search.as_ref().expect("the search goes on");
         assert_eq!(s.retry_options(&openable), None);
         assert!(s.asking);
@@ -584,7 +582,7 @@ mod tests {
         let mut context = steps("Navigation cabinet");
         let mut search = None;
         let open = steps("OpenObject cabinet").remove(0);
-        assert!(other_place(&mut context, &mut search, &open, false));
+        assert!(other_place(&mut context, &mut search, &open, false, false));
         let s = search.as_mut().expect("a search begins");
         s.reached = Some(Reached {
             place: "drawer".into(),
@@ -599,7 +597,7 @@ mod tests {
         let mut context = steps(before);
         let mut search = None;
         let step = steps(step).remove(0);
-        assert!(other_place(&mut context, &mut search, &step, true));
+        assert!(other_place(&mut context, &mut search, &step, true, false));
         let mut s = search.take().expect("a search begins");
         s.reached = Some(Reached {
             place: place.into(),
@@ -641,7 +639,7 @@ mod tests {
         );
         let mut search = None;
         let tomato = steps("SliceObject tomato").remove(0);
-        assert!(other_place(&mut context, &mut search, &tomato, true));
+        assert!(other_place(&mut context, &mut search, &tomato, true, false));
         assert_eq!(names(&context), "Navigation countertop, PickupObject knife");
         let s = search.as_ref().expect("a search begins");
         assert_eq!(s.tried, ["Navigation fridge"]);
@@ -649,7 +647,7 @@ mod tests {
 
         // The next place found nothing either: it joins the tried ones, the search goes on.
         context.extend(steps("Navigation diningtable"));
-        assert!(other_place(&mut context, &mut search, &tomato, true));
+        assert!(other_place(&mut context, &mut search, &tomato, true, false));
         assert_eq!(
             search.as_ref().map(|s| s.tried.clone()),
             Some(vec![
@@ -658,10 +656,16 @@ mod tests {
             ])
         );
         context.extend(steps("Navigation sinkbasin"));
-        assert!(other_place(&mut context, &mut search, &tomato, true));
+        assert!(other_place(&mut context, &mut search, &tomato, true, false));
         // Three other places in all, then the step fails as before.
         context.extend(steps("Navigation cabinet"));
-        assert!(!other_place(&mut context, &mut search, &tomato, true));
+        assert!(!other_place(
+            &mut context,
+            &mut search,
+            &tomato,
+            true,
+            false
+        ));
         assert_eq!(
             names(&context),
             "Navigation countertop, PickupObject knife, Navigation cabinet"
@@ -673,17 +677,17 @@ mod tests {
         let mut context = steps("Navigation fridge");
         let mut search = None;
         let apple = steps("PickupObject apple").remove(0);
-        assert!(other_place(&mut context, &mut search, &apple, true));
+        assert!(other_place(&mut context, &mut search, &apple, true, false));
         context.extend(steps("Navigation countertop, PickupObject apple"));
         let cup = steps("PutObject apple cup").remove(0);
-        assert!(other_place(&mut context, &mut search, &cup, true));
+        assert!(other_place(&mut context, &mut search, &cup, true, false));
         let s = search.as_ref().expect("the cup's search");
         assert_eq!(s.step, "PutObject apple cup");
         assert_eq!(s.tried, ["Navigation countertop"]);
 
         let mut bare = steps("OpenObject drawer");
         let mut none = None;
-        assert!(!other_place(&mut bare, &mut none, &apple, true));
+        assert!(!other_place(&mut bare, &mut none, &apple, true, false));
         assert!(none.is_none());
         assert_eq!(bare.len(), 1);
     }
