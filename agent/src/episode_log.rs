@@ -185,6 +185,60 @@ pub fn open_log(path: &Path) -> Result<OpenLog> {
     })
 }
 
+/// What re-executing a log found: the simulator after its last action, how many actions it
+/// took, and where the simulator disagreed with the log (the first ten).
+pub struct Reexecuted {
+    pub sim: Simulator,
+    pub steps: usize,
+    pub mismatches: Vec<String>,
+}
+
+/// Re-executes a log's actions on a fresh simulator, checking each logged pose and outcome
+/// against what the simulator does now. `visit` sees every line first, a step's with the
+/// simulator as it is before the step's action. `replay --log` and the viewer both read logs
+/// through this one loop.
+pub fn reexecute(
+    log: &OpenLog,
+    layouts: std::sync::Arc<Layouts>,
+    constants: std::sync::Arc<Constants>,
+    mut visit: impl FnMut(&Simulator, &LogLine) -> Result<()>,
+) -> Result<Reexecuted> {
+    let mut sim = Simulator::new(layouts, constants);
+    sim.reset_trajectory(&log.trajectory)?;
+    let mut mismatches = Vec::new();
+    let mut steps = 0;
+    for line in &log.lines {
+        visit(&sim, line)?;
+        let LogLine::Step {
+            index,
+            pose,
+            action,
+            failure,
+            ..
+        } = line
+        else {
+            continue;
+        };
+        let now = sim.agent_pose().context("the simulator lost its agent")?;
+        if now != *pose && mismatches.len() < 10 {
+            mismatches.push(format!("step {index}: pose {now:?}, the log has {pose:?}"));
+        }
+        let outcome = sim.step(action)?;
+        if outcome.failure != *failure && mismatches.len() < 10 {
+            mismatches.push(format!(
+                "step {index} {action}: {:?}, the log has {failure:?}",
+                outcome.failure
+            ));
+        }
+        steps += 1;
+    }
+    Ok(Reexecuted {
+        sim,
+        steps,
+        mismatches,
+    })
+}
+
 /// Re-execute `path` on a fresh simulator; with `frames`, write every frame's RGB and a
 /// top-down map of the path there.
 pub fn replay_log(
@@ -193,20 +247,10 @@ pub fn replay_log(
     constants: std::sync::Arc<Constants>,
     frames: Option<&Path>,
 ) -> Result<LogReplay> {
-    let OpenLog {
-        lines,
-        trajectory,
-        result,
-    } = open_log(path)?;
-    let task = &trajectory.task;
-    let mut sim = Simulator::new(layouts, constants);
-    sim.reset_trajectory(&trajectory)?;
+    let log = open_log(path)?;
     if let Some(dir) = frames {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
-    let mut mismatches = Vec::new();
-    let mut steps = 0;
-    let mut cells = Vec::new();
     let write_frame = |sim: &Simulator, i: usize| -> Result<()> {
         if let Some(dir) = frames {
             let obs = sim.observe()?;
@@ -220,33 +264,20 @@ pub fn replay_log(
         }
         Ok(())
     };
-    write_frame(&sim, 0)?;
-    for line in &lines {
-        let LogLine::Step {
-            index,
-            pose,
-            action,
-            failure,
-            ..
-        } = line
-        else {
-            continue;
-        };
-        let now = sim.agent_pose().context("the simulator lost its agent")?;
-        cells.push(now.cell);
-        if now != *pose && mismatches.len() < 10 {
-            mismatches.push(format!("step {index}: pose {now:?}, the log has {pose:?}"));
+    let mut cells = Vec::new();
+    let done = reexecute(&log, layouts, constants, |sim, line| {
+        if let LogLine::Step { .. } = line {
+            write_frame(sim, cells.len())?;
+            cells.push(
+                sim.agent_pose()
+                    .context("the simulator lost its agent")?
+                    .cell,
+            );
         }
-        let outcome = sim.step(action)?;
-        if outcome.failure != *failure && mismatches.len() < 10 {
-            mismatches.push(format!(
-                "step {index} {action}: {:?}, the log has {failure:?}",
-                outcome.failure
-            ));
-        }
-        steps += 1;
-        write_frame(&sim, steps)?;
-    }
+        Ok(())
+    })?;
+    let sim = &done.sim;
+    write_frame(sim, done.steps)?;
     if let Some(p) = sim.agent_pose() {
         cells.push(p.cell);
     }
@@ -254,16 +285,16 @@ pub fn replay_log(
         let (w, h, rgb) = crate::pictures::trajectory_map(&sim.navigable_cells(), &cells);
         crate::pictures::write_rgb(&dir.join("map.png"), w, h, &rgb)?;
     }
-    let progress = Goal::from_trajectory(&trajectory)?.progress(&sim.world_state()?);
+    let progress = Goal::from_trajectory(&log.trajectory)?.progress(&sim.world_state()?);
     Ok(LogReplay {
-        task: task.clone(),
-        steps,
-        path_len_agent: result.path_len_agent,
-        mismatches,
+        task: log.trajectory.task.clone(),
+        steps: done.steps,
+        path_len_agent: log.result.path_len_agent,
+        mismatches: done.mismatches,
         progress,
         logged: GoalProgress {
-            met: result.goal_conditions_met,
-            total: result.goal_conditions_total,
+            met: log.result.goal_conditions_met,
+            total: log.result.goal_conditions_total,
         },
     })
 }

@@ -12,4 +12,5 @@ pub mod interrupt;
 pub mod pictures;
 pub mod planning;
 pub mod replay;
+pub mod static_plan;
 pub mod viewer;

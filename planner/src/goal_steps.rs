@@ -2,13 +2,12 @@
 //!
 //! Why: the planning prompt holds the parser's sentence, and a static plan follows it, but the
 //! loop asks again at every step with a fresh "I saw" and a grown memory, and there the decoder
-//! drifts (valid_seen, bundled checkpoint: 80 of the episodes the oracle solves had a right
-//! parse and yet an executed plan that names another object or destination — a pot for the
-//! pan, bread for the second knife, the dining table for the side table, a tomato heated
-//! for a cold one). A head constrains only where it is sure: a parse the parser doubts leaves
+//! drifts: with a right parse, executed plans named another object or destination — a pot for
+//! the pan, bread for the second knife, the dining table for the side table, a tomato heated
+//! for a cold one (BENCHMARKS.md, "Goal-consistent decoding"). A head constrains only where it is sure: a parse the parser doubts leaves
 //! the decoder free to overrule it, as it rightly does in some episodes.
 //!
-//! The rules follow ALFRED's seven task types (`../shared/docs/alfred.md`): the hand only holds
+//! The rules follow ALFRED's seven task types (`docs/alfred.md`): the hand only holds
 //! the task's object, its sliced pieces, the knife that slices it and the movable receptacle;
 //! the object goes only into its destination, the movable receptacle, or the appliance its type
 //! passes through (sink, microwave, fridge); the movable receptacle goes only into the

@@ -1,6 +1,7 @@
-//! `planner`: Scene-LLM itself. Today its input side — frames lifted to 3D points, the hybrid
-//! point-voxel scene representation with the visibility-mask update, and the semantic class
-//! table; the projection, the Llama backbone, prompts, training and decoding build on it.
+//! `planner`: Scene-LLM itself — frames lifted to 3D points, the hybrid point-voxel scene
+//! representation with the visibility-mask update, the semantic class table and the 3D
+//! tokens; the projection, the Llama backbone and LoRA (`model`), prompts, the goal encoder
+//! and parser, training data (`data`) and training (`train`), and inference (`scene_llm`).
 
 pub mod backbone;
 pub mod data;
@@ -12,9 +13,12 @@ pub mod loop_data;
 pub mod model;
 pub mod pca;
 pub mod points;
+pub mod progress;
 pub mod prompt;
 pub mod saw;
+pub mod scene_llm;
 pub mod semantic;
+pub mod step_classes;
 pub mod supports;
 pub mod symbolic;
 pub mod text_encoder;

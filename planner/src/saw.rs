@@ -2,7 +2,7 @@
 //! of two formats a checkpoint records, and the scores of a model's own "I saw" against it.
 //!
 //! - `plain`: the visible objects, largest first, with a coarse direction and distance
-//!   (`a fridge on the left, near; a mug ahead, far`): what checkpoints before 2026-12-15 read.
+//!   (`a fridge on the left, near; a mug ahead, far`): what the earlier checkpoints read.
 //! - `grounded`: also what each object rests on or is inside, and its state, so a planner can
 //!   read where things are from it (`a mug in the sink basin, dirty, ahead, near; a fridge,
 //!   closed, on the left, far`).

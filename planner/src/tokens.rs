@@ -6,8 +6,7 @@
 //! object (floor and walls say little about a plan), chosen so that small objects survive the
 //! cap: first the largest voxel of every object class, then the voxel each of those rests on,
 //! then the rest by point count. Keeping only the best-supported voxels, or a coarser grid,
-//! leaves the furniture: on valid_seen's look-arounds the task's object was among a 0.5 m
-//! grid's 64 best-supported voxels in 69 of 251 trajectories, among these tokens in 186.
+//! leaves the furniture: the task's object is then missing from most look-arounds' tokens.
 
 use envs::Observation;
 use serde::{Deserialize, Serialize};
@@ -80,6 +79,12 @@ pub struct Tokenizer3d {
     table: SemanticTable,
     /// Table rows that are room structure, not objects.
     structure: Vec<u16>,
+}
+
+/// The 3D tokenizer over the bundled semantic table (`data/semantic`).
+pub fn bundled(recipe: TokenRecipe) -> Result<Tokenizer3d> {
+    let path = envs::bundled::SEMANTIC.require()?;
+    Tokenizer3d::new(SemanticTable::load(&path)?, recipe)
 }
 
 impl Tokenizer3d {

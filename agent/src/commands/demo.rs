@@ -1,6 +1,6 @@
 //! `scene-llm demo`: one episode step by step on the terminal.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 
@@ -9,26 +9,50 @@ use agent::episode::{LoopOptions, Planner};
 
 use super::eval::{load_model, LoopPlanner};
 
+/// `scene-llm demo`.
+#[derive(clap::Args)]
 pub struct DemoArgs {
-    pub data: PathBuf,
-    pub task: String,
-    pub repeat_idx: usize,
-    pub goal: Option<String>,
-    pub planner: LoopPlanner,
-    pub checkpoint: Option<PathBuf>,
-    /// Write the episode's viewer into this folder.
-    pub view: Option<PathBuf>,
+    /// Trajectories to search (default: the bundled valid_seen).
+    #[arg(long)]
+    data: Option<PathBuf>,
+    /// The trajectory: its task name or a unique part of it.
+    #[arg(long)]
+    task: String,
+    /// Which annotation's instruction.
+    #[arg(long = "repeat", value_name = "REPEAT", default_value_t = 0)]
+    repeat_idx: usize,
+    /// Your own instruction instead of the annotation's.
+    #[arg(long)]
+    goal: Option<String>,
+    /// Who plans the high-level steps.
+    #[arg(long, value_enum, default_value = "scene-llm")]
+    planner: LoopPlanner,
+    /// Checkpoint folder (default: the bundled data/model).
+    #[arg(long)]
+    checkpoint: Option<PathBuf>,
+    /// Also write the episode's viewer here (`scene-llm view`; its log is DIR/log.jsonl).
+    #[arg(long, value_name = "DIR")]
+    view: Option<PathBuf>,
+}
+
+impl DemoArgs {
+    pub fn run(self, data_dir: Option<&Path>) -> Result<()> {
+        let data_dir = super::data_dir(data_dir)?;
+        let statics = StaticData::load(&data_dir)?;
+        let data = super::episodes_file(self.data.clone(), &data_dir);
+        demo(&statics, &data, &self)
+    }
 }
 
 /// A step-by-step planning demo of one episode on the terminal.
-pub fn demo(statics: &StaticData, args: &DemoArgs) -> Result<()> {
+fn demo(statics: &StaticData, data: &Path, args: &DemoArgs) -> Result<()> {
     if let Some(g) = &args.goal {
         anyhow::ensure!(
             !g.trim().is_empty(),
             "--goal is empty: give an instruction, or leave --goal out to use the annotation's"
         );
     }
-    let trajectory = std::sync::Arc::new(data::find_trajectory(&args.data, &args.task)?);
+    let trajectory = std::sync::Arc::new(data::find_trajectory(data, &args.task)?);
     anyhow::ensure!(
         args.repeat_idx < trajectory.turk_annotations.anns.len().max(1),
         "--repeat {} but {} has {} annotations",
@@ -65,30 +89,7 @@ pub fn demo(statics: &StaticData, args: &DemoArgs) -> Result<()> {
         on_step: Some(Box::new(
             |r: &agent::episode::HighLevelRecord, p: envs::alfred::GoalProgress| {
                 n += 1;
-                if !r.saw.is_empty() {
-                    println!("{n:>2}. I saw {}", r.saw);
-                }
-                println!("    Next-step: {}", r.step);
-                let actions: Vec<String> = r
-                    .actions
-                    .iter()
-                    .map(|a| match &a.failure {
-                        None => a.action.to_string(),
-                        Some(f) => format!("{} (failed: {f})", a.action),
-                    })
-                    .collect();
-                println!(
-                    "    actions: {}",
-                    if actions.is_empty() {
-                        "none".into()
-                    } else {
-                        actions.join(", ")
-                    }
-                );
-                match &r.failure {
-                    None => println!("    done; goal conditions {}/{}", p.met, p.total),
-                    Some(f) => println!("    FAILED: {f}; goal conditions {}/{}", p.met, p.total),
-                }
+                print_step(n, r, p);
             },
         )),
     };
@@ -111,37 +112,88 @@ pub fn demo(statics: &StaticData, args: &DemoArgs) -> Result<()> {
         result.ended_because
     );
     if let Some(dir) = &args.view {
-        // The viewer re-executes a log; the demo's is kept beside it.
-        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-        let log = dir.join("log.jsonl");
-        let data = std::fs::canonicalize(&args.data)
-            .with_context(|| format!("reading {}", args.data.display()))?;
-        let name = match args.planner {
-            LoopPlanner::SceneLlm => "scene-llm",
-            LoopPlanner::Oracle => "oracle",
-        };
-        agent::episode_log::write_log(&log, &data, name, &records, &result)?;
-        let table_path = envs::bundled::SEMANTIC.require()?;
-        let table = planner::SemanticTable::load(&table_path)
-            .with_context(|| format!("loading {}", table_path.display()))?;
-        let view = agent::viewer::write_episode(
-            &log,
+        write_view(
+            statics,
+            data,
             dir,
-            statics.layouts.clone(),
-            statics.constants.clone(),
-            &table,
-            false,
+            args.planner,
+            &episode,
+            &records,
+            &result,
         )?;
-        agent::viewer::write_shell(
-            dir,
-            &format!("demo of {}", episode.trajectory.task),
-            &[agent::viewer::IndexRow::of(&view.result, true)],
-        )?;
-        println!(
-            "viewer: {}#episode={}",
-            dir.join("index.html").display(),
-            view.id
-        );
     }
+    Ok(())
+}
+
+/// One high-level step on the terminal: what the model saw, the step, its actions and the
+/// goal conditions met so far.
+fn print_step(n: usize, r: &agent::episode::HighLevelRecord, p: envs::alfred::GoalProgress) {
+    if !r.saw.is_empty() {
+        println!("{n:>2}. I saw {}", r.saw);
+    }
+    println!("    Next-step: {}", r.step);
+    let actions: Vec<String> = r
+        .actions
+        .iter()
+        .map(|a| match &a.failure {
+            None => a.action.to_string(),
+            Some(f) => format!("{} (failed: {f})", a.action),
+        })
+        .collect();
+    println!(
+        "    actions: {}",
+        if actions.is_empty() {
+            "none".into()
+        } else {
+            actions.join(", ")
+        }
+    );
+    match &r.failure {
+        None => println!("    done; goal conditions {}/{}", p.met, p.total),
+        Some(f) => println!("    FAILED: {f}; goal conditions {}/{}", p.met, p.total),
+    }
+}
+
+/// `--view DIR`: the episode's log (DIR/log.jsonl) and its viewer; the viewer re-executes the
+/// log, and the demo's is kept beside it.
+fn write_view(
+    statics: &StaticData,
+    data: &Path,
+    dir: &Path,
+    kind: LoopPlanner,
+    episode: &envs::alfred::Episode,
+    records: &[agent::episode::HighLevelRecord],
+    result: &agent::episode::EpisodeResult,
+) -> Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let log = dir.join("log.jsonl");
+    let data =
+        std::fs::canonicalize(data).with_context(|| format!("reading {}", data.display()))?;
+    let name = match kind {
+        LoopPlanner::SceneLlm => "scene-llm",
+        LoopPlanner::Oracle => "oracle",
+    };
+    agent::episode_log::write_log(&log, &data, name, records, result)?;
+    let table_path = envs::bundled::SEMANTIC.require()?;
+    let table = planner::SemanticTable::load(&table_path)
+        .with_context(|| format!("loading {}", table_path.display()))?;
+    let view = agent::viewer::write_episode(
+        &log,
+        dir,
+        statics.layouts.clone(),
+        statics.constants.clone(),
+        &table,
+        false,
+    )?;
+    agent::viewer::write_shell(
+        dir,
+        &format!("demo of {}", episode.trajectory.task),
+        &[agent::viewer::IndexRow::of(&view.result, true)],
+    )?;
+    println!(
+        "viewer: {}#episode={}",
+        dir.join("index.html").display(),
+        view.id
+    );
     Ok(())
 }

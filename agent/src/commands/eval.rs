@@ -8,7 +8,9 @@ use indicatif::{ProgressBar, ProgressStyle};
 use agent::data::{self, StaticData};
 use agent::episode::{LoopOptions, Planner};
 use agent::eval::{evaluate, merge, EvalRun, Summary};
-use agent::planning::ModelPlanner;
+use agent::planning::SceneLlm;
+
+use super::{ChooseArgs, VisibilityArg};
 
 /// `--env`: where the episodes run.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -69,19 +71,182 @@ pub enum LoopPlanner {
     Oracle,
 }
 
+/// `scene-llm eval`.
+#[derive(clap::Args)]
 pub struct EvalArgs {
-    pub data: PathBuf,
-    pub selection: agent::eval::Selection,
-    pub planner: LoopPlanner,
-    pub checkpoint: Option<PathBuf>,
-    pub workers: usize,
-    pub results: PathBuf,
-    pub resume: bool,
-    pub keep_errors: bool,
-    pub json: Option<PathBuf>,
-    pub logs: Option<PathBuf>,
-    pub options: LoopOptions,
-    pub backend: agent::backend::Backend,
+    /// Episodes (default: the bundled valid_seen).
+    #[arg(long)]
+    data: Option<PathBuf>,
+    #[command(flatten)]
+    choose: ChooseArgs,
+    /// Who plans the high-level steps.
+    #[arg(long, value_enum, default_value = "scene-llm")]
+    planner: LoopPlanner,
+    /// Checkpoint folder (default: the bundled data/model).
+    #[arg(long)]
+    checkpoint: Option<PathBuf>,
+    /// Episodes run at once, each with its own simulator.
+    #[arg(long, default_value_t = 2)]
+    workers: usize,
+    /// Results file (JSON lines; a header, then one line per episode). Default:
+    /// runs/eval/<planner>[-no-ego][-no-scene][-thor][-sample-N-seed-S][-shard-i-n].jsonl.
+    #[arg(long)]
+    results: Option<PathBuf>,
+    /// Continue a results file written by the same run.
+    #[arg(long)]
+    resume: bool,
+    /// With --resume: keep the episodes that ended in an error of the run (a scene that
+    /// could not be built, a simulator that died) instead of running them again.
+    #[arg(long, requires = "resume")]
+    keep_errors: bool,
+    /// Write the summary (SR, GC, PLW, HLP, parameters; by task type) as JSON here.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// Write every episode's step log (JSON lines) into this folder.
+    #[arg(long)]
+    logs: Option<PathBuf>,
+    /// Ablation: keep the start frame's "I saw" instead of re-describing every step.
+    #[arg(long)]
+    no_egocentric_update: bool,
+    /// Ablation: keep the start look-around's scene tokens instead of the updated memory.
+    #[arg(long)]
+    no_scene_update: bool,
+    /// Let the decoder choose any valid step, even one that leaves the goal parser's
+    /// reading (another object, destination or appliance than the parse names).
+    #[arg(long)]
+    no_goal_constraint: bool,
+    /// Keep the model's place before each pickup even where the frames have shown the
+    /// object resting elsewhere.
+    #[arg(long)]
+    no_seen_places: bool,
+    /// Where episodes run: the built-in simulator, or AI2-THOR through the ai2thor
+    /// Python client (build with `--features thor`).
+    #[arg(long, value_enum, default_value = "builtin")]
+    env: EnvKind,
+    /// AI2-THOR controller settings (JSON: executable, x_display, platform, width,
+    /// height, quality, python_path, home, server_timeout_s); ALFRED's defaults otherwise.
+    #[arg(long)]
+    thor_config: Option<PathBuf>,
+    /// The Unity build (or thor-standin) for `--env thor`.
+    #[arg(long)]
+    thor_executable: Option<PathBuf>,
+    /// The built-in simulator's visibility rule (see `replay --visibility`); the results
+    /// record it, so runs under different rules are never merged or resumed together.
+    #[arg(long, default_value = "rays")]
+    visibility: VisibilityArg,
+}
+
+impl EvalArgs {
+    pub fn run(self, data_dir: Option<&Path>) -> Result<()> {
+        // Each worker runs whole episodes: its model queries (small matrices, one token at a
+        // time) go faster on its own thread than split across cores every other worker also
+        // uses. candle reads this variable at each matmul; set here before any worker starts.
+        // A user's value wins.
+        if self.workers > 1 && std::env::var_os("RAYON_NUM_THREADS").is_none() {
+            std::env::set_var("RAYON_NUM_THREADS", "1");
+        }
+        let backend = backend(
+            self.env,
+            self.thor_config.as_deref(),
+            self.thor_executable.as_deref(),
+            self.visibility.rule(),
+        )?;
+        let data_dir = super::data_dir(data_dir)?;
+        let statics = StaticData::load(&data_dir)?;
+        let results = self
+            .results
+            .clone()
+            .unwrap_or_else(|| self.default_results());
+        let scene_llm = self.planner == LoopPlanner::SceneLlm;
+        let run = EvalCmd {
+            data: super::episodes_file(self.data, &data_dir),
+            selection: self.choose.selection(),
+            planner: self.planner,
+            checkpoint: self.checkpoint,
+            workers: self.workers,
+            results,
+            resume: self.resume,
+            keep_errors: self.keep_errors,
+            json: self.json,
+            logs: self.logs,
+            options: LoopOptions {
+                egocentric_update: !self.no_egocentric_update,
+                scene_update: !self.no_scene_update,
+                goal_constraint: !self.no_goal_constraint && scene_llm,
+                seen_places: !self.no_seen_places && scene_llm,
+                ..Default::default()
+            },
+            backend,
+        };
+        eval(&statics, &run)
+    }
+
+    /// runs/eval/<planner>[-no-ego][-no-scene][…].jsonl: a name per kind of run, so that
+    /// runs of different kinds never resume each other's file.
+    fn default_results(&self) -> PathBuf {
+        let mut name = match self.planner {
+            LoopPlanner::SceneLlm => "scene-llm".to_string(),
+            LoopPlanner::Oracle => "oracle".to_string(),
+        };
+        for (on, suffix) in [
+            (self.no_egocentric_update, "-no-ego"),
+            (self.no_scene_update, "-no-scene"),
+            (self.no_goal_constraint, "-no-goal-constraint"),
+            (self.no_seen_places, "-no-seen-places"),
+            (self.env == EnvKind::Thor, "-thor"),
+        ] {
+            if on {
+                name.push_str(suffix);
+            }
+        }
+        if let Some(n) = self.choose.sample {
+            name.push_str(&format!("-sample-{n}-seed-{}", self.choose.seed));
+        }
+        if let Some((i, n)) = self.choose.shard {
+            name.push_str(&format!("-shard-{i}-{n}"));
+        }
+        PathBuf::from("runs/eval").join(name + ".jsonl")
+    }
+}
+
+/// What one `eval` runs, resolved from [`EvalArgs`].
+struct EvalCmd {
+    data: PathBuf,
+    selection: agent::eval::Selection,
+    planner: LoopPlanner,
+    checkpoint: Option<PathBuf>,
+    workers: usize,
+    results: PathBuf,
+    resume: bool,
+    keep_errors: bool,
+    json: Option<PathBuf>,
+    logs: Option<PathBuf>,
+    options: LoopOptions,
+    backend: agent::backend::Backend,
+}
+
+/// `scene-llm merge`.
+#[derive(clap::Args)]
+pub struct MergeArgs {
+    /// Shard results files.
+    #[arg(required = true)]
+    inputs: Vec<PathBuf>,
+    /// The merged results file (may be one of the inputs: it is replaced whole).
+    #[arg(long)]
+    out: PathBuf,
+    /// Write the merged summary as JSON here.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// Merge although shards are missing, short of episodes or overlap (each is named,
+    /// and listed in the summary as merge_problems); without it such a merge is refused.
+    #[arg(long)]
+    force: bool,
+}
+
+impl MergeArgs {
+    pub fn run(self) -> Result<()> {
+        merge_cmd(&self.inputs, &self.out, self.json.as_deref(), self.force)
+    }
 }
 
 /// `i/n` → (i, n) with i < n.
@@ -142,12 +307,12 @@ pub fn load_model(
     statics: &StaticData,
     planner: LoopPlanner,
     checkpoint: Option<&Path>,
-) -> Result<(Option<ModelPlanner>, PathBuf)> {
+) -> Result<(Option<SceneLlm>, PathBuf)> {
     match planner {
         LoopPlanner::SceneLlm => {
             let checkpoint = data::checkpoint_or_bundled(checkpoint)?;
             Ok((
-                Some(ModelPlanner::load(&checkpoint, &statics.constants)?),
+                Some(SceneLlm::load(&checkpoint, &statics.constants)?),
                 checkpoint,
             ))
         }
@@ -161,7 +326,7 @@ pub fn load_model(
     }
 }
 
-pub fn eval(statics: &StaticData, args: &EvalArgs) -> Result<()> {
+fn eval(statics: &StaticData, args: &EvalCmd) -> Result<()> {
     // Every output is checked, and the episodes chosen, before the model loads.
     if let Some(json) = &args.json {
         agent::files::check_output_file(json, "--json")?;
@@ -242,7 +407,7 @@ pub fn eval(statics: &StaticData, args: &EvalArgs) -> Result<()> {
     report(&results, &header, args.json.as_deref())
 }
 
-pub fn merge_cmd(inputs: &[PathBuf], out: &Path, json: Option<&Path>, force: bool) -> Result<()> {
+fn merge_cmd(inputs: &[PathBuf], out: &Path, json: Option<&Path>, force: bool) -> Result<()> {
     agent::files::check_output_file(out, "--out")?;
     if let Some(json) = json {
         agent::files::check_output_file(json, "--json")?;

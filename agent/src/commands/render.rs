@@ -9,7 +9,44 @@ use agent::pictures;
 use envs::alfred::expert_actions;
 use envs::{Env, Simulator};
 
-pub fn render(
+/// `scene-llm render`.
+#[derive(clap::Args)]
+pub struct RenderArgs {
+    /// Trajectories to search (default: the bundled valid_seen).
+    #[arg(long)]
+    data: Option<PathBuf>,
+    /// The trajectory: its task name or a unique part of it.
+    #[arg(long)]
+    task: String,
+    /// Render after this many expert actions (default 0: the start).
+    #[arg(long, default_value_t = 0, conflicts_with = "interactions")]
+    step: usize,
+    /// Instead of one step, render the frame before every expert interaction.
+    #[arg(long)]
+    interactions: bool,
+    /// Voxel size of the top-down scene picture, metres.
+    #[arg(long, default_value_t = planner::voxels::DEFAULT_RESOLUTION_M)]
+    voxel: f32,
+    /// Folder for the PNGs.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+impl RenderArgs {
+    pub fn run(self, data_dir: Option<&Path>) -> Result<()> {
+        render(
+            &super::data_dir(data_dir)?,
+            self.data,
+            &self.task,
+            self.step,
+            self.interactions,
+            self.voxel,
+            &self.out,
+        )
+    }
+}
+
+fn render(
     data_dir: &Path,
     data: Option<PathBuf>,
     task: &str,

@@ -8,18 +8,44 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 use agent::data::{self, StaticData};
 use agent::replay;
+
+use super::VisibilityArg;
 use envs::Simulator;
 
+/// `scene-llm replay`.
+#[derive(clap::Args)]
 pub struct ReplayArgs {
-    pub data: Option<PathBuf>,
-    pub limit: Option<usize>,
-    pub json: Option<PathBuf>,
-    pub visibility: envs::sim::Visibility,
-    pub log: Option<PathBuf>,
-    pub frames: Option<PathBuf>,
+    /// A .jsonl.gz / .jsonl file, a traj_data.json, or a json_2.1.0 directory tree
+    /// (default: the bundled valid_seen).
+    #[arg(long)]
+    data: Option<PathBuf>,
+    /// Replay only the first N trajectories.
+    #[arg(long)]
+    limit: Option<usize>,
+    /// Write the report as JSON.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// How interaction targets count as visible: `rays` (THOR's ray casts to points on the
+    /// target, the simulator's rule), `rendered` (a pixel of the target in a rendered frame;
+    /// the earlier rule) or `geometric` (view frustum and reach only; no occlusion).
+    #[arg(long, default_value = "rays")]
+    visibility: VisibilityArg,
+    /// Instead of the expert: re-execute an episode log written by `eval --logs` and check
+    /// that it reaches the same outcome.
+    #[arg(long)]
+    log: Option<PathBuf>,
+    /// With --log: write every frame and a top-down map of the path here.
+    #[arg(long, requires = "log")]
+    frames: Option<PathBuf>,
 }
 
-pub fn replay(data_dir: &Path, args: ReplayArgs) -> Result<()> {
+impl ReplayArgs {
+    pub fn run(self, data_dir: Option<&Path>) -> Result<()> {
+        replay(&super::data_dir(data_dir)?, self)
+    }
+}
+
+fn replay(data_dir: &Path, args: ReplayArgs) -> Result<()> {
     let ReplayArgs {
         data,
         limit,
@@ -28,6 +54,7 @@ pub fn replay(data_dir: &Path, args: ReplayArgs) -> Result<()> {
         log,
         frames,
     } = args;
+    let visibility = visibility.rule();
 
     if let Some(out) = &json {
         agent::files::check_output_file(out, "--json")?;

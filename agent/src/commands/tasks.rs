@@ -1,9 +1,29 @@
 //! `scene-llm tasks [PATTERN]`: the tasks of an episodes file, for `demo --task` and
 //! `render --task`.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
+
+/// `scene-llm tasks`.
+#[derive(clap::Args)]
+pub struct TasksArgs {
+    /// Show only task names that contain this.
+    pattern: Option<String>,
+    /// Episodes (default: the bundled valid_seen).
+    #[arg(long)]
+    data: Option<PathBuf>,
+}
+
+impl TasksArgs {
+    pub fn run(self, data_dir: Option<&Path>) -> Result<()> {
+        let data = match self.data {
+            Some(d) => d,
+            None => super::data_dir(data_dir)?.join(agent::data::VALID_SEEN),
+        };
+        tasks(&data, self.pattern.as_deref())
+    }
+}
 
 pub fn tasks(data: &Path, pattern: Option<&str>) -> Result<()> {
     let records =

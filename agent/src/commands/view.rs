@@ -1,7 +1,7 @@
 //! `scene-llm view`: the static viewer of episode logs and of a run's results (`agent::viewer`).
 
 use std::collections::BTreeSet;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result};
@@ -10,19 +10,53 @@ use rayon::prelude::*;
 use agent::data::StaticData;
 use agent::viewer::{self, IndexRow};
 
-pub struct ViewArgs<'a> {
-    /// An `eval --logs` folder, or one log.
-    pub logs: Option<&'a Path>,
-    /// A results file: the run's index (its episodes with logs link to their steps).
-    pub results: Option<&'a Path>,
-    pub out: &'a Path,
-    /// Also write each logged episode as an animated GIF.
-    pub gif: bool,
-    /// Serve the viewer on this address once written.
-    pub serve: Option<&'a str>,
+/// `scene-llm view`.
+#[derive(clap::Args)]
+pub struct ViewArgs {
+    /// An `eval --logs` folder, or one episode log.
+    #[arg(long)]
+    logs: Option<PathBuf>,
+    /// A results file: the run's index; its episodes with a log link to their steps.
+    #[arg(long)]
+    results: Option<PathBuf>,
+    /// The viewer's folder (created; existing viewer files in it are replaced).
+    #[arg(long)]
+    out: PathBuf,
+    /// Also write each logged episode as an animated GIF (gifs/ID.gif).
+    #[arg(long)]
+    gif: bool,
+    /// Then serve the viewer over HTTP (default 127.0.0.1:8000; port 0 picks a free one);
+    /// without --logs or --results, serve a viewer written before.
+    #[arg(long, num_args = 0..=1, default_missing_value = "127.0.0.1:8000", value_name = "ADDR")]
+    serve: Option<String>,
 }
 
-pub fn view(statics: &StaticData, args: &ViewArgs<'_>) -> Result<()> {
+impl ViewArgs {
+    pub fn run(self, data_dir: Option<&Path>) -> Result<()> {
+        let statics = StaticData::load(&super::data_dir(data_dir)?)?;
+        view(
+            &statics,
+            &View {
+                logs: self.logs.as_deref(),
+                results: self.results.as_deref(),
+                out: &self.out,
+                gif: self.gif,
+                serve: self.serve.as_deref(),
+            },
+        )
+    }
+}
+
+/// [`ViewArgs`] borrowed.
+struct View<'a> {
+    logs: Option<&'a Path>,
+    results: Option<&'a Path>,
+    out: &'a Path,
+    gif: bool,
+    serve: Option<&'a str>,
+}
+
+fn view(statics: &StaticData, args: &View<'_>) -> Result<()> {
     if args.logs.is_none() && args.results.is_none() {
         // Only serve a viewer written before.
         let Some(addr) = args.serve else {

@@ -1,7 +1,7 @@
 //! One logged episode re-executed into the viewer's data and frames.
 
 use std::collections::BTreeMap;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use anyhow::{bail, Context, Result};
@@ -10,7 +10,7 @@ use envs::{Env, Simulator};
 use serde::Serialize;
 
 use crate::episode::EpisodeResult;
-use crate::episode_log::{open_log, LogLine, OpenLog};
+use crate::episode_log::{open_log, reexecute, LogLine};
 
 /// The scene memory's footprint is drawn on the floor plan's own grid.
 const SEEN_VOXEL_M: f32 = 0.25;
@@ -166,63 +166,37 @@ fn plan_entry(
     }
 }
 
-/// Re-executes the log at `log` in a fresh simulator, writing its frames under
-/// `out/frames/ID/` and its data as `out/episodes/ID.js`.
-pub fn write_episode(
-    log: &Path,
-    out: &Path,
-    layouts: Arc<Layouts>,
-    constants: Arc<Constants>,
-    table: &planner::SemanticTable,
-    gif: bool,
-) -> Result<EpisodeView> {
-    let OpenLog {
-        lines,
-        trajectory,
-        result,
-    } = open_log(log)?;
-    let Some(LogLine::Episode {
-        task,
-        repeat_idx,
-        planner,
-        goal_instruction,
-        ..
-    }) = lines.first()
-    else {
-        bail!("{}: the first line is not an episode header", log.display());
-    };
-    let id = super::episode_id(task, *repeat_idx);
-    let frames = out.join("frames").join(&id);
-    std::fs::create_dir_all(&frames).with_context(|| format!("creating {}", frames.display()))?;
-    let mut sim = Simulator::new(layouts, constants);
-    sim.reset_trajectory(&trajectory)?;
-
-    // The task's parameters, found among the objects at the start.
+/// The task's parameters, found among the objects at the start.
+fn task_objects(trajectory: &envs::alfred::Trajectory, sim: &Simulator) -> Result<Vec<ViewObject>> {
     let mut objects = Vec::new();
-    if let Some(p) = &trajectory.pddl_params {
-        let roles = [
-            ("object", &p.object_target),
-            ("destination", &p.parent_target),
-            ("movable receptacle", &p.mrecep_target),
-            ("lamp", &p.toggle_target),
-        ];
-        for o in &sim.world_state()?.objects {
-            for (role, class) in roles {
-                if !class.is_empty() && o.object_type.eq_ignore_ascii_case(class) {
-                    objects.push(ViewObject {
-                        class: o.object_type.clone(),
-                        id: o.id.to_string(),
-                        x: o.position[0],
-                        z: o.position[2],
-                        role: role.to_string(),
-                    });
-                }
+    let Some(p) = &trajectory.pddl_params else {
+        return Ok(objects);
+    };
+    let roles = [
+        ("object", &p.object_target),
+        ("destination", &p.parent_target),
+        ("movable receptacle", &p.mrecep_target),
+        ("lamp", &p.toggle_target),
+    ];
+    for o in &sim.world_state()?.objects {
+        for (role, class) in roles {
+            if !class.is_empty() && o.object_type.eq_ignore_ascii_case(class) {
+                objects.push(ViewObject {
+                    class: o.object_type.clone(),
+                    id: o.id.to_string(),
+                    x: o.position[0],
+                    z: o.position[2],
+                    role: role.to_string(),
+                });
             }
         }
     }
+    Ok(objects)
+}
 
-    // The strip's colour per step, known from the log before the replay.
-    let marks: Vec<[u8; 3]> = lines
+/// The GIF strip's colour per step, known from the log before the replay.
+fn strip_marks(lines: &[LogLine]) -> Vec<[u8; 3]> {
+    lines
         .iter()
         .filter_map(|l| match l {
             LogLine::Step {
@@ -237,25 +211,31 @@ pub fn write_episode(
             _ => None,
         })
         .chain([[40, 160, 40]])
-        .collect();
-    let mut animation = if gif {
-        let dir = out.join("gifs");
-        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-        let first = sim.observe()?;
-        Some(Gif::create(
-            dir.join(format!("{id}.gif")),
-            first.frame.width,
-            first.frame.height,
-        )?)
-    } else {
-        None
-    };
-    let mut voxelizer = planner::Voxelizer::new(SEEN_VOXEL_M)?;
-    let mut seen: BTreeMap<(i32, i32), usize> = BTreeMap::new();
-    let mut frame = |sim: &Simulator, k: usize, object: Option<&envs::ObjectId>| -> Result<bool> {
+        .collect()
+}
+
+/// Where an episode's pictures go while it is re-executed: every frame's RGB, depth and
+/// instance PNGs (and the target's mask), the GIF, and the floor cells first seen at each step.
+struct FrameWriter<'a> {
+    dir: PathBuf,
+    table: &'a planner::SemanticTable,
+    animation: Option<Gif>,
+    marks: Vec<[u8; 3]>,
+    voxelizer: planner::Voxelizer,
+    seen: BTreeMap<(i32, i32), usize>,
+}
+
+impl FrameWriter<'_> {
+    /// Frame `k` of `sim`, and whether `object` shows in it (its mask is then written too).
+    fn frame(
+        &mut self,
+        sim: &Simulator,
+        k: usize,
+        object: Option<&envs::ObjectId>,
+    ) -> Result<bool> {
         let obs = sim.observe()?;
         let f = &obs.frame;
-        let name = |kind: &str| frames.join(format!("{kind}_{k:04}.png"));
+        let name = |kind: &str| self.dir.join(format!("{kind}_{k:04}.png"));
         let (depth, seg) = (
             crate::pictures::depth_rgb(f),
             crate::pictures::segmentation_rgb(&obs),
@@ -263,62 +243,101 @@ pub fn write_episode(
         crate::pictures::write_rgb(&name("rgb"), f.width, f.height, &f.rgb)?;
         crate::pictures::write_rgb(&name("depth"), f.width, f.height, &depth)?;
         crate::pictures::write_rgb(&name("seg"), f.width, f.height, &seg)?;
-        if let Some(a) = animation.as_mut() {
-            a.frame([&f.rgb, &depth, &seg], f.width, f.height, &marks, k)?;
+        if let Some(a) = self.animation.as_mut() {
+            a.frame([&f.rgb, &depth, &seg], f.width, f.height, &self.marks, k)?;
         }
-        let points = planner::FramePoints::from_observation(&obs, table)?;
-        for key in voxelizer.voxelize(&points).keys {
-            seen.entry((key[0], key[2])).or_insert(k);
+        let points = planner::FramePoints::from_observation(&obs, self.table)?;
+        for key in self.voxelizer.voxelize(&points).keys {
+            self.seen.entry((key[0], key[2])).or_insert(k);
         }
-        let mut masked = false;
-        if let Some(target) = object {
-            let hit: Vec<bool> = f
-                .instance
-                .iter()
-                .map(|&i| {
-                    obs.instances
-                        .get(i as usize)
-                        .and_then(|inst| inst.object.as_ref())
-                        == Some(target)
-                })
-                .collect();
-            if hit.iter().any(|&h| h) {
-                crate::pictures::write_mask(&name("mask"), f.width, f.height, &hit)?;
-                masked = true;
-            }
+        let Some(target) = object else {
+            return Ok(false);
+        };
+        let hit: Vec<bool> = f
+            .instance
+            .iter()
+            .map(|&i| {
+                obs.instances
+                    .get(i as usize)
+                    .and_then(|inst| inst.object.as_ref())
+                    == Some(target)
+            })
+            .collect();
+        if !hit.iter().any(|&h| h) {
+            return Ok(false);
         }
-        Ok(masked)
-    };
+        crate::pictures::write_mask(&name("mask"), f.width, f.height, &hit)?;
+        Ok(true)
+    }
+}
 
+/// Re-executes the log at `log` in a fresh simulator, writing its frames under
+/// `out/frames/ID/` and its data as `out/episodes/ID.js`.
+pub fn write_episode(
+    log: &Path,
+    out: &Path,
+    layouts: Arc<Layouts>,
+    constants: Arc<Constants>,
+    table: &planner::SemanticTable,
+    gif: bool,
+) -> Result<EpisodeView> {
+    let open = open_log(log)?;
+    let Some(LogLine::Episode {
+        task,
+        repeat_idx,
+        planner,
+        goal_instruction,
+        ..
+    }) = open.lines.first()
+    else {
+        bail!("{}: the first line is not an episode header", log.display());
+    };
+    let id = super::episode_id(task, *repeat_idx);
+    let frames = out.join("frames").join(&id);
+    std::fs::create_dir_all(&frames).with_context(|| format!("creating {}", frames.display()))?;
+    let gif_dir = out.join("gifs");
+    if gif {
+        std::fs::create_dir_all(&gif_dir)
+            .with_context(|| format!("creating {}", gif_dir.display()))?;
+    }
+    let mut writer = FrameWriter {
+        dir: frames,
+        table,
+        animation: None,
+        marks: strip_marks(&open.lines),
+        voxelizer: planner::Voxelizer::new(SEEN_VOXEL_M)?,
+        seen: BTreeMap::new(),
+    };
+    let mut objects = Vec::new();
     let mut plan: Vec<ViewPlanStep> = Vec::new();
     let mut steps: Vec<ViewStep> = Vec::new();
-    let mut mismatches = Vec::new();
-    let mut open: Option<usize> = None;
-    for line in &lines {
+    let mut open_step: Option<usize> = None;
+    let done = reexecute(&open, layouts, constants, |sim, line| {
         match line {
+            // The header comes first: the simulator is at the episode's start.
+            LogLine::Episode { .. } => {
+                objects = task_objects(&open.trajectory, sim)?;
+                if gif {
+                    let first = sim.observe()?;
+                    writer.animation = Some(Gif::create(
+                        gif_dir.join(format!("{id}.gif")),
+                        first.frame.width,
+                        first.frame.height,
+                    )?);
+                }
+            }
             LogLine::Step {
-                index,
                 high_level_step,
                 saw,
                 pose,
                 action,
                 failure,
+                ..
             } => {
-                let p = plan_entry(&mut plan, open, high_level_step, steps.len());
-                open = Some(p);
-                let now = sim.agent_pose().context("the simulator lost its agent")?;
-                if now != *pose && mismatches.len() < 10 {
-                    mismatches.push(format!("step {index}: pose {now:?}, the log has {pose:?}"));
-                }
+                let p = plan_entry(&mut plan, open_step, high_level_step, steps.len());
+                open_step = Some(p);
                 let object = action.target();
-                let mask = frame(&sim, steps.len(), object)?;
-                let outcome = sim.step(action)?;
-                if outcome.failure != *failure && mismatches.len() < 10 {
-                    mismatches.push(format!(
-                        "step {index} {action}: {:?}, the log has {failure:?}",
-                        outcome.failure
-                    ));
-                }
+                let mask = writer.frame(sim, steps.len(), object)?;
                 plan[p].count += 1;
                 steps.push(ViewStep {
                     plan: p,
@@ -332,17 +351,17 @@ pub fn write_episode(
             }
             LogLine::HighLevel { step, failure } => {
                 // A step that ended before any action of its own still appears in the plan.
-                let p = plan_entry(&mut plan, open, step, steps.len());
+                let p = plan_entry(&mut plan, open_step, step, steps.len());
                 plan[p].failure = failure.clone();
-                open = None;
+                open_step = None;
             }
-            LogLine::Episode { .. } | LogLine::Result { .. } => {}
+            LogLine::Result { .. } => {}
         }
-    }
-    frame(&sim, steps.len(), None)?;
-    drop(frame);
-    let gif = animation.is_some();
-    drop(animation); // the encoder writes the GIF's trailer when dropped
+        Ok(())
+    })?;
+    writer.frame(&done.sim, steps.len(), None)?;
+    let gif = writer.animation.is_some();
+    drop(writer.animation.take()); // the encoder writes the GIF's trailer when dropped
     let grid = envs::geometry::GRID_M;
     let view = EpisodeView {
         id: id.clone(),
@@ -350,27 +369,38 @@ pub fn write_episode(
         repeat_idx: *repeat_idx,
         planner: planner.clone(),
         goal: goal_instruction.clone(),
-        result,
+        result: open.result.clone(),
         plan,
         steps,
-        cells: sim
+        cells: done
+            .sim
             .navigable_cells()
             .iter()
             .map(|c| (f64::from(c.0) * grid, f64::from(c.1) * grid))
             .collect(),
         grid_m: grid,
         objects,
-        seen: seen.into_iter().map(|((x, z), k)| (x, z, k)).collect(),
+        seen: writer
+            .seen
+            .into_iter()
+            .map(|((x, z), k)| (x, z, k))
+            .collect(),
         seen_voxel_m: SEEN_VOXEL_M,
-        mismatches,
+        mismatches: done.mismatches,
         gif,
     };
+    save_view(out, &view)?;
+    Ok(view)
+}
+
+/// `out/episodes/ID.js`: the episode's data for the viewer's page.
+fn save_view(out: &Path, view: &EpisodeView) -> Result<()> {
     let episodes = out.join("episodes");
     std::fs::create_dir_all(&episodes)
         .with_context(|| format!("creating {}", episodes.display()))?;
+    let id = &view.id;
     crate::files::write_atomic(
         &episodes.join(format!("{id}.js")),
-        super::data_script(&format!("episode:{id}"), &view)?.as_bytes(),
-    )?;
-    Ok(view)
+        super::data_script(&format!("episode:{id}"), view)?.as_bytes(),
+    )
 }

@@ -63,7 +63,7 @@ impl IndexRow {
             goal_conditions_total: r.goal_conditions_total,
             path_len_agent: r.path_len_agent,
             path_len_expert: r.path_len_expert,
-            ended_because: r.ended_because.clone(),
+            ended_because: r.ended_because.to_string(),
             logged,
         }
     }

@@ -22,9 +22,9 @@ use crate::render::{Quad, FIRST_OBJECT};
 use scene::SimObject;
 
 /// Objects closer than this to an interaction target do not hide it: at this scale the
-/// class-size boxes are guesses (measured on the expert replay with the rendered rule: 0.25 m
-/// leaves 98.8% of valid_seen replaying, 0.4 m 99.2%, 0.5 m 99.2% and 99.4% of train; the rays
-/// use the same distance).
+/// class-size boxes are guesses. The distance was chosen on the expert replay, where shorter
+/// ones lose trajectories (BENCHMARKS.md, "How many trajectories replay cleanly"); the rays
+/// use the same distance.
 const NEIGHBOUR_M: f64 = 0.5;
 
 /// Horizon step of ALFRED's LookUp_15 / LookDown_15.

@@ -1,0 +1,545 @@
+//! `scene-llm train`: stage 1 (the projection on frame–language pairs) or stage 2 (the LLM too)
+//! on data `planner::data` prepares; resumes where OUT holds a checkpoint.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use envs::Simulator;
+use planner::backbone::BackboneSpec;
+use planner::data::batch::Pools;
+use planner::data::{PlanningPair, Source, TrainingSet};
+use planner::model::{LlamaConfig, LoraConfig};
+use planner::saw::SawFormat;
+use planner::tokens::TokenRecipe;
+use planner::train::{Example, Stage, TrainConfig, Trainer};
+use planner::vocab;
+
+use agent::data::StaticData;
+use agent::pictures;
+
+/// `train --lr` of a new run.
+pub const DEFAULT_LR: f64 = 1e-3;
+
+/// LoRA rank of stage 2 on a pretrained backbone unless `--lora-rank` says otherwise.
+const DEFAULT_LORA_RANK: usize = 8;
+
+/// `scene-llm train`.
+#[derive(clap::Args)]
+pub struct TrainArgs {
+    /// Training trajectories (e.g. ../shared/alfred/train.jsonl.gz).
+    #[arg(long)]
+    data: PathBuf,
+    /// Checkpoint folder: weights, optimiser, tokenizer, pairs.jsonl, loss.csv, loss.png.
+    #[arg(long)]
+    out: PathBuf,
+    /// 1: the projection only, on frame–language pairs; 2: everything, on plans and pairs.
+    #[arg(long, default_value_t = 2)]
+    stage: u8,
+    /// Length of the schedule (warm-up 5%, cosine decay); a resumed run goes on to it.
+    #[arg(long, default_value_t = 2000)]
+    steps: usize,
+    /// Examples per step.
+    #[arg(long, default_value_t = 8)]
+    batch: usize,
+    /// Peak learning rate (AdamW; default 1e-3). A resumed run keeps the one it ran with
+    /// unless this changes it.
+    #[arg(long = "lr", value_name = "LR")]
+    learning_rate: Option<f64>,
+    /// Seed of the initial weights and of the batches drawn at each step.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Use only the first N trajectories.
+    #[arg(long)]
+    limit: Option<usize>,
+    /// Save a checkpoint every N steps (at least 1).
+    #[arg(long, default_value_t = 200, value_parser = clap::value_parser!(u64).range(1..))]
+    checkpoint_every: u64,
+    /// Start from this checkpoint's weights (stage 2 after stage 1).
+    #[arg(long)]
+    init: Option<PathBuf>,
+    /// Stop at this step, short of the schedule's --steps (resume later to go on).
+    #[arg(long)]
+    until: Option<usize>,
+    /// How the 3D tokens are made (recorded in the checkpoint).
+    #[arg(long, value_enum, default_value = "paper")]
+    tokens: TokensArg,
+    /// Read the goal as goal tokens: the frozen MiniLM encoder's state of every WordPiece
+    /// token (data/encoder), projected like the 3D tokens, instead of the decoder's words.
+    #[arg(long)]
+    goal_tokens: bool,
+    /// The "I saw" texts to train on (recorded in the checkpoint): grounded names each
+    /// object's support and state.
+    #[arg(long, value_enum, default_value = "grounded")]
+    saw: SawArg,
+    /// Add up to N of the loop's own queries per train trajectory (the expert replayed,
+    /// the memory and frame at each step's start, a Navigation asked again mid-walk) and
+    /// give them 30% of the planning slots of a batch.
+    #[arg(long, default_value_t = 0)]
+    loop_steps: usize,
+    /// Add up to N more frame–language pairs per train trajectory: the frame after each
+    /// of the expert's interactions (new states: open, sliced, in the hand), then more
+    /// look-around frames (beside the two every trajectory gives).
+    #[arg(long, default_value_t = 0)]
+    frame_steps: usize,
+    /// Percent of a stage-2 batch given to frame–language pairs.
+    #[arg(long, default_value_t = 15, value_parser = clap::value_parser!(u64).range(1..100))]
+    frame_share: u64,
+    /// Fit the goal parser (small heads over the goal tokens' states naming the task type,
+    /// object, destination and movable receptacle) and write its sentence into every
+    /// planning prompt (` Goal: put a hot apple in the fridge.`); needs --goal-tokens.
+    #[arg(long, requires = "goal_tokens")]
+    goal_parse: bool,
+    #[command(flatten)]
+    backbone: BackboneArgs,
+}
+
+/// The 3D-token recipes `train` offers.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum TokensArg {
+    /// The paper's 0.18 m grid; every class once and what it rests on, then by points.
+    Paper,
+    /// A 0.5 m grid, the voxels with most points (the earlier bundled checkpoints).
+    Coarse,
+}
+
+/// The "I saw" formats `train` offers.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum SawArg {
+    /// Class, direction, distance (the earlier bundled checkpoints).
+    Plain,
+    /// Also what each object rests on or is inside, and its state.
+    Grounded,
+}
+
+/// `train`'s backbone options.
+#[derive(Clone, Debug, clap::Args)]
+pub struct BackboneArgs {
+    /// The language model Scene-LLM extends: tiny (trained from scratch on the data's words),
+    /// gguf:PATH or hf:DIR (a pretrained Llama with its own tokenizer; the checkpoint names it
+    /// by path and SHA-256). A resumed run and --init read it from their checkpoint.
+    #[arg(long)]
+    pub backbone: Option<BackboneSpec>,
+    /// Stage 2: rank of the LoRA adapter on the LLM's projections (a pretrained backbone's
+    /// default is 8; tiny trains whole unless this is given).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=4096))]
+    pub lora_rank: Option<u64>,
+    /// Stage 2: LoRA's α (the update is scaled by α / rank).
+    #[arg(long, default_value_t = 16.0)]
+    pub lora_alpha: f64,
+    /// Stage 2: the projections LoRA adapts (q_proj, k_proj, v_proj, o_proj, gate_proj,
+    /// up_proj, down_proj), comma-separated.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "q_proj,k_proj,v_proj,o_proj"
+    )]
+    pub lora_targets: Vec<String>,
+    /// Stage 2: scale LoRA by α / √rank (rsLoRA).
+    #[arg(long)]
+    pub rslora: bool,
+    /// Stage 2 on a pretrained backbone: train all its weights instead of LoRA (small models:
+    /// the checkpoint then holds them).
+    #[arg(long, conflicts_with = "lora_rank")]
+    pub full_finetune: bool,
+}
+
+impl BackboneArgs {
+    fn lora(&self, rank: usize) -> LoraConfig {
+        LoraConfig {
+            rank,
+            alpha: self.lora_alpha,
+            targets: self.lora_targets.clone(),
+            rslora: self.rslora,
+        }
+    }
+
+    /// Make stage 2 train what it is asked to: the adapter (asked for, already on, or a
+    /// pretrained base's default), or the whole LLM. Stage 1 trains the projection only.
+    fn prepare(&self, trainer: &mut Trainer, stage: Stage, seed: u64) -> Result<()> {
+        if stage == Stage::One {
+            anyhow::ensure!(
+                self.lora_rank.is_none() && !self.full_finetune,
+                "--lora-rank and --full-finetune choose what stage 2 trains; stage 1 trains the \
+                 projection only"
+            );
+            return Ok(());
+        }
+        if self.full_finetune {
+            return Ok(trainer.fine_tune_whole()?);
+        }
+        let rank = match (self.lora_rank, &trainer.state().lora) {
+            (Some(rank), _) => usize::try_from(rank)?,
+            (None, Some(_)) => return Ok(()),
+            (None, None) if !trainer.state().saves_llm() => DEFAULT_LORA_RANK,
+            (None, None) => return Ok(()),
+        };
+        Ok(trainer.attach_lora(self.lora(rank), seed)?)
+    }
+}
+
+impl TrainArgs {
+    pub fn run(self, data_dir: Option<&Path>) -> Result<()> {
+        let statics = StaticData::load(&super::data_dir(data_dir)?)?;
+        train(&statics, &self)
+    }
+
+    fn token_recipe(&self) -> TokenRecipe {
+        match self.tokens {
+            TokensArg::Paper => TokenRecipe::PAPER,
+            TokensArg::Coarse => TokenRecipe::COARSE,
+        }
+    }
+
+    fn saw_format(&self) -> SawFormat {
+        match self.saw {
+            SawArg::Plain => SawFormat::Plain,
+            SawArg::Grounded => SawFormat::Grounded,
+        }
+    }
+
+    fn stage(&self) -> Result<Stage> {
+        match self.stage {
+            1 => Ok(Stage::One),
+            2 => Ok(Stage::Two),
+            s => bail!("--stage must be 1 or 2, got {s}"),
+        }
+    }
+
+    /// The schedule: a resumed run of the same stage keeps its peak unless --lr changes it (a
+    /// lower schedule that keeps the optimiser's moments: scripts/train_bundled.sh's third
+    /// phase), which is said aloud; a new stage starts its own.
+    fn config(&self, stage: Stage) -> Result<TrainConfig> {
+        let stored = if Trainer::has_checkpoint(&self.out) {
+            Some(Trainer::read_state(&self.out)?.train).filter(|t| t.stage == stage)
+        } else {
+            None
+        };
+        let learning_rate = match (stored.map(|t| t.learning_rate), self.learning_rate) {
+            (Some(stored), Some(lr)) if lr != stored => {
+                eprintln!(
+                    "{}: resuming with the peak learning rate {lr} (--lr) instead of the {stored} \
+                     it ran with",
+                    self.out.display()
+                );
+                lr
+            }
+            (Some(stored), _) => stored,
+            (None, lr) => lr.unwrap_or(DEFAULT_LR),
+        };
+        Ok(TrainConfig {
+            stage,
+            learning_rate,
+            warmup_steps: (self.steps / 20).max(1),
+            total_steps: self.steps,
+            clip_norm: 1.0,
+            weight_decay: 0.01,
+        })
+    }
+}
+
+fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
+    agent::files::check_output_dir(&args.out, "--out")?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let stage = args.stage()?;
+    let config = args.config(stage)?;
+    let dim = agent::planning::tokenizer_3d(args.token_recipe())?.feature_dim();
+    let resumed = Trainer::has_checkpoint(&args.out);
+    let sim = Simulator::new(statics.layouts.clone(), statics.constants.clone());
+    let source = Source {
+        data: &args.data,
+        limit: args.limit,
+        tokens: args.token_recipe(),
+        saw: args.saw_format(),
+        out: &args.out,
+    };
+    let extras = planner::data::Extras {
+        loop_steps: args.loop_steps,
+        frame_steps: args.frame_steps,
+        goal_tokens: args.goal_tokens,
+        goal_parse: args.goal_parse,
+    };
+    let set = planner::data::training_set(
+        &source,
+        &sim,
+        &statics.constants,
+        extras,
+        resumed,
+        args.init.as_deref(),
+    )?;
+    let mean_tokens = set.features.iter().map(|f| f.len() / dim).sum::<usize>() as f64
+        / set.features.len().max(1) as f64;
+    eprintln!(
+        "{} pairs, {} feature blocks of {mean_tokens:.1} tokens on average",
+        set.pairs.len(),
+        set.features.len()
+    );
+    let pools = Pools::new(&set.pairs, &set.features, &set.goals, args.frame_share);
+    anyhow::ensure!(
+        !pools.plan.is_empty() && !pools.frame.is_empty(),
+        "no planning or frame pairs from {}",
+        args.data.display()
+    );
+    let mut trainer = trainer_for(statics, args, &set, config, dim, resumed)?;
+    args.backbone.prepare(&mut trainer, stage, args.seed)?;
+    record_model_card(&mut trainer, args, resumed)?;
+    run_steps(&mut trainer, args, &pools, stage)
+}
+
+/// The trainer to go on with: OUT's checkpoint, `--init`'s weights, a pretrained backbone,
+/// or a new tiny decoder over the words of the pairs and of every step.
+fn trainer_for(
+    statics: &StaticData,
+    args: &TrainArgs,
+    set: &TrainingSet,
+    config: TrainConfig,
+    dim: usize,
+    resumed: bool,
+) -> Result<Trainer> {
+    let trainer = if resumed {
+        let t = Trainer::resume(&args.out, Some(config))?;
+        eprintln!("resuming {} at step {}", args.out.display(), t.step_count());
+        t
+    } else if let Some(init) = &args.init {
+        Trainer::load_weights(init)
+            .with_context(|| format!("loading {}", init.display()))?
+            .restart(config)
+    } else if let Some(spec) = args
+        .backbone
+        .backbone
+        .as_ref()
+        .filter(|s| **s != BackboneSpec::Tiny)
+    {
+        let backbone = spec.resolve()?;
+        eprintln!("loading {}", backbone.name());
+        Trainer::pretrained(backbone, dim, config, args.seed)?
+    } else {
+        let tokenizer =
+            vocab::word_level_tokenizer(corpus(statics, &set.pairs).iter().map(String::as_str), 1)?;
+        let model = LlamaConfig::tiny(tokenizer.get_vocab_size(true));
+        Trainer::new(model, dim, tokenizer, config, args.seed)?
+    };
+    if let Some(spec) = &args.backbone.backbone {
+        anyhow::ensure!(
+            trainer.state().backbone.is(spec),
+            "{} is built on {}, not {spec:?} (--backbone); a new backbone needs a new --out",
+            if resumed {
+                Trainer::checkpoint_files(&args.out)?.join("state.json")
+            } else {
+                args.init.clone().unwrap_or_default()
+            }
+            .display(),
+            trainer.state().backbone.name()
+        );
+    }
+    Ok(trainer)
+}
+
+/// The tiny decoder's words: every prompt and answer of the pairs, and every step spoken.
+fn corpus(statics: &StaticData, pairs: &[PlanningPair]) -> Vec<String> {
+    let words = agent::planning::step_words(&statics.constants);
+    let steps = agent::planning::grammar_steps(&statics.constants)
+        .into_iter()
+        .map(|s| words.speak(&s));
+    pairs
+        .iter()
+        .flat_map(|p| {
+            [p.prompt.clone(), p.answer.clone()]
+                .into_iter()
+                .chain(p.follow.iter().flat_map(|(q, a)| [q.clone(), a.clone()]))
+        })
+        .chain(steps)
+        .collect()
+}
+
+/// Records in the checkpoint how its inputs are made (3D tokens, "I saw", goal tokens, goal
+/// parser); a resumed run must ask for what it was trained on.
+fn record_model_card(trainer: &mut Trainer, args: &TrainArgs, resumed: bool) -> Result<()> {
+    let state_file = Trainer::checkpoint_files(&args.out)?.join("state.json");
+    let (tokens, saw) = (args.token_recipe(), args.saw_format());
+    if resumed {
+        let state = trainer.state();
+        anyhow::ensure!(
+            state.tokens == tokens,
+            "{} was trained on {} 3D tokens, not the {} asked for (--tokens)",
+            state_file.display(),
+            state.tokens.name(),
+            tokens.name()
+        );
+        anyhow::ensure!(
+            state.saw == saw,
+            "{} was trained on {} \"I saw\" texts, not the {} asked for (--saw)",
+            state_file.display(),
+            state.saw.name(),
+            saw.name()
+        );
+    }
+    trainer.set_token_recipe(tokens);
+    trainer.set_saw_format(saw);
+    // A new run may start reading goal tokens (a fresh projection); a resumed one keeps what
+    // it was trained on.
+    if args.goal_tokens && !resumed {
+        trainer.enable_goal_tokens(planner::text_encoder::GOAL_DIM, args.seed)?;
+    }
+    let reads_tokens = trainer.state().goal_dim > 0;
+    anyhow::ensure!(
+        reads_tokens == args.goal_tokens,
+        "{} reads the goal as {}; pass --goal-tokens {}",
+        args.out.display(),
+        if reads_tokens { "goal tokens" } else { "words" },
+        if args.goal_tokens {
+            "only to a run that started with it"
+        } else {
+            "to go on"
+        }
+    );
+    if resumed {
+        let parsed = trainer.state().goal_parse;
+        anyhow::ensure!(
+            parsed == args.goal_parse,
+            "{} was trained {} the goal parser's sentence; {}",
+            state_file.display(),
+            if parsed { "with" } else { "without" },
+            if parsed {
+                "pass --goal-parse to go on"
+            } else {
+                "--goal-parse only starts with a new run"
+            }
+        );
+    }
+    trainer.set_goal_parse(args.goal_parse);
+    Ok(())
+}
+
+/// loss.csv kept to the complete rows up to the checkpoint (rows written after it, before a
+/// kill, are redone; a row cut short is dropped), opened for appending.
+fn loss_log(path: &Path, step: usize) -> Result<std::fs::File> {
+    let mut text = String::from("step,loss,learning_rate\n");
+    if path.exists() {
+        let old =
+            std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        for row in old.lines() {
+            let fields: Vec<&str> = row.split(',').collect();
+            let at = fields.first().and_then(|s| s.parse::<usize>().ok());
+            if fields.len() == 3
+                && fields[2].parse::<f64>().is_ok()
+                && at.is_some_and(|s| s <= step)
+            {
+                text.push_str(row);
+                text.push('\n');
+            }
+        }
+    }
+    agent::files::write_atomic(path, text.as_bytes())?;
+    std::fs::OpenOptions::new()
+        .append(true)
+        .open(path)
+        .with_context(|| format!("appending to {}", path.display()))
+}
+
+/// The training steps up to `--until` (or the schedule's end), a checkpoint every
+/// `--checkpoint-every` steps, at the end and on Ctrl-C.
+fn run_steps(
+    trainer: &mut Trainer,
+    args: &TrainArgs,
+    pools: &Pools<'_>,
+    stage: Stage,
+) -> Result<()> {
+    let log_path = args.out.join("loss.csv");
+    let mut log = loss_log(&log_path, trainer.step_count())?;
+    let progress = planner::progress::bar(args.steps, "steps");
+    progress.set_position(trainer.step_count() as u64);
+    let last = args.until.unwrap_or(args.steps).min(args.steps);
+    let start = trainer.step_count();
+    let every = usize::try_from(args.checkpoint_every)?;
+    agent::interrupt::install()?;
+    while trainer.step_count() < last {
+        let step = trainer.step_count();
+        // A deterministic pseudo-random batch per step (resumable: depends on the step only).
+        let batch: Vec<Example> = (0..args.batch)
+            .map(|i| pools.sample(step, i, args.seed, stage))
+            .collect();
+        let loss = trainer.step(&batch)?;
+        writeln!(
+            log,
+            "{},{loss},{}",
+            step + 1,
+            trainer.state().train.learning_rate_at(step)
+        )?;
+        log.flush()?;
+        progress.set_message(format!("loss {loss:.3}"));
+        progress.inc(1);
+        let stop = agent::interrupt::requested();
+        if (step + 1).is_multiple_of(every) || step + 1 == last || stop {
+            trainer.save(&args.out)?;
+            plot_loss(&log_path, &args.out.join("loss.png"))?;
+        }
+        if stop {
+            progress.finish_and_clear();
+            bail!(agent::interrupt::Interrupted {
+                kept: format!(
+                    "{} is saved at step {} of {}",
+                    args.out.display(),
+                    trainer.step_count(),
+                    args.steps
+                ),
+                resume: agent::interrupt::command_line(None),
+            });
+        }
+    }
+    progress.finish_and_clear();
+    if trainer.step_count() == start {
+        println!(
+            "{} is already at step {start} (--steps {}{}): nothing to train; raise --steps to \
+             go on",
+            args.out.display(),
+            args.steps,
+            args.until
+                .map_or_else(String::new, |u| format!(", --until {u}"))
+        );
+    } else {
+        println!(
+            "trained steps {} to {} into {}",
+            start + 1,
+            trainer.step_count(),
+            args.out.display()
+        );
+    }
+    Ok(())
+}
+
+/// A PNG line plot of loss.csv (step on x, loss on y).
+fn plot_loss(csv: &Path, png: &Path) -> Result<()> {
+    let text = std::fs::read_to_string(csv)?;
+    let points: Vec<(f64, f64)> = text
+        .lines()
+        .skip(1)
+        .filter_map(|l| {
+            let mut f = l.split(',');
+            Some((f.next()?.parse().ok()?, f.next()?.parse().ok()?))
+        })
+        .collect();
+    let (w, h, pad) = (640usize, 320usize, 20usize);
+    let mut rgb = vec![255u8; w * h * 3];
+    let max_x = points.iter().map(|p| p.0).fold(1.0, f64::max);
+    let max_y = points.iter().map(|p| p.1).fold(1e-9, f64::max);
+    let mut put = |x: usize, y: usize, c: [u8; 3]| {
+        if x < w && y < h {
+            rgb[(y * w + x) * 3..(y * w + x) * 3 + 3].copy_from_slice(&c);
+        }
+    };
+    for x in pad..w - pad {
+        put(x, h - pad, [0, 0, 0]);
+    }
+    for y in pad..h - pad {
+        put(pad, y, [0, 0, 0]);
+    }
+    for &(sx, sy) in &points {
+        let x = pad + ((sx / max_x) * (w - 2 * pad) as f64) as usize;
+        let y = h - pad - ((sy / max_y) * (h - 2 * pad) as f64) as usize;
+        put(x, y, [200, 30, 30]);
+        put(x, y.saturating_sub(1), [200, 30, 30]);
+    }
+    pictures::write_rgb(png, w, h, &rgb)
+}

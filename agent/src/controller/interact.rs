@@ -1,0 +1,433 @@
+//! Interacting: the step's object found by class in the segmentation and resolved by IoU,
+//! the candidates tried from other standing poses, containers opened and surfaces walked to
+//! when it is nowhere in view, and the camera tilted until it shows.
+
+use std::collections::HashSet;
+
+use envs::alfred::PlanStep;
+use envs::geometry::{Cell, Pose, HORIZON_MAX_DEG, HORIZON_MIN_DEG};
+use envs::{Action, ActionFailure, Env, ObjectId, Observation};
+
+use super::path::shortest_path;
+use super::{mask, Acted, Body, FrameSink, StepFailure};
+use super::{CONTAINER_TRIES, NAV_BUDGET, POSE_TRIES, SEARCH_STATES, SURFACE_TRIES};
+
+impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
+    /// The low-level action of an interaction step on `object`.
+    pub(super) fn action_for(step: &PlanStep, object: ObjectId) -> Option<Action> {
+        Some(match step.action.as_str() {
+            "PickupObject" => Action::Pickup(object),
+            "PutObject" => Action::Put(object),
+            "OpenObject" => Action::Open(object),
+            "CloseObject" => Action::Close(object),
+            "ToggleObjectOn" => Action::ToggleOn(object),
+            "ToggleObjectOff" => Action::ToggleOff(object),
+            "SliceObject" => Action::Slice(object),
+            _ => return None,
+        })
+    }
+
+    /// Find `class` in view (tilting if needed), resolve its mask and act; on refusal try the
+    /// next object, then another standing pose.
+    pub(super) fn interact(
+        &mut self,
+        step: &PlanStep,
+        class: &str,
+    ) -> anyhow::Result<Result<(), StepFailure>> {
+        let mut avoid: HashSet<Cell> = HashSet::new();
+        // Stays empty until some object of the class is acted on.
+        let mut last = String::new();
+        for attempt in 0..POSE_TRIES {
+            if attempt > 0 {
+                avoid.insert(self.obs.pose.cell);
+                match self.navigate(class, &avoid)? {
+                    Ok(()) => {}
+                    Err(StepFailure::OutOfBudget) => return Ok(Err(StepFailure::OutOfBudget)),
+                    Err(_) => break,
+                }
+            }
+            // Picking up again what was just put (washed, heated, cooled): look for that one
+            // before settling for another of its class.
+            if let Some(put) = self.recent_put.clone().filter(|p| {
+                attempt == 0
+                    && step.action == "PickupObject"
+                    && p.object_type().eq_ignore_ascii_case(class)
+            }) {
+                self.tilt_until(|o| shows(o, &put))?;
+            }
+            // A second put into a class goes into the same receptacle: tilt onto it, or walk
+            // to where it shows.
+            if let Some((used, pose)) = self.used_of(class).filter(|_| step.action == "PutObject") {
+                if !self.tilt_until(|o| shows(o, &used))? {
+                    if let Acted::OutOfBudget = self.return_to(&pose)? {
+                        return Ok(Err(StepFailure::OutOfBudget));
+                    }
+                }
+            }
+            if !self.bring_into_view(class)? {
+                continue;
+            }
+            if let Some(done) = self.try_objects(step, class, &mut last)? {
+                return Ok(done);
+            }
+        }
+        if step.action == "PickupObject" {
+            if let Some(done) = self.search_containers(step, class, &mut last)? {
+                return Ok(done);
+            }
+            if let Some(done) = self.search_surfaces(step, class, &mut last)? {
+                return Ok(done);
+            }
+        }
+        Ok(Err(if last.is_empty() {
+            StepFailure::Unseen(class.to_string())
+        } else {
+            StepFailure::Refused(last)
+        }))
+    }
+
+    /// Act on the best two visible candidates; `None` when both were refused.
+    pub(super) fn try_objects(
+        &mut self,
+        step: &PlanStep,
+        class: &str,
+        last: &mut String,
+    ) -> anyhow::Result<Option<Result<(), StepFailure>>> {
+        let ranked = self.candidates(step, class);
+        for object in ranked.into_iter().take(2) {
+            let Some(action) = Self::action_for(step, object.clone()) else {
+                return Ok(Some(Err(StepFailure::Invalid(step.to_string()))));
+            };
+            match self.act(action)? {
+                Acted::Ok => {
+                    self.last_target = Some(object.clone());
+                    match step.action.as_str() {
+                        "PickupObject" => {
+                            self.map.forget(&object);
+                            self.held = Some(object);
+                            self.last_opened = None;
+                        }
+                        "PutObject" => {
+                            self.put_into.push((object.clone(), self.obs.pose));
+                            if let Some(h) = self.held.take() {
+                                self.placed.push(h.clone());
+                                self.recent_put = Some(h);
+                            }
+                        }
+                        "OpenObject" => self.last_opened = Some(object),
+                        _ => {}
+                    }
+                    return Ok(Some(Ok(())));
+                }
+                // Already open, closed, on or off: the step's intent holds.
+                Acted::Failed(ActionFailure::AlreadyInState { .. }) => return Ok(Some(Ok(()))),
+                Acted::Failed(f) => *last = f.to_string(),
+                Acted::OutOfBudget => return Ok(Some(Err(StepFailure::OutOfBudget))),
+            }
+        }
+        Ok(None)
+    }
+
+    /// The object to pick up was not in the container just opened: close it and open the
+    /// other known containers of its class, nearest first, until the object shows.
+    pub(super) fn search_containers(
+        &mut self,
+        step: &PlanStep,
+        class: &str,
+        last: &mut String,
+    ) -> anyhow::Result<Option<Result<(), StepFailure>>> {
+        let Some(first) = self.last_opened.clone() else {
+            return Ok(None);
+        };
+        let kind = first.object_type().to_string();
+        let anchor = self.map.object_position(&first);
+        let mut tried = vec![first];
+        for _ in 0..CONTAINER_TRIES {
+            // Close the empty one so the plan's later CloseObject finds the right one open.
+            if let Some(open) = tried.last().cloned() {
+                if self.sees_instance(&open) {
+                    if let Acted::OutOfBudget = self.act(Action::Close(open))? {
+                        return Ok(Some(Err(StepFailure::OutOfBudget)));
+                    }
+                }
+            }
+            let known = self.map.objects_of(&kind);
+            let mut others: Vec<(f64, ObjectId)> = known
+                .iter()
+                .filter(|id| !tried.contains(id))
+                .cloned()
+                .map(|id| {
+                    let d = match (anchor, self.map.object_position(&id)) {
+                        (Some(a), Some(p)) => (p[0] - a[0]).hypot(p[2] - a[2]),
+                        _ => f64::INFINITY,
+                    };
+                    (d, id)
+                })
+                .collect();
+            others.sort_by(|a, b| a.0.total_cmp(&b.0).then_with(|| a.1.cmp(&b.1)));
+            let Some((_, next)) = others.into_iter().next() else {
+                break;
+            };
+            tried.push(next.clone());
+            let rest: Vec<ObjectId> = known.into_iter().filter(|id| id != &next).collect();
+            match self.navigate_excluding(&kind, &HashSet::new(), &rest)? {
+                Ok(()) => {}
+                Err(StepFailure::OutOfBudget) => return Ok(Some(Err(StepFailure::OutOfBudget))),
+                Err(_) => continue,
+            }
+            if !self.sees_instance(&next) && !self.bring_into_view(&kind)? {
+                continue;
+            }
+            match self.act(Action::Open(next.clone()))? {
+                // Open already (the agent's own earlier search, say): look inside all the same.
+                Acted::Ok | Acted::Failed(ActionFailure::AlreadyInState { .. }) => {
+                    self.last_target = Some(next.clone());
+                    self.last_opened = Some(next);
+                }
+                // A container that will not open says nothing of where the object is.
+                Acted::Failed(_) => continue,
+                Acted::OutOfBudget => return Ok(Some(Err(StepFailure::OutOfBudget))),
+            }
+            if self.bring_into_view(class)? {
+                if let Some(done) = self.try_objects(step, class, last)? {
+                    return Ok(Some(done));
+                }
+            }
+        }
+        Ok(None)
+    }
+
+    /// The object to pick up never showed where the last Navigation led: walk to the other
+    /// known objects of that class, nearest first, and look for it on each.
+    pub(super) fn search_surfaces(
+        &mut self,
+        step: &PlanStep,
+        class: &str,
+        last: &mut String,
+    ) -> anyhow::Result<Option<Result<(), StepFailure>>> {
+        let Some((kind, reached)) = self
+            .last_nav
+            .clone()
+            .filter(|(k, _)| !k.eq_ignore_ascii_case(class))
+        else {
+            return Ok(None);
+        };
+        let known = self.map.objects_of(&kind);
+        let mut tried: Vec<ObjectId> = reached.into_iter().collect();
+        for _ in 0..SURFACE_TRIES {
+            let Some(next) = self
+                .by_distance(&known)
+                .into_iter()
+                .map(|(_, id)| id)
+                .find(|id| !tried.contains(id))
+            else {
+                break;
+            };
+            tried.push(next.clone());
+            let rest: Vec<ObjectId> = known.iter().filter(|id| **id != next).cloned().collect();
+            match self.navigate_excluding(&kind, &HashSet::new(), &rest)? {
+                Ok(()) => {}
+                Err(StepFailure::OutOfBudget) => return Ok(Some(Err(StepFailure::OutOfBudget))),
+                Err(_) => continue,
+            }
+            if self.bring_into_view(class)? {
+                if let Some(done) = self.try_objects(step, class, last)? {
+                    return Ok(Some(done));
+                }
+            }
+        }
+        Ok(None)
+    }
+
+    /// `ids` with a known position, nearest to the camera first.
+    pub(super) fn by_distance(&self, ids: &[ObjectId]) -> Vec<(f64, ObjectId)> {
+        let here = self.obs.camera.position;
+        let mut v: Vec<(f64, ObjectId)> = ids
+            .iter()
+            .filter_map(|id| {
+                let p = self.map.object_position(id)?;
+                Some(((p[0] - here.x).hypot(p[2] - here.z), id.clone()))
+            })
+            .collect();
+        v.sort_by(|a, b| a.0.total_cmp(&b.0).then_with(|| a.1.cmp(&b.1)));
+        v
+    }
+
+    /// The known object of `class` nearest to the camera.
+    pub(super) fn nearest_of(&self, class: &str) -> Option<(f64, ObjectId)> {
+        self.by_distance(&self.map.objects_of(class))
+            .into_iter()
+            .next()
+    }
+
+    /// Whether `id` shows in the current frame.
+    pub(super) fn sees_instance(&self, id: &ObjectId) -> bool {
+        shows(&self.obs, id)
+    }
+
+    /// The objects an interaction on `class` tries, best first: the mask's IoU ranking; for a
+    /// pickup, every visible one with the just-put object first and other placed ones left out;
+    /// otherwise, once there is a last target, every visible one nearest to it first.
+    pub(super) fn candidates(&self, step: &PlanStep, class: &str) -> Vec<ObjectId> {
+        let mut ranked: Vec<ObjectId> =
+            mask::resolve(&self.obs, &mask::class_mask(&self.obs, class))
+                .into_iter()
+                .map(|r| r.0)
+                .collect();
+        let add_visible = |ranked: &mut Vec<ObjectId>| {
+            for (id, _) in mask::class_instances(&self.obs, class) {
+                if !ranked.contains(&id) {
+                    ranked.push(id);
+                }
+            }
+        };
+        if step.action == "PickupObject" {
+            add_visible(&mut ranked);
+            let recent = self.recent_put.as_ref();
+            ranked.retain(|id| Some(id) == recent || !self.placed.contains(id));
+            // Or the receptacle it was put into (a pot with the sponge just put in it, beside
+            // another pot in the fridge).
+            let kind = mask::frame_class(class);
+            let holder = self
+                .put_into
+                .last()
+                .map(|(r, _)| r)
+                .filter(|r| r.object_type().eq_ignore_ascii_case(&kind));
+            let first = recent
+                .filter(|r| ranked.contains(r))
+                .or(holder.filter(|r| ranked.contains(r)));
+            if let Some(r) = first {
+                ranked.retain(|id| id != r);
+                ranked.insert(0, r.clone());
+            }
+        } else if let Some(anchor) = self
+            .last_target
+            .as_ref()
+            .and_then(|t| self.map.object_position(t))
+        {
+            add_visible(&mut ranked);
+            let d = |id: &ObjectId| {
+                self.map.object_position(id).map_or(f64::INFINITY, |p| {
+                    (p[0] - anchor[0]).hypot(p[2] - anchor[2])
+                })
+            };
+            // Stable: IoU order breaks ties.
+            ranked.sort_by(|a, b| d(a).total_cmp(&d(b)));
+        }
+        if step.action == "PutObject" {
+            add_visible(&mut ranked);
+            if let Some((used, _)) = self.put_into.iter().rev().find(|(r, _)| ranked.contains(r)) {
+                let used = used.clone();
+                ranked.retain(|id| id != &used);
+                ranked.insert(0, used);
+            }
+        }
+        ranked
+    }
+
+    /// The other known objects of `class` when this agent already put something into one of
+    /// that class and knows where it is: the ones a Navigation leaves out.
+    pub(super) fn other_than_used(&self, class: &str) -> Vec<ObjectId> {
+        let Some((used, _)) = self.used_of(class) else {
+            return Vec::new();
+        };
+        self.map
+            .objects_of(&mask::frame_class(class))
+            .into_iter()
+            .filter(|id| *id != used)
+            .collect()
+    }
+
+    /// The last receptacle of `class` this agent put something into, if it knows where it is,
+    /// and the pose it put from.
+    pub(super) fn used_of(&self, class: &str) -> Option<(ObjectId, Pose)> {
+        let kind = mask::frame_class(class);
+        self.put_into
+            .iter()
+            .rev()
+            .find(|(r, _)| {
+                r.object_type().eq_ignore_ascii_case(&kind) && self.map.object_position(r).is_some()
+            })
+            .cloned()
+    }
+
+    /// Walk back to `pose` (cell and heading) and look as it looked.
+    pub(super) fn return_to(&mut self, pose: &Pose) -> anyhow::Result<Acted> {
+        for _ in 0..NAV_BUDGET {
+            let map = &self.map;
+            let goal = (pose.cell, pose.heading);
+            let Some(path) = shortest_path(
+                &self.obs.pose,
+                |c| map.traversable(c),
+                |s| s == goal,
+                SEARCH_STATES,
+            ) else {
+                return Ok(Acted::Ok);
+            };
+            let Some(a) = path.into_iter().next() else {
+                break;
+            };
+            if let Acted::OutOfBudget = self.act(a)? {
+                return Ok(Acted::OutOfBudget);
+            }
+        }
+        while self.obs.pose.horizon_deg != pose.horizon_deg {
+            let a = if pose.horizon_deg > self.obs.pose.horizon_deg {
+                Action::LookDown
+            } else {
+                Action::LookUp
+            };
+            match self.act(a)? {
+                Acted::Ok => {}
+                other => return Ok(other),
+            }
+        }
+        Ok(Acted::Ok)
+    }
+
+    /// Tilt through the horizons until `class` shows in the segmentation.
+    pub(super) fn bring_into_view(&mut self, class: &str) -> anyhow::Result<bool> {
+        self.tilt_until(|o| !mask::class_mask(o, class).is_empty())
+    }
+
+    /// Tilt through the horizons until `sees` holds for the frame.
+    pub(super) fn tilt_until(
+        &mut self,
+        sees: impl Fn(&Observation) -> bool,
+    ) -> anyhow::Result<bool> {
+        if sees(&self.obs) {
+            return Ok(true);
+        }
+        for a in [
+            Action::LookDown,
+            Action::LookDown,
+            Action::LookUp,
+            Action::LookUp,
+            Action::LookUp,
+            Action::LookUp,
+        ] {
+            let h = self.obs.pose.horizon_deg;
+            let blocked = match a {
+                Action::LookDown => h + 15 > HORIZON_MAX_DEG,
+                _ => h - 15 < HORIZON_MIN_DEG,
+            };
+            if blocked {
+                continue;
+            }
+            if let Acted::OutOfBudget = self.act(a)? {
+                return Ok(false);
+            }
+            if sees(&self.obs) {
+                return Ok(true);
+            }
+        }
+        Ok(false)
+    }
+}
+
+/// Whether `id` shows in the frame's segmentation.
+fn shows(obs: &Observation, id: &ObjectId) -> bool {
+    obs.instances.iter().enumerate().any(|(i, inst)| {
+        inst.object.as_ref() == Some(id) && obs.frame.instance.contains(&(i as u32))
+    })
+}

@@ -1,0 +1,183 @@
+//! From prompt to answer: embeddings of the 3D, goal and word tokens, the KV-cached forward
+//! pass, the greedy "I saw", and greedy steps under the grammar.
+
+use candle_core::{IndexOp, Tensor};
+
+use super::goal::GoalEntry;
+use super::{Query, SceneLlm};
+use crate::decode::StepMask;
+use crate::error::{PlannerError, Result};
+use crate::model::{Cache, Ops};
+use crate::prompt::NEXT_STEP;
+use crate::vocab;
+
+/// Longest "I saw" answer, in tokens: plain texts are about half as long as grounded ones.
+/// A description cut at the token cap, back to its last whole item (items are joined by "; ").
+pub(super) fn whole_items(text: &str) -> &str {
+    text.rfind("; ").map_or(text, |at| text[..at].trim_end())
+}
+
+fn max_description_tokens(saw: crate::saw::SawFormat) -> usize {
+    match saw {
+        crate::saw::SawFormat::Plain => 64,
+        crate::saw::SawFormat::Grounded => 128,
+    }
+}
+
+impl SceneLlm {
+    /// `[3D] features [/3D]` (if any) followed by the prompt's embeddings, as (T, H).
+    pub(super) fn prefix(&self, features: &[f32], prompt: &str) -> Result<Tensor> {
+        let device = self.trainer.device();
+        let dim = self.trainer.state().feature_dim;
+        let mut parts = Vec::new();
+        if !features.is_empty() {
+            let f = Tensor::from_slice(features, (features.len() / dim, dim), device)?;
+            parts.push(self.trainer.projector.scene_block(&f)?);
+        }
+        parts.push(self.embed(&vocab::encode(self.trainer.tokenizer(), prompt)?)?);
+        Ok(Tensor::cat(&parts, 0)?)
+    }
+
+    /// The planning query: the goal's words, or `[goal] goal tokens [/goal]` before the rest.
+    pub(super) fn planning_prefix(
+        &self,
+        scene: &[f32],
+        description: &str,
+        goal: &str,
+        spoken: &[String],
+    ) -> Result<Tensor> {
+        let prompt = crate::prompt::planning_query(description, goal, spoken).after;
+        let Some(encoder) = &self.goal_encoder else {
+            return self.prefix(scene, &prompt);
+        };
+        let GoalEntry { states, read, .. } = self.goal_entry(encoder, goal)?;
+        let mut rest = crate::prompt::without_task(&prompt, goal);
+        if let Some(r) = &read {
+            rest = crate::prompt::with_goal_line(&rest, &r.parse.sentence());
+        }
+        let rest = self.prefix(scene, &rest)?;
+        Ok(Tensor::cat(
+            &[&self.trainer.goal_block(&states)?, &rest],
+            0,
+        )?)
+    }
+
+    pub(super) fn embed(&self, ids: &[u32]) -> Result<Tensor> {
+        let t = Tensor::new(ids, self.trainer.device())?.unsqueeze(0)?;
+        Ok(self.trainer.llama.embed_ids(&t)?.squeeze(0)?)
+    }
+
+    /// Logits after `x` (T, H) at `pos`, through the cache: the head on the last row only
+    /// (on every row of a 500-token prefill it would cost SmolLM2 a tenth of the pass).
+    pub(super) fn next_logits(
+        &self,
+        x: &Tensor,
+        pos: usize,
+        cache: &mut Cache,
+    ) -> Result<Vec<f32>> {
+        let n = x.dims()[0];
+        let llama = &self.trainer.llama;
+        let hidden = llama.forward_hidden(&x.unsqueeze(0)?, pos, Some(cache), Ops::Fused)?;
+        let last = hidden.i((0, n - 1))?.unsqueeze(0)?;
+        Ok(llama.logits(&last)?.squeeze(0)?.to_vec1::<f32>()?)
+    }
+
+    /// The egocentric query: frame tokens, " I saw" → greedy text until the end token.
+    pub fn describe(&self, frame_features: &[f32]) -> Result<String> {
+        let prefix = self.prefix(frame_features, &crate::prompt::frame_query().after)?;
+        let mut cache = Cache::default();
+        let mut logits = self.next_logits(&prefix, 0, &mut cache)?;
+        let mut out = Vec::new();
+        let cap = max_description_tokens(self.trainer.state().saw);
+        let mut ended = false;
+        for pos in prefix.dims()[0]..prefix.dims()[0] + cap {
+            let best = logits
+                .iter()
+                .enumerate()
+                .max_by(|a, b| a.1.total_cmp(b.1))
+                .map_or(self.trainer.eos(), |(i, _)| i as u32);
+            if best == self.trainer.eos() {
+                ended = true;
+                break;
+            }
+            out.push(best);
+            logits = self.next_logits(&self.embed(&[best])?, pos, &mut cache)?;
+        }
+        let text = self
+            .trainer
+            .tokenizer()
+            .decode(&out, true)
+            .map_err(|e| PlannerError::Invalid(format!("decoding the description: {e}")))?;
+        Ok(if ended {
+            text
+        } else {
+            whole_items(&text).to_string()
+        })
+    }
+
+    /// The planning query's greedy answer under the grammar, within `mask` if given.
+    pub(super) fn answer(&self, query: &Query<'_>, mask: Option<&StepMask>) -> Result<String> {
+        Ok(self.answer_and_next(query, mask, &|_| false)?.0)
+    }
+
+    /// [`SceneLlm::answer`], and where `peek` holds for the answer, the step the model
+    /// would plan after it, on the same cache (as a static plan goes on).
+    pub(super) fn answer_and_next(
+        &self,
+        query: &Query<'_>,
+        mask: Option<&StepMask>,
+        peek: &dyn Fn(&str) -> bool,
+    ) -> Result<(String, Option<String>)> {
+        let spoken: Vec<String> = query.done.iter().map(|s| self.words.speak(s)).collect();
+        let prefix = self.planning_prefix(query.scene, query.description, query.goal, &spoken)?;
+        let mut cache = Cache::default();
+        let logits = self.next_logits(&prefix, 0, &mut cache)?;
+        let (step, tokens) = self.decode_step(logits, prefix.dims()[0], &mut cache, mask)?;
+        if !peek(&step) {
+            return Ok((step, None));
+        }
+        let between = self.between_steps()?;
+        let pos = prefix.dims()[0] + tokens;
+        let logits = self.next_logits(&self.embed(&between)?, pos, &mut cache)?;
+        let (next, _) = self.decode_step(logits, pos + between.len(), &mut cache, mask)?;
+        Ok((step, Some(next)))
+    }
+
+    /// The grammar's greedy step from `logits` (those after position `pos - 1`), feeding its
+    /// tokens through the cache; returns the step and its token count.
+    pub(super) fn decode_step(
+        &self,
+        logits: Vec<f32>,
+        pos: usize,
+        cache: &mut Cache,
+        mask: Option<&StepMask>,
+    ) -> Result<(String, usize)> {
+        let mut first = Some(logits);
+        let (step, tokens) =
+            self.grammar
+                .decode(mask, |so_far| match (so_far.last(), first.take()) {
+                    (None, Some(l)) => Ok(l),
+                    (Some(&t), _) => {
+                        self.next_logits(&self.embed(&[t])?, pos + so_far.len() - 1, cache)
+                    }
+                    (None, None) => unreachable_logits(),
+                })?;
+        Ok((step, tokens.len()))
+    }
+
+    /// The tokens given between a completed step and the next: its closing token, then
+    /// `. Next-step:`.
+    pub(super) fn between_steps(&self) -> Result<Vec<u32>> {
+        Ok(std::iter::once(self.step_end)
+            .chain(vocab::encode(self.trainer.tokenizer(), NEXT_STEP)?)
+            .collect())
+    }
+}
+
+/// The grammar asks for the first logits once only; a second ask is a bug, reported as data.
+fn unreachable_logits() -> Result<Vec<f32>> {
+    Err(crate::PlannerError::Table {
+        path: "<step grammar>".into(),
+        message: "asked twice for a step's first logits".into(),
+    })
+}

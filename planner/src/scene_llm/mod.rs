@@ -1,0 +1,288 @@
+//! Scene-LLM at inference: one type holding the checkpoint, its goal reader and its step
+//! grammar, with the entry points the agent and the static planner ask: the "I saw" of a
+//! frame ([`SceneLlm::describe`]), the next step of a [`Query`], the search for another place,
+//! a whole static plan and a plan's score.
+//!
+//! - [`decode`]: prompts to embeddings, the KV-cached forward pass, greedy text and steps.
+//! - [`goal`]: the goal's tokens, the parser's reading and the steps it allows, cached.
+//! - [`steps`]: the loop's queries (next step, another place, a choice among steps) and the
+//!   seen-places rule.
+//! - [`plan`]: whole static plans by beam search, and teacher-forced plan scores.
+
+mod decode;
+mod goal;
+mod plan;
+mod steps;
+#[cfg(test)]
+mod tests;
+
+use std::collections::{BTreeSet, HashMap};
+use std::path::Path;
+use std::sync::PoisonError;
+
+use envs::alfred::Constants;
+
+use crate::decode::{StepGrammar, StepMask};
+use crate::error::{InContext, PlannerError, Result};
+use crate::goal_parse::{GoalParse, GoalParser, ReadGoal};
+use crate::goal_steps::StepFilter;
+use crate::prompt::{StepWords, STEP_END};
+use crate::step_classes::{grammar_steps, places, step_classes, step_words};
+use crate::supports::{Places, Supports};
+use crate::text_encoder::TextEncoder;
+use crate::tokens::Tokenizer3d;
+use crate::train::{TrainState, Trainer};
+use crate::vocab;
+
+use goal::GoalEntry;
+pub use plan::MAX_PLAN_STEPS;
+pub use steps::{ground_pickups, parse_step, place_for_pickup};
+
+/// One planning query: what the model reads to choose a step.
+#[derive(Clone, Copy)]
+pub struct Query<'a> {
+    /// Scene tokens (empty: the text-only ablation).
+    pub scene: &'a [f32],
+    /// The object classes the frames have shown: the goal constraint lets the scene widen a
+    /// parse (`StepFilter::in_scene`).
+    pub seen: &'a BTreeSet<String>,
+    /// What the frames have shown objects resting on: with it, a Navigation the model would
+    /// follow with a pickup goes where such an object was seen ([`place_for_pickup`]).
+    pub supports: Option<&'a Supports>,
+    /// The "I saw" of the current frame.
+    pub description: &'a str,
+    pub goal: &'a str,
+    /// The steps completed, as plans write them (static plans start with none).
+    pub done: &'a [String],
+}
+
+/// No classes seen.
+static NOTHING_SEEN: BTreeSet<String> = BTreeSet::new();
+
+impl<'a> Query<'a> {
+    /// A query that has seen nothing, knows no supports and has done no step.
+    pub fn new(scene: &'a [f32], description: &'a str, goal: &'a str) -> Query<'a> {
+        Query {
+            scene,
+            seen: &NOTHING_SEEN,
+            supports: None,
+            description,
+            goal,
+            done: &[],
+        }
+    }
+
+    /// The same query after `done`.
+    pub fn after(self, done: &'a [String]) -> Query<'a> {
+        Query { done, ..self }
+    }
+
+    /// The same query where the frames have shown `seen`.
+    pub fn seeing(self, seen: &'a BTreeSet<String>) -> Query<'a> {
+        Query { seen, ..self }
+    }
+}
+
+/// Scene-LLM at inference: a trained checkpoint (projection, language model, tokenizer and
+/// its model card), the goal encoder and parser it reads the goal with, and the step grammar
+/// its answers are decoded under.
+pub struct SceneLlm {
+    trainer: Trainer,
+    /// The frozen goal encoder, for a checkpoint that reads the goal as goal tokens.
+    goal_encoder: Option<TextEncoder>,
+    /// The goal parser whose sentence its planning prompts hold, when it was trained so.
+    goal_parser: Option<GoalParser>,
+    /// Goal tokens (and the parser's reading) of the goals seen lately: an episode asks with
+    /// one goal at every step.
+    goal_cache: std::sync::Mutex<HashMap<String, GoalEntry>>,
+    /// Decode only steps that keep to the goal parser's reading (`crate::goal_steps`).
+    keep_to_goal: bool,
+    /// The masks of the filters met lately (a filter widened by the scene is met again at
+    /// every later step of its episode).
+    masks: std::sync::Mutex<HashMap<StepFilter, std::sync::Arc<StepMask>>>,
+    grammar: StepGrammar,
+    words: StepWords,
+    /// The receptacle and lamp classes as steps name them (lower-case): the places another
+    /// Navigation may look for an object ([`SceneLlm::next_navigation`]). Not the movable
+    /// receptacles: ALFRED's plans walk to a pot or a mug only for that pot or mug itself,
+    /// never to find something else in it (a potato looked for in a mug, a pot taken for the
+    /// pan that is in the fridge).
+    places: BTreeSet<String>,
+    /// The token that closes a step ([`STEP_END`]).
+    step_end: u32,
+    /// The classes a seen object may rest on.
+    support_classes: Places,
+    /// The 3D tokenizer (its semantic table read once, at load: a missing table is a setup
+    /// error, not every episode's).
+    tokens: Tokenizer3d,
+}
+
+/// The weights decoding reads (`SCENE_LLM_DECODE`: f32, q8_0, q4_0 or q4_1): by default q8_0
+/// for a pretrained backbone (BENCHMARKS.md, "Inference speed"), f32 for `tiny`, whose
+/// figures are measured exact.
+pub fn decode_weights(pretrained: bool) -> Result<Option<candle_core::quantized::GgmlDType>> {
+    use candle_core::quantized::GgmlDType;
+    let asked = std::env::var("SCENE_LLM_DECODE").ok();
+    Ok(match asked.as_deref() {
+        None | Some("") => pretrained.then_some(GgmlDType::Q8_0),
+        Some("f32") => None,
+        Some("q8_0") => Some(GgmlDType::Q8_0),
+        Some("q4_0") => Some(GgmlDType::Q4_0),
+        Some("q4_1") => Some(GgmlDType::Q4_1),
+        Some(other) => {
+            return Err(PlannerError::Invalid(format!(
+                "SCENE_LLM_DECODE is {other:?}; use f32, q8_0, q4_0 or q4_1"
+            )))
+        }
+    })
+}
+
+/// The goal encoder and parser a checkpoint reads the goal with (the encoder its folder
+/// holds, else the bundled one), checked against its model card.
+fn goal_reader(dir: &Path, card: &TrainState) -> Result<(Option<TextEncoder>, Option<GoalParser>)> {
+    let state_file = dir.join("state.json");
+    let encoder = if card.goal_dim > 0 {
+        let own = dir.join("encoder");
+        let at = if own.exists() {
+            own
+        } else {
+            envs::bundled::ENCODER.require()?
+        };
+        let encoder = TextEncoder::load(&at)
+            .in_context(|| format!("loading the goal encoder {}", at.display()))?;
+        if encoder.dim() != card.goal_dim {
+            return Err(PlannerError::data(
+                &state_file,
+                format!(
+                    "goal tokens of width {}, but the encoder {} gives {}",
+                    card.goal_dim,
+                    at.display(),
+                    encoder.dim()
+                ),
+            ));
+        }
+        Some(encoder)
+    } else {
+        None
+    };
+    if !card.goal_parse {
+        return Ok((encoder, None));
+    }
+    if encoder.is_none() {
+        return Err(PlannerError::data(
+            &state_file,
+            "goal_parse is set but the model reads no goal tokens",
+        ));
+    }
+    let parser = GoalParser::load(dir)
+        .in_context(|| format!("loading the goal parser of {}", dir.display()))?;
+    Ok((encoder, Some(parser)))
+}
+
+/// Goals whose tokens are kept at once.
+pub(super) const GOAL_CACHE: usize = 64;
+
+impl SceneLlm {
+    pub fn load(dir: &Path, constants: &Constants) -> Result<SceneLlm> {
+        // LoRA folded into the base: inference runs one matmul per projection.
+        let mut trainer = Trainer::load_weights(dir)
+            .and_then(Trainer::merged)
+            .in_context(|| format!("loading {}", dir.display()))?;
+        let decoding = decode_weights(trainer.state().backbone.is_pretrained())?;
+        trainer
+            .llama
+            .quantize_decoding(decoding)
+            .in_context(|| format!("quantising {} for decoding", dir.display()))?;
+        let words = step_words(constants);
+        let step_end = trainer.tokenizer().token_to_id(STEP_END).ok_or_else(|| {
+            PlannerError::data(
+                &dir.join("tokenizer.json"),
+                format!("the tokenizer has no {STEP_END:?} token to close a step"),
+            )
+        })?;
+        let grammar = StepGrammar::new(grammar_steps(constants), step_end, |s| {
+            vocab::encode(trainer.tokenizer(), &words.speak(s))
+        })
+        .in_context(|| format!("the step grammar of {}", dir.display()))?;
+        let (goal_encoder, goal_parser) = goal_reader(dir, trainer.state())?;
+        let tokens = crate::tokens::bundled(trainer.state().tokens)?;
+        Ok(SceneLlm {
+            tokens,
+            trainer,
+            goal_encoder,
+            goal_parser,
+            goal_cache: std::sync::Mutex::new(HashMap::new()),
+            keep_to_goal: true,
+            masks: std::sync::Mutex::new(HashMap::new()),
+            grammar,
+            words,
+            // A look_at goal's lamp is a place too: its toggle failing where the plan went
+            // (no desk lamp in sight) sends the agent to another lamp.
+            places: step_classes(constants)
+                .1
+                .iter()
+                .filter(|r| !constants.movable_receptacles.contains(r))
+                .map(|r| r.to_lowercase())
+                .chain(["desklamp", "floorlamp"].map(String::from))
+                .collect(),
+            step_end,
+            support_classes: places(constants),
+        })
+    }
+    /// How many of `text`'s words the checkpoint's tokenizer cannot spell (its unknown token):
+    /// the goal encoder's WordPiece when the goal is read as goal tokens.
+    pub fn unknown_words(&self, text: &str) -> Result<usize> {
+        if let Some(e) = &self.goal_encoder {
+            return e.unknown_words(text);
+        }
+        let tokenizer = self.trainer.tokenizer();
+        let unk = ["<unk>", "[UNK]", "<|unk|>"]
+            .iter()
+            .filter_map(|t| tokenizer.token_to_id(t))
+            .collect::<Vec<u32>>();
+        let ids = vocab::encode(tokenizer, text)?;
+        Ok(ids.iter().filter(|i| unk.contains(i)).count())
+    }
+    /// The 3D tokens this checkpoint was trained on.
+    pub fn tokenizer_3d(&self) -> Result<Tokenizer3d> {
+        Ok(self.tokens.clone())
+    }
+    /// Whether decoding keeps to the goal parser's reading (on by default, where the
+    /// checkpoint has a parser; off: the decoder alone, as trained).
+    pub fn set_keep_to_goal(&mut self, on: bool) {
+        self.keep_to_goal = on;
+        self.goal_cache
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .clear();
+    }
+    /// Whether decoding keeps to the goal parser's reading: asked, and there is a parser.
+    pub fn keeps_to_goal(&self) -> bool {
+        self.keep_to_goal && self.goal_parser.is_some()
+    }
+    /// What the goal parser reads in `goal` (None: the model has no parser).
+    pub fn parse_goal(&self, goal: &str) -> Result<Option<GoalParse>> {
+        Ok(self.read_goal(goal)?.map(|r| r.parse))
+    }
+    /// [`SceneLlm::parse_goal`] with each head's confidence.
+    pub fn read_goal(&self, goal: &str) -> Result<Option<ReadGoal>> {
+        match &self.goal_encoder {
+            Some(e) => Ok(self.goal_entry(e, goal)?.read),
+            None => Ok(None),
+        }
+    }
+    /// The classes a seen object may rest on, for a [`SceneTracker`].
+    pub fn support_classes(&self) -> &Places {
+        &self.support_classes
+    }
+    /// Whether `class` (as plans name it, any case) is a place a search may walk to.
+    pub fn is_place(&self, class: &str) -> bool {
+        self.places.contains(&class.to_lowercase())
+    }
+
+    /// The checkpoint's model card: its backbone, 3D-token recipe, "I saw" format, goal
+    /// width and adapter (and the schedule it was trained with).
+    pub fn card(&self) -> &TrainState {
+        self.trainer.state()
+    }
+}
