@@ -167,6 +167,149 @@ const UNSEEN_PAIR_LOG_PENALTY: f32 = 2.0;
 /// Labels per head the joint reading weighs (the sliced head has two).
 const CANDIDATES: usize = 4;
 
+/// Each head's name and its labels, a label's id being its position.
+type HeadLabels = Vec<(String, Vec<String>)>;
+
+/// Each head's labels in the order the targets first name them, and per head each target's
+/// label id (its position in that head's list).
+fn label_ids(targets: &[GoalParse]) -> (HeadLabels, Vec<Vec<u32>>) {
+    let mut heads: HeadLabels = HEADS.iter().map(|h| (h.to_string(), Vec::new())).collect();
+    let mut index: Vec<HashMap<String, u32>> = vec![HashMap::new(); HEADS.len()];
+    let mut y: Vec<Vec<u32>> = vec![Vec::new(); HEADS.len()];
+    for t in targets {
+        for (k, label) in t.labels().into_iter().enumerate() {
+            let next = heads[k].1.len() as u32;
+            let id = *index[k].entry(label.clone()).or_insert(next);
+            if id == next {
+                heads[k].1.push(label);
+            }
+            y[k].push(id);
+        }
+    }
+    (heads, y)
+}
+
+/// The goals a fit learns from: their token states and, per head, each goal's label id.
+struct FitSet<'a> {
+    blocks: &'a [Vec<f32>],
+    dim: usize,
+    y: Vec<Vec<u32>>,
+    device: Device,
+}
+
+impl FitSet<'_> {
+    /// Goals a fit batch holds at most.
+    const BATCH: usize = 512;
+    /// Passes over the goals a training makes.
+    const EPOCHS: usize = 30;
+
+    /// The padded states and mask of goals `ids` ([`batch`]).
+    fn rows_of(&self, ids: &[u32]) -> Result<(Tensor, Tensor)> {
+        let picked: Vec<&[f32]> = ids
+            .iter()
+            .map(|&i| self.blocks[i as usize].as_slice())
+            .collect();
+        batch(&picked, self.dim, &self.device)
+    }
+
+    /// Batches (positions in `order`) of goals of like length, sorted within windows of
+    /// eight batches, so that little of a batch is padding.
+    fn by_length(&self, order: &[u32]) -> Vec<Vec<usize>> {
+        let mut out = Vec::new();
+        let positions: Vec<usize> = (0..order.len()).collect();
+        for window in positions.chunks(8 * Self::BATCH) {
+            let mut w = window.to_vec();
+            w.sort_by_key(|&j| self.blocks[order[j] as usize].len());
+            out.extend(w.chunks(Self::BATCH).map(<[usize]>::to_vec));
+        }
+        out
+    }
+
+    /// Trains `parser` (its variables are `varmap`'s) on goals `rows` with AdamW.
+    fn train(&self, parser: &GoalParser, varmap: &VarMap, rows: &[u32]) -> Result<()> {
+        let mut opt = candle_nn::AdamW::new(
+            varmap.all_vars(),
+            candle_nn::ParamsAdamW {
+                lr: 2e-3,
+                weight_decay: 0.01,
+                ..Default::default()
+            },
+        )?;
+        for epoch in 0..Self::EPOCHS {
+            // A fixed shuffle per epoch (a stride walk), so a fit is reproducible.
+            let n = rows.len();
+            let stride = [7919usize, 104729, 1299709][epoch % 3];
+            let order: Vec<u32> = (0..n).map(|i| rows[(i * stride + epoch) % n]).collect();
+            for positions in self.by_length(&order) {
+                let chunk: Vec<u32> = positions.iter().map(|&j| order[j]).collect();
+                if let Some(l) = self.loss(parser, &chunk)? {
+                    opt.backward_step(&l)?;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// The heads' cross-entropies on goals `chunk`, summed in head order (`None`: no heads).
+    fn loss(&self, parser: &GoalParser, chunk: &[u32]) -> Result<Option<Tensor>> {
+        let (xb, mb) = self.rows_of(chunk)?;
+        let mut loss: Option<Tensor> = None;
+        for (k, logits) in parser.logits(&xb, &mb)?.into_iter().enumerate() {
+            let yk: Vec<u32> = chunk.iter().map(|&i| self.y[k][i as usize]).collect();
+            let l = candle_nn::loss::cross_entropy(
+                &logits,
+                &Tensor::new(yk.as_slice(), &self.device)?,
+            )?;
+            loss = Some(match loss {
+                Some(s) => (s + l)?,
+                None => l,
+            });
+        }
+        Ok(loss)
+    }
+
+    /// The share of goals `rows` that `parser` gets right on every head, and per head (NaN
+    /// when `rows` is empty).
+    fn score(&self, parser: &GoalParser, rows: &[u32]) -> Result<(f64, Vec<f64>)> {
+        if rows.is_empty() {
+            return Ok((f64::NAN, vec![f64::NAN; HEADS.len()]));
+        }
+        let preds = self.predict(parser, rows)?;
+        let y = &self.y;
+        let n = rows.len().max(1) as f64;
+        let per: Vec<f64> = (0..HEADS.len())
+            .map(|k| {
+                rows.iter()
+                    .zip(&preds[k])
+                    .filter(|(&i, &p)| y[k][i as usize] == p)
+                    .count() as f64
+                    / n
+            })
+            .collect();
+        let all = (0..rows.len())
+            .filter(|&r| (0..HEADS.len()).all(|k| y[k][rows[r] as usize] == preds[k][r]))
+            .count() as f64
+            / n;
+        Ok((all, per))
+    }
+
+    /// Per head, the label `parser` predicts for each goal of `rows`, in their order.
+    fn predict(&self, parser: &GoalParser, rows: &[u32]) -> Result<Vec<Vec<u32>>> {
+        let mut preds: Vec<Vec<u32>> = vec![vec![0; rows.len()]; HEADS.len()];
+        for positions in self.by_length(rows) {
+            let chunk: Vec<u32> = positions.iter().map(|&j| rows[j]).collect();
+            let (xb, mb) = self.rows_of(&chunk)?;
+            for (k, l) in parser.logits(&xb, &mb)?.iter().enumerate() {
+                let l = l.argmax(D::Minus1)?.to_vec1::<u32>()?;
+                for (&j, p) in positions.iter().zip(l) {
+                    preds[k][j] = p;
+                }
+            }
+        }
+        Ok(preds)
+    }
+}
+
 /// Goals' token states (each T × dim, row-major) padded to the longest, B × T × dim, with a
 /// mask of their real rows, B × T × 1 (a goal without rows gets one zero row).
 fn batch(blocks: &[&[f32]], dim: usize, device: &Device) -> Result<(Tensor, Tensor)> {
@@ -337,24 +480,12 @@ impl GoalParser {
                 ),
             });
         }
-        let mut heads: Vec<(String, Vec<String>)> =
-            HEADS.iter().map(|h| (h.to_string(), Vec::new())).collect();
-        let mut index: Vec<HashMap<String, u32>> = vec![HashMap::new(); HEADS.len()];
-        let mut y: Vec<Vec<u32>> = vec![Vec::new(); HEADS.len()];
-        for t in targets {
-            for (k, label) in t.labels().into_iter().enumerate() {
-                let next = heads[k].1.len() as u32;
-                let id = *index[k].entry(label.clone()).or_insert(next);
-                if id == next {
-                    heads[k].1.push(label);
-                }
-                y[k].push(id);
-            }
-        }
-        let device = Device::Cpu;
-        let rows_of = |ids: &[u32]| -> Result<(Tensor, Tensor)> {
-            let picked: Vec<&[f32]> = ids.iter().map(|&i| blocks[i as usize].as_slice()).collect();
-            batch(&picked, dim, &device)
+        let (heads, y) = label_ids(targets);
+        let set = FitSet {
+            blocks,
+            dim,
+            y,
+            device: Device::Cpu,
         };
         let labels = Labels {
             dim,
@@ -363,94 +494,12 @@ impl GoalParser {
             pairs: Vec::new(),
             pooling,
         };
-        const BATCH: usize = 512;
-        // Batches (positions in `order`) of goals of like length, sorted within windows of
-        // eight batches, so that little of a batch is padding.
-        let by_length = |order: &[u32]| -> Vec<Vec<usize>> {
-            let mut out = Vec::new();
-            let positions: Vec<usize> = (0..order.len()).collect();
-            for window in positions.chunks(8 * BATCH) {
-                let mut w = window.to_vec();
-                w.sort_by_key(|&j| blocks[order[j] as usize].len());
-                out.extend(w.chunks(BATCH).map(<[usize]>::to_vec));
-            }
-            out
-        };
         let held: Vec<u32> = (0..blocks.len() as u32).filter(|i| i % 10 == 9).collect();
         let kept: Vec<u32> = (0..blocks.len() as u32).filter(|i| i % 10 != 9).collect();
-        let fit_on = |parser: &GoalParser, varmap: &VarMap, rows: &[u32]| -> Result<()> {
-            let mut opt = candle_nn::AdamW::new(
-                varmap.all_vars(),
-                candle_nn::ParamsAdamW {
-                    lr: 2e-3,
-                    weight_decay: 0.01,
-                    ..Default::default()
-                },
-            )?;
-            const EPOCHS: usize = 30;
-            for epoch in 0..EPOCHS {
-                // A fixed shuffle per epoch (a stride walk), so a fit is reproducible.
-                let n = rows.len();
-                let stride = [7919usize, 104729, 1299709][epoch % 3];
-                let order: Vec<u32> = (0..n).map(|i| rows[(i * stride + epoch) % n]).collect();
-                for positions in by_length(&order) {
-                    let chunk: Vec<u32> = positions.iter().map(|&j| order[j]).collect();
-                    let (xb, mb) = rows_of(&chunk)?;
-                    let mut loss: Option<Tensor> = None;
-                    for (k, logits) in parser.logits(&xb, &mb)?.into_iter().enumerate() {
-                        let yk: Vec<u32> = chunk.iter().map(|&i| y[k][i as usize]).collect();
-                        let l = candle_nn::loss::cross_entropy(
-                            &logits,
-                            &Tensor::new(yk.as_slice(), &device)?,
-                        )?;
-                        loss = Some(match loss {
-                            Some(s) => (s + l)?,
-                            None => l,
-                        });
-                    }
-                    if let Some(l) = loss {
-                        opt.backward_step(&l)?;
-                    }
-                }
-            }
-            Ok(())
-        };
-        let score = |parser: &GoalParser, rows: &[u32]| -> Result<(f64, Vec<f64>)> {
-            if rows.is_empty() {
-                return Ok((f64::NAN, vec![f64::NAN; HEADS.len()]));
-            }
-            // Per head, the prediction for each goal of `rows`, in their order.
-            let mut preds: Vec<Vec<u32>> = vec![vec![0; rows.len()]; HEADS.len()];
-            for positions in by_length(rows) {
-                let chunk: Vec<u32> = positions.iter().map(|&j| rows[j]).collect();
-                let (xb, mb) = rows_of(&chunk)?;
-                for (k, l) in parser.logits(&xb, &mb)?.iter().enumerate() {
-                    let l = l.argmax(D::Minus1)?.to_vec1::<u32>()?;
-                    for (&j, p) in positions.iter().zip(l) {
-                        preds[k][j] = p;
-                    }
-                }
-            }
-            let n = rows.len().max(1) as f64;
-            let per: Vec<f64> = (0..HEADS.len())
-                .map(|k| {
-                    rows.iter()
-                        .zip(&preds[k])
-                        .filter(|(&i, &p)| y[k][i as usize] == p)
-                        .count() as f64
-                        / n
-                })
-                .collect();
-            let all = (0..rows.len())
-                .filter(|&r| (0..HEADS.len()).all(|k| y[k][rows[r] as usize] == preds[k][r]))
-                .count() as f64
-                / n;
-            Ok((all, per))
-        };
         let varmap = VarMap::new();
-        let parser = GoalParser::build(labels, &varmap, &device)?;
-        fit_on(&parser, &varmap, &kept)?;
-        let (all_right, per) = score(&parser, &held)?;
+        let parser = GoalParser::build(labels, &varmap, &set.device)?;
+        set.train(&parser, &varmap, &kept)?;
+        let (all_right, per) = set.score(&parser, &held)?;
         let report = FitReport {
             held_out: held.len(),
             all_right,
@@ -459,8 +508,8 @@ impl GoalParser {
         // The report stands; the parser that ships has seen every goal.
         let all: Vec<u32> = (0..blocks.len() as u32).collect();
         let varmap = VarMap::new();
-        let mut parser = GoalParser::build(parser.labels, &varmap, &device)?;
-        fit_on(&parser, &varmap, &all)?;
+        let mut parser = GoalParser::build(parser.labels, &varmap, &set.device)?;
+        set.train(&parser, &varmap, &all)?;
         parser.learn_pairs(targets);
         Ok((parser, report))
     }

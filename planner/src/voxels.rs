@@ -110,15 +110,22 @@ impl Voxelizer {
     /// Points must come in increasing pixel order (as [`FramePoints::from_observation`] makes
     /// them).
     pub fn voxelize(&mut self, points: &FramePoints) -> FrameVoxels {
+        let link2 = self.link_m * self.link_m;
+        let keys = self.find_runs(points, link2);
+        self.link_rows(points, link2);
+        let best = self.largest_clusters(keys.len());
+        let sums = self.cluster_sums(points, &best);
+        sums.into_frame(self.resolution_m, &keys, &best)
+    }
+
+    /// Step 1, the runs: maximal stretches of a row whose consecutive points share a voxel and
+    /// are linked. A run lies in one voxel; its points are contiguous. Fills `runs` and
+    /// `run_of_point`; returns the voxels' keys in the order their first run came (a run's
+    /// `slot` indexes them).
+    fn find_runs(&mut self, points: &FramePoints, link2: f32) -> Vec<VoxelKey> {
         let n = points.len();
         let w = points.width.max(1);
         let inv = 1.0 / self.resolution_m;
-        let link2 = self.link_m * self.link_m;
-        let close = |a: &[f32; 3], b: &[f32; 3]| {
-            (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2) <= link2
-        };
-        // 1. Runs: maximal stretches of a row whose consecutive points share a voxel and are
-        //    linked. A run lies in one voxel; its points are contiguous.
         let mut slots: FastMap<VoxelKey, u32> = FastMap::default();
         let mut keys: Vec<VoxelKey> = Vec::new();
         self.runs.clear();
@@ -132,7 +139,7 @@ impl Voxelizer {
                 && key == prev_key
                 && px == points.pixel[i - 1] + 1
                 && !(px as usize).is_multiple_of(w)
-                && close(p, &points.world[i - 1]);
+                && close(p, &points.world[i - 1], link2);
             if continues {
                 if let Some(run) = self.runs.last_mut() {
                     run.end += 1;
@@ -151,7 +158,13 @@ impl Voxelizer {
             prev_key = key;
             self.run_of_point.push(self.runs.len() as u32 - 1);
         }
-        // 2. Link runs to the row above (the down-neighbour links), by union-find over runs.
+        keys
+    }
+
+    /// Step 2: links runs to the row above (the down-neighbour links), by union-find over runs
+    /// (`parent`, `size`).
+    fn link_rows(&mut self, points: &FramePoints, link2: f32) {
+        let w = points.width.max(1);
         self.point_of_pixel.clear();
         self.point_of_pixel.resize(w * points.height, NONE);
         for (i, &px) in points.pixel.iter().enumerate() {
@@ -159,13 +172,12 @@ impl Voxelizer {
                 *slot = i as u32;
             }
         }
-        let runs = self.runs.len();
         self.parent.clear();
-        self.parent.extend(0..runs as u32);
+        self.parent.extend(0..self.runs.len() as u32);
         self.size.clear();
         self.size.extend(self.runs.iter().map(|r| r.end - r.start));
         let mut last_pair = (NONE, NONE);
-        for i in 0..n {
+        for i in 0..points.len() {
             let px = points.pixel[i] as usize;
             let Some(&j) = px
                 .checked_sub(w)
@@ -181,13 +193,18 @@ impl Voxelizer {
                 continue;
             }
             let (ra, rb) = (&self.runs[pair.0 as usize], &self.runs[pair.1 as usize]);
-            if ra.slot == rb.slot && close(&points.world[i], &points.world[j as usize]) {
+            if ra.slot == rb.slot && close(&points.world[i], &points.world[j as usize], link2) {
                 union(&mut self.parent, &mut self.size, pair.0, pair.1);
                 last_pair = pair;
             }
         }
-        // 3. The largest cluster of each voxel; ties go to the cluster with the earliest point.
-        let mut best: Vec<(u32, u32, u32)> = vec![(0, NONE, NONE); keys.len()]; // (size, first, root)
+    }
+
+    /// Step 3: the largest cluster of each of `voxels` voxels as (size, first point, root run);
+    /// ties go to the cluster with the earliest point. Leaves every run's `parent` its root.
+    fn largest_clusters(&mut self, voxels: usize) -> Vec<(u32, u32, u32)> {
+        let runs = self.runs.len();
+        let mut best: Vec<(u32, u32, u32)> = vec![(0, NONE, NONE); voxels];
         let mut first_of_root: Vec<u32> = vec![NONE; runs];
         for r in 0..runs {
             let root = find(&mut self.parent, r as u32) as usize;
@@ -205,10 +222,15 @@ impl Voxelizer {
                 best[s] = (size, first, root);
             }
         }
-        // 4. Average the largest cluster's colour and position; histogram its classes.
-        let mut rgb: Vec<[u32; 3]> = vec![[0; 3]; keys.len()];
-        let mut xyz: Vec<[f32; 3]> = vec![[0.0; 3]; keys.len()];
-        let mut classes: Vec<Vec<(u16, u32)>> = vec![Vec::new(); keys.len()];
+        best
+    }
+
+    /// Step 4: sums the colour and position of each voxel's largest cluster (`best`, from
+    /// [`Voxelizer::largest_clusters`]) and histograms its classes.
+    fn cluster_sums(&self, points: &FramePoints, best: &[(u32, u32, u32)]) -> ClusterSums {
+        let mut rgb: Vec<[u32; 3]> = vec![[0; 3]; best.len()];
+        let mut xyz: Vec<[f32; 3]> = vec![[0.0; 3]; best.len()];
+        let mut classes: Vec<Vec<(u16, u32)>> = vec![Vec::new(); best.len()];
         for (r, run) in self.runs.iter().enumerate() {
             let s = run.slot as usize;
             if self.parent[r] != best[s].2 {
@@ -227,23 +249,49 @@ impl Voxelizer {
                 }
             }
         }
+        ClusterSums { rgb, xyz, classes }
+    }
+}
+
+/// Whether two points lie within the link distance (`link2`: its square).
+#[inline]
+fn close(a: &[f32; 3], b: &[f32; 3], link2: f32) -> bool {
+    (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2) <= link2
+}
+
+/// Per voxel (by slot), its largest cluster's colour and position sums and class histogram.
+struct ClusterSums {
+    rgb: Vec<[u32; 3]>,
+    xyz: Vec<[f32; 3]>,
+    classes: Vec<Vec<(u16, u32)>>,
+}
+
+impl ClusterSums {
+    /// The frame's voxels sorted by key, each the mean of its largest cluster (`best[slot].0`
+    /// points) with its classes sorted.
+    fn into_frame(
+        mut self,
+        resolution_m: f32,
+        keys: &[VoxelKey],
+        best: &[(u32, u32, u32)],
+    ) -> FrameVoxels {
         let mut order: Vec<usize> = (0..keys.len()).collect();
         order.sort_unstable_by_key(|&s| keys[s]);
         let mut out = FrameVoxels {
-            resolution_m: self.resolution_m,
+            resolution_m,
             keys: Vec::with_capacity(keys.len()),
             features: Vec::with_capacity(keys.len()),
         };
         for s in order {
-            let mut classes = std::mem::take(&mut classes[s]);
+            let mut classes = std::mem::take(&mut self.classes[s]);
             let count = best[s].0 as f32;
             classes.sort_unstable();
             out.keys.push(keys[s]);
             out.features.push(VoxelFeature {
                 points: best[s].0,
                 classes,
-                color: rgb[s].map(|c| c as f32 / 255.0 / count),
-                position: xyz[s].map(|p| p / count),
+                color: self.rgb[s].map(|c| c as f32 / 255.0 / count),
+                position: self.xyz[s].map(|p| p / count),
             });
         }
         out

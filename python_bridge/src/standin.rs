@@ -183,123 +183,28 @@ impl StandIn {
         Ok(match name {
             "Reset" => self.reset(a),
             "Initialize" => self.initialize(a),
-            "GetScenesInBuild" => {
-                let mut names: Vec<String> = self
-                    .layouts
-                    .0
-                    .keys()
-                    .map(|k| format!("{k}_physics"))
-                    .collect();
-                names.sort();
-                Ok(json!(names))
-            }
-            "ChangeResolution" => {
-                let (x, y) = (number(a, "x"), number(a, "y"));
-                if x == Some(FRAME_PX as f64) && y == Some(FRAME_PX as f64) {
-                    Ok(Value::Null)
-                } else {
-                    Err(invalid(format!(
-                        "the built-in simulator renders {FRAME_PX}×{FRAME_PX} frames only \
-                         (asked for {}×{})",
-                        show(x),
-                        show(y)
-                    )))
-                }
-            }
+            "GetScenesInBuild" => Ok(self.scenes_in_build()),
+            "ChangeResolution" => change_resolution(a),
             "ChangeQuality" | "Pass" | "Done" => Ok(Value::Null),
             "SetObjectToggles" => self.set_toggles(a),
-            "SetStateOfAllObjects" => match a.get("StateChange").and_then(Value::as_str) {
-                Some("CanBeDirty") => {
-                    self.dirty = true;
-                    Ok(Value::Null)
-                }
-                // The simulator has no liquids: every fillable is empty already.
-                Some("CanBeFilled") => Ok(Value::Null),
-                other => Err(invalid(format!(
-                    "SetStateOfAllObjects: unsupported StateChange {other:?} \
-                     (CanBeDirty and CanBeFilled are supported)"
-                ))),
-            },
+            "SetStateOfAllObjects" => self.set_state_of_all_objects(a),
             "SetObjectPoses" => self.set_poses(a)?,
             _ if self.floor_plan.is_none() => Err(Refusal::Invalid(
                 "InvalidAction",
                 format!("{name}: no scene is loaded; send Reset first"),
             )),
-            "GetReachablePositions" => {
-                let y = self.sim.agent_pose().map_or(0.0, |p| p.y_m);
-                let cells: Vec<Value> = self
-                    .sim
-                    .navigable_cells()
-                    .into_iter()
-                    .map(|(x, z)| {
-                        json!({"x": f64::from(x) * GRID_SIZE, "y": y, "z": f64::from(z) * GRID_SIZE})
-                    })
-                    .collect();
-                Ok(Value::Array(cells))
-            }
+            "GetReachablePositions" => Ok(self.reachable_positions()),
             "TeleportFull" | "Teleport" => self.teleport(a)?,
-            "MoveAhead" => {
-                if let Some(m) = number(a, "moveMagnitude") {
-                    if (m - GRID_SIZE).abs() > 1e-6 {
-                        return Ok(Err(invalid(format!(
-                            "MoveAhead: moveMagnitude {m} (the simulator moves {GRID_SIZE} m)"
-                        ))));
-                    }
-                }
-                self.step(&Action::MoveAhead)?
-            }
-            "RotateLeft" | "RotateRight" => {
-                let degrees = number(a, "degrees").unwrap_or(90.0);
-                if (degrees - 90.0).abs() > 1e-6 {
-                    return Ok(Err(invalid(format!(
-                        "{name}: degrees {degrees} (the simulator turns 90°)"
-                    ))));
-                }
-                let action = if name == "RotateLeft" {
-                    Action::RotateLeft
-                } else {
-                    Action::RotateRight
-                };
-                self.step(&action)?
-            }
-            "LookUp" | "LookDown" => {
-                // 5.x defaults to 30°; ALFRED's 15° steps are TeleportFull in 2.1.0.
-                let degrees = number(a, "degrees").unwrap_or(30.0);
-                let steps = degrees / 15.0;
-                // Beyond ±90° of horizon no look is valid; a huge count must not overflow.
-                if steps.fract().abs() > 1e-6 || !(0.0..=12.0).contains(&steps) {
-                    return Ok(Err(invalid(format!(
-                        "{name}: degrees {degrees} (multiples of 15° from 0 to 180 only)"
-                    ))));
-                }
-                let Some(mut pose) = self.sim.agent_pose() else {
-                    return Ok(Err(invalid("no agent")));
-                };
-                let sign = if name == "LookUp" { -1 } else { 1 };
-                pose.horizon_deg += sign * 15 * steps as i32;
-                failure_or_null(self.sim.teleport(pose)?)
-            }
+            "MoveAhead" => self.move_ahead(a)?,
+            "RotateLeft" | "RotateRight" => self.rotate(name, a)?,
+            "LookUp" | "LookDown" => self.look(name, a)?,
             "PickupObject" => self.object_action(a, Action::Pickup)?,
             "OpenObject" => self.object_action(a, Action::Open)?,
             "CloseObject" => self.object_action(a, Action::Close)?,
             "ToggleObjectOn" => self.object_action(a, Action::ToggleOn)?,
             "ToggleObjectOff" => self.object_action(a, Action::ToggleOff)?,
             "SliceObject" => self.object_action(a, Action::Slice)?,
-            "PutObject" => {
-                // 2.1.0 (ALFRED): objectId = the held object, receptacleObjectId = where;
-                // 5.x: objectId = where.
-                let target = a
-                    .get("receptacleObjectId")
-                    .or_else(|| a.get("objectId"))
-                    .and_then(Value::as_str);
-                match target {
-                    Some(id) => self.step(&Action::Put(ObjectId(id.to_string())))?,
-                    None => Err(Refusal::Invalid(
-                        "MissingArguments",
-                        "PutObject needs receptacleObjectId (2.1.0) or objectId (5.x)".into(),
-                    )),
-                }
-            }
+            "PutObject" => self.put_object(a)?,
             "CleanObject" => match object_id(a) {
                 Ok(id) => failure_or_null(self.sim.clean(&id)?),
                 Err(r) => Err(r),
@@ -309,6 +214,112 @@ impl StandIn {
                 format!("the built-in simulator does not implement {name}"),
             )),
         })
+    }
+
+    /// The scenes the stand-in can load, under THOR's `_physics` names, sorted.
+    fn scenes_in_build(&self) -> Value {
+        let mut names: Vec<String> = self
+            .layouts
+            .0
+            .keys()
+            .map(|k| format!("{k}_physics"))
+            .collect();
+        names.sort();
+        json!(names)
+    }
+
+    /// `SetStateOfAllObjects`: dirt takes effect at the next `SetObjectPoses`.
+    fn set_state_of_all_objects(&mut self, a: &Value) -> Outcome {
+        match a.get("StateChange").and_then(Value::as_str) {
+            Some("CanBeDirty") => {
+                self.dirty = true;
+                Ok(Value::Null)
+            }
+            // The simulator has no liquids: every fillable is empty already.
+            Some("CanBeFilled") => Ok(Value::Null),
+            other => Err(invalid(format!(
+                "SetStateOfAllObjects: unsupported StateChange {other:?} \
+                 (CanBeDirty and CanBeFilled are supported)"
+            ))),
+        }
+    }
+
+    /// The navigable cells as THOR's positions, at the agent's height.
+    fn reachable_positions(&self) -> Value {
+        let y = self.sim.agent_pose().map_or(0.0, |p| p.y_m);
+        let cells: Vec<Value> = self
+            .sim
+            .navigable_cells()
+            .into_iter()
+            .map(|(x, z)| {
+                json!({"x": f64::from(x) * GRID_SIZE, "y": y, "z": f64::from(z) * GRID_SIZE})
+            })
+            .collect();
+        Value::Array(cells)
+    }
+
+    /// `MoveAhead`, of the grid step only.
+    fn move_ahead(&mut self, a: &Value) -> Result<Outcome> {
+        if let Some(m) = number(a, "moveMagnitude") {
+            if (m - GRID_SIZE).abs() > 1e-6 {
+                return Ok(Err(invalid(format!(
+                    "MoveAhead: moveMagnitude {m} (the simulator moves {GRID_SIZE} m)"
+                ))));
+            }
+        }
+        self.step(&Action::MoveAhead)
+    }
+
+    /// `RotateLeft` or `RotateRight` (`name`), by 90° only.
+    fn rotate(&mut self, name: &str, a: &Value) -> Result<Outcome> {
+        let degrees = number(a, "degrees").unwrap_or(90.0);
+        if (degrees - 90.0).abs() > 1e-6 {
+            return Ok(Err(invalid(format!(
+                "{name}: degrees {degrees} (the simulator turns 90°)"
+            ))));
+        }
+        let action = if name == "RotateLeft" {
+            Action::RotateLeft
+        } else {
+            Action::RotateRight
+        };
+        self.step(&action)
+    }
+
+    /// `LookUp` or `LookDown` (`name`) by whole 15° steps, as a teleport to the new horizon.
+    fn look(&mut self, name: &str, a: &Value) -> Result<Outcome> {
+        // 5.x defaults to 30°; ALFRED's 15° steps are TeleportFull in 2.1.0.
+        let degrees = number(a, "degrees").unwrap_or(30.0);
+        let steps = degrees / 15.0;
+        // Beyond ±90° of horizon no look is valid; a huge count must not overflow.
+        if steps.fract().abs() > 1e-6 || !(0.0..=12.0).contains(&steps) {
+            return Ok(Err(invalid(format!(
+                "{name}: degrees {degrees} (multiples of 15° from 0 to 180 only)"
+            ))));
+        }
+        let Some(mut pose) = self.sim.agent_pose() else {
+            return Ok(Err(invalid("no agent")));
+        };
+        let sign = if name == "LookUp" { -1 } else { 1 };
+        pose.horizon_deg += sign * 15 * steps as i32;
+        Ok(failure_or_null(self.sim.teleport(pose)?))
+    }
+
+    /// `PutObject` in either version's arguments.
+    fn put_object(&mut self, a: &Value) -> Result<Outcome> {
+        // 2.1.0 (ALFRED): objectId = the held object, receptacleObjectId = where;
+        // 5.x: objectId = where.
+        let target = a
+            .get("receptacleObjectId")
+            .or_else(|| a.get("objectId"))
+            .and_then(Value::as_str);
+        match target {
+            Some(id) => self.step(&Action::Put(ObjectId(id.to_string()))),
+            None => Ok(Err(Refusal::Invalid(
+                "MissingArguments",
+                "PutObject needs receptacleObjectId (2.1.0) or objectId (5.x)".into(),
+            ))),
+        }
     }
 
     fn step(&mut self, action: &Action) -> Result<Outcome> {
@@ -605,6 +616,21 @@ fn same_poses(a: &[ObjectPose], b: &[ObjectPose]) -> bool {
                 && close(&p.position, &q.position)
                 && close(&p.rotation, &q.rotation)
         })
+}
+
+/// `ChangeResolution`: the simulator renders one frame size only.
+fn change_resolution(a: &Value) -> Outcome {
+    let (x, y) = (number(a, "x"), number(a, "y"));
+    if x == Some(FRAME_PX as f64) && y == Some(FRAME_PX as f64) {
+        Ok(Value::Null)
+    } else {
+        Err(invalid(format!(
+            "the built-in simulator renders {FRAME_PX}×{FRAME_PX} frames only \
+             (asked for {}×{})",
+            show(x),
+            show(y)
+        )))
+    }
 }
 
 fn failure_or_null(failure: Option<ActionFailure>) -> Outcome {

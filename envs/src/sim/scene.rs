@@ -167,113 +167,16 @@ pub struct SceneSetup {
     pub start: Pose,
 }
 
+/// The scene `trajectory` starts in, on its floor plan's `layout`.
 pub fn build(trajectory: &Trajectory, layout: &Layout) -> Result<SceneSetup> {
-    let task = trajectory.task.as_str();
-    let class_of = |object_type: &str, object_id: &str| {
-        classes::class(object_type).ok_or_else(|| EnvError::UnknownObjectType {
-            task: task.to_string(),
-            object_type: object_type.to_string(),
-            object_id: object_id.to_string(),
-        })
-    };
-
-    let mut objects: Vec<SimObject> = Vec::new();
-    let mut index: HashMap<ObjectId, usize> = HashMap::new();
-    let mut add = |object: SimObject, objects: &mut Vec<SimObject>| {
-        if !index.contains_key(&object.id) {
-            index.insert(object.id.clone(), objects.len());
-            objects.push(object);
-        }
-    };
-
-    // Statics, in a stable order: layout keys first, then ids the plan names.
-    for id in static_ids(trajectory, layout) {
-        let object_type = id.object_type().to_string();
-        let class = class_of(&object_type, id.as_str())?;
-        let Some(position) = id.position() else {
-            return Err(EnvError::Data {
-                file: trajectory.split.clone(),
-                item: task.to_string(),
-                message: format!("objectId {id:?} does not encode a position"),
-            });
-        };
-        if let Some(parent_id) = id.parent() {
-            let parent_type = parent_id.first_field().to_string();
-            let parent_class = class_of(&parent_type, parent_id.as_str())?;
-            add(
-                SimObject::new(parent_id, parent_class, position, None),
-                &mut objects,
-            );
-        }
-        add(SimObject::new(id, class, position, None), &mut objects);
-    }
-
-    // Statics only the plan's coordinate fields place: a layout lists some receptacles only
-    // (111 of 120 floor plans miss one the agent may be sent to, such as StoveBurner).
-    for (kind, at) in coordinate_statics(trajectory) {
-        let Some(class) = classes::class(kind).filter(|c| !c.flags.pickupable) else {
-            continue;
-        };
-        let known = objects
-            .iter()
-            .any(|o| o.class.name == kind && distance(o.position, at) < SAME_STATIC_M);
-        if !known {
-            add(
-                SimObject::new(ObjectId::at(kind, at), class, at, None),
-                &mut objects,
-            );
-        }
-    }
-
-    // Every THOR sink has its faucet, but the data names only the faucets an expert used: a
-    // sink whose faucet is unnamed gets one just above its basin (in ALFRED's plans the faucet
-    // used is within 0.48 m of its sink and 0.16 m higher, median over train).
-    let basins: Vec<[f64; 3]> = objects
-        .iter()
-        .filter(|o| o.class.name == "SinkBasin")
-        .map(|o| o.position)
-        .collect();
-    if let Some(faucet) = classes::class("Faucet") {
-        for at in basins {
-            let has_faucet = objects.iter().any(|o| {
-                o.class.name == "Faucet"
-                    && (o.position[0] - at[0]).hypot(o.position[2] - at[2]) < FAUCET_OF_SINK_M
-            });
-            if !has_faucet {
-                let p = [at[0], at[1] + FAUCET_ABOVE_SINK_M, at[2]];
-                add(
-                    SimObject::new(ObjectId::at("Faucet", p), faucet, p, None),
-                    &mut objects,
-                );
-            }
-        }
-    }
-
-    let first_static_pickupable = objects.len();
-    for pose in &trajectory.scene.object_poses {
-        let object_type = pose.object_name.split('_').next().unwrap_or("");
-        let class = class_of(object_type, &pose.object_name)?;
-        let p = [pose.position.x, pose.position.y, pose.position.z];
-        let id = ObjectId::at(object_type, p);
-        add(
-            SimObject::new(id, class, p, Some(pose.rotation.y)),
-            &mut objects,
-        );
-    }
-
-    for toggle in &trajectory.scene.object_toggles {
-        for o in objects
-            .iter_mut()
-            .filter(|o| o.class.name == toggle.object_type)
-        {
-            o.is_toggled = toggle.is_on;
-        }
-    }
-    if trajectory.scene.dirty_and_empty {
-        for o in objects.iter_mut().filter(|o| o.class.flags.dirtyable) {
-            o.is_dirty = true;
-        }
-    }
+    let mut scene = SceneObjects::default();
+    add_statics(trajectory, layout, &mut scene)?;
+    add_coordinate_statics(trajectory, &mut scene);
+    add_missing_faucets(&mut scene);
+    let first_static_pickupable = scene.objects.len();
+    add_pickupables(trajectory, &mut scene)?;
+    let mut objects = scene.objects;
+    set_initial_states(trajectory, &mut objects);
 
     let from_plan = assign_parents(trajectory, &mut objects, first_static_pickupable);
     open_containers_the_expert_uses_without_opening(trajectory, &mut objects, &from_plan);
@@ -288,6 +191,127 @@ pub fn build(trajectory: &Trajectory, layout: &Layout) -> Result<SceneSetup> {
         navigable,
         start,
     })
+}
+
+/// The objects of a scene being built, each id once, in the order first added.
+#[derive(Default)]
+struct SceneObjects {
+    objects: Vec<SimObject>,
+    index: HashMap<ObjectId, usize>,
+}
+
+impl SceneObjects {
+    /// Adds `object` unless an object of its id is there already.
+    fn add(&mut self, object: SimObject) {
+        if !self.index.contains_key(&object.id) {
+            self.index.insert(object.id.clone(), self.objects.len());
+            self.objects.push(object);
+        }
+    }
+}
+
+/// The class of a THOR object type, or the error that names the task and object.
+fn class_of(task: &str, object_type: &str, object_id: &str) -> Result<Class> {
+    classes::class(object_type).ok_or_else(|| EnvError::UnknownObjectType {
+        task: task.to_string(),
+        object_type: object_type.to_string(),
+        object_id: object_id.to_string(),
+    })
+}
+
+/// Statics, in a stable order: layout keys first, then ids the plan names; a static whose
+/// id names a parent comes after that parent.
+fn add_statics(trajectory: &Trajectory, layout: &Layout, scene: &mut SceneObjects) -> Result<()> {
+    let task = trajectory.task.as_str();
+    for id in static_ids(trajectory, layout) {
+        let object_type = id.object_type().to_string();
+        let class = class_of(task, &object_type, id.as_str())?;
+        let Some(position) = id.position() else {
+            return Err(EnvError::Data {
+                file: trajectory.split.clone(),
+                item: task.to_string(),
+                message: format!("objectId {id:?} does not encode a position"),
+            });
+        };
+        if let Some(parent_id) = id.parent() {
+            let parent_type = parent_id.first_field().to_string();
+            let parent_class = class_of(task, &parent_type, parent_id.as_str())?;
+            scene.add(SimObject::new(parent_id, parent_class, position, None));
+        }
+        scene.add(SimObject::new(id, class, position, None));
+    }
+    Ok(())
+}
+
+/// Statics only the plan's coordinate fields place: a layout lists some receptacles only, and
+/// many floor plans miss one the agent may be sent to (such as StoveBurner).
+fn add_coordinate_statics(trajectory: &Trajectory, scene: &mut SceneObjects) {
+    for (kind, at) in coordinate_statics(trajectory) {
+        let Some(class) = classes::class(kind).filter(|c| !c.flags.pickupable) else {
+            continue;
+        };
+        let known = scene
+            .objects
+            .iter()
+            .any(|o| o.class.name == kind && distance(o.position, at) < SAME_STATIC_M);
+        if !known {
+            scene.add(SimObject::new(ObjectId::at(kind, at), class, at, None));
+        }
+    }
+}
+
+/// Every THOR sink has its faucet, but the data names only the faucets an expert used: a
+/// sink whose faucet is unnamed gets one just above its basin (in ALFRED's plans the faucet
+/// used stands close to its sink and a little higher).
+fn add_missing_faucets(scene: &mut SceneObjects) {
+    let basins: Vec<[f64; 3]> = scene
+        .objects
+        .iter()
+        .filter(|o| o.class.name == "SinkBasin")
+        .map(|o| o.position)
+        .collect();
+    let Some(faucet) = classes::class("Faucet") else {
+        return;
+    };
+    for at in basins {
+        let has_faucet = scene.objects.iter().any(|o| {
+            o.class.name == "Faucet"
+                && (o.position[0] - at[0]).hypot(o.position[2] - at[2]) < FAUCET_OF_SINK_M
+        });
+        if !has_faucet {
+            let p = [at[0], at[1] + FAUCET_ABOVE_SINK_M, at[2]];
+            scene.add(SimObject::new(ObjectId::at("Faucet", p), faucet, p, None));
+        }
+    }
+}
+
+/// The pickupables of the scene's object poses (a repeated name is another instance).
+fn add_pickupables(trajectory: &Trajectory, scene: &mut SceneObjects) -> Result<()> {
+    for pose in &trajectory.scene.object_poses {
+        let object_type = pose.object_name.split('_').next().unwrap_or("");
+        let class = class_of(&trajectory.task, object_type, &pose.object_name)?;
+        let p = [pose.position.x, pose.position.y, pose.position.z];
+        let id = ObjectId::at(object_type, p);
+        scene.add(SimObject::new(id, class, p, Some(pose.rotation.y)));
+    }
+    Ok(())
+}
+
+/// The scene's recorded toggles, and dirt on every dirtyable where the scene is dirty.
+fn set_initial_states(trajectory: &Trajectory, objects: &mut [SimObject]) {
+    for toggle in &trajectory.scene.object_toggles {
+        for o in objects
+            .iter_mut()
+            .filter(|o| o.class.name == toggle.object_type)
+        {
+            o.is_toggled = toggle.is_on;
+        }
+    }
+    if trajectory.scene.dirty_and_empty {
+        for o in objects.iter_mut().filter(|o| o.class.flags.dirtyable) {
+            o.is_dirty = true;
+        }
+    }
 }
 
 /// A coordinate this close to a known static of its class is that static.

@@ -13,6 +13,7 @@ use envs::geometry::{HORIZON_MAX_DEG, HORIZON_MIN_DEG};
 use envs::render::{Frame, FIRST_OBJECT, INSTANCE_FLOOR, INSTANCE_NONE, INSTANCE_WALL};
 use envs::{Action, ActionFailure, Env, EnvError, Instance, ObjectId, Observation, Pose};
 use envs::{StepOutcome, WorldState};
+use numpy::ndarray::ArrayView3;
 use numpy::{PyReadonlyArray2, PyReadonlyArray3};
 use pyo3::prelude::*;
 use pyo3::types::PyList;
@@ -315,36 +316,8 @@ impl ThorEnv {
                 .get_item(3)
                 .and_then(|c| c.cast_into::<PyList>().map_err(Into::into))
                 .map_err(err)?;
-            let mut by_color: HashMap<[u8; 3], String> = HashMap::new();
-            for entry in colors.iter() {
-                let (color, name): (Vec<u8>, String) = entry.extract().map_err(err)?;
-                if let [r, g, b] = color[..] {
-                    // THOR lists instances by objectId and classes by name; keep the instance.
-                    by_color
-                        .entry([r, g, b])
-                        .and_modify(|n| {
-                            if name.contains('|') {
-                                *n = name.clone();
-                            }
-                        })
-                        .or_insert(name);
-                }
-            }
-            let mut instances = vec![
-                Instance {
-                    object: None,
-                    class: "Nothing".into(),
-                },
-                Instance {
-                    object: None,
-                    class: "Floor".into(),
-                },
-                Instance {
-                    object: None,
-                    class: "Wall".into(),
-                },
-            ];
-            let mut index: HashMap<[u8; 3], u32> = HashMap::new();
+            let by_color = names_by_color(py, &colors)?;
+            let mut instances = fixed_instances();
             let mut frame = Frame {
                 width,
                 height,
@@ -353,44 +326,7 @@ impl ThorEnv {
                 instance: Vec::with_capacity(width * height),
             };
             debug_assert_eq!(FIRST_OBJECT as usize, instances.len());
-            // Runs of one colour are the rule: look the table up only when the colour changes.
-            let mut last: Option<([u8; 3], u32)> = None;
-            for row in ids.outer_iter() {
-                for px in row.outer_iter() {
-                    let c = [px[0], px[1], px[2]];
-                    if let Some((lc, li)) = last {
-                        if lc == c {
-                            frame.instance.push(li);
-                            continue;
-                        }
-                    }
-                    let i = *index.entry(c).or_insert_with(|| match by_color.get(&c) {
-                        None => INSTANCE_NONE,
-                        Some(name) => {
-                            let class = name.split('|').next().unwrap_or(name);
-                            if class == "Floor" && !name.contains('|') || name == "Floor" {
-                                INSTANCE_FLOOR
-                            } else if class == "Wall" {
-                                INSTANCE_WALL
-                            } else {
-                                let id = ObjectId(name.clone());
-                                let class = if name.contains('|') {
-                                    id.object_type().to_string()
-                                } else {
-                                    name.clone()
-                                };
-                                instances.push(Instance {
-                                    object: name.contains('|').then_some(id),
-                                    class,
-                                });
-                                (instances.len() - 1) as u32
-                            }
-                        }
-                    });
-                    last = Some((c, i));
-                    frame.instance.push(i);
-                }
-            }
+            label_pixels(ids, &by_color, &mut instances, &mut frame.instance);
             Ok(Observation {
                 pose,
                 camera: pose.camera(),
@@ -398,6 +334,97 @@ impl ThorEnv {
                 instances,
             })
         })
+    }
+}
+
+/// THOR's colour table as one name per colour: THOR lists instances by objectId and classes
+/// by name; keep the instance.
+fn names_by_color(py: Python<'_>, colors: &Bound<'_, PyList>) -> Result<HashMap<[u8; 3], String>> {
+    let mut by_color: HashMap<[u8; 3], String> = HashMap::new();
+    for entry in colors.iter() {
+        let (color, name): (Vec<u8>, String) = entry.extract().map_err(|e| python_error(py, &e))?;
+        if let [r, g, b] = color[..] {
+            by_color
+                .entry([r, g, b])
+                .and_modify(|n| {
+                    if name.contains('|') {
+                        *n = name.clone();
+                    }
+                })
+                .or_insert(name);
+        }
+    }
+    Ok(by_color)
+}
+
+/// The instances every frame's table starts with: nothing, the floor and the walls.
+fn fixed_instances() -> Vec<Instance> {
+    vec![
+        Instance {
+            object: None,
+            class: "Nothing".into(),
+        },
+        Instance {
+            object: None,
+            class: "Floor".into(),
+        },
+        Instance {
+            object: None,
+            class: "Wall".into(),
+        },
+    ]
+}
+
+/// Each pixel's instance in the id frame `ids` (rows of RGB colours, row by row), pushed onto
+/// `out`; an object's first pixel adds it to `instances`.
+fn label_pixels(
+    ids: ArrayView3<'_, u8>,
+    by_color: &HashMap<[u8; 3], String>,
+    instances: &mut Vec<Instance>,
+    out: &mut Vec<u32>,
+) {
+    let mut index: HashMap<[u8; 3], u32> = HashMap::new();
+    // Runs of one colour are the rule: look the table up only when the colour changes.
+    let mut last: Option<([u8; 3], u32)> = None;
+    for row in ids.outer_iter() {
+        for px in row.outer_iter() {
+            let c = [px[0], px[1], px[2]];
+            if let Some((lc, li)) = last {
+                if lc == c {
+                    out.push(li);
+                    continue;
+                }
+            }
+            let i = *index.entry(c).or_insert_with(|| match by_color.get(&c) {
+                None => INSTANCE_NONE,
+                Some(name) => instance_of_name(name, instances),
+            });
+            last = Some((c, i));
+            out.push(i);
+        }
+    }
+}
+
+/// The instance a colour's name stands for: the floor, a wall, or a new entry of `instances`
+/// (an object by its id, or a class by its name).
+fn instance_of_name(name: &str, instances: &mut Vec<Instance>) -> u32 {
+    let class = name.split('|').next().unwrap_or(name);
+    if class == "Floor" && !name.contains('|') || name == "Floor" {
+        INSTANCE_FLOOR
+    } else if class == "Wall" {
+        INSTANCE_WALL
+    } else {
+        let id = ObjectId(name.to_string());
+        let class = if name.contains('|') {
+            id.object_type().to_string()
+        } else {
+            name.to_string()
+        };
+        instances.push(Instance {
+            object: name.contains('|').then_some(id),
+            class,
+        });
+        (instances.len() - 1) as u32
     }
 }
 
