@@ -10,7 +10,7 @@ use planner::supports::{Places, Supports};
 use planner::tokens::Tokenizer3d;
 use planner::SceneMemory;
 
-pub use planner::scene_llm::{ground_pickups, parse_step, place_for_pickup, Query, SceneLlm};
+pub use planner::scene_llm::{ground_pickups, place_for_pickup, Query, SceneLlm};
 pub use planner::step_classes::{grammar_steps, places, step_classes, step_words};
 pub use planner::tokens::bundled as tokenizer_3d;
 
@@ -51,14 +51,5 @@ impl FrameSink for SceneTracker {
         self.seen.extend(obs.visible_classes());
         self.supports.frame(obs, &self.places);
         Ok(())
-    }
-}
-
-impl FrameSink for Option<SceneTracker> {
-    fn frame(&mut self, obs: &Observation) -> Result<()> {
-        match self {
-            Some(t) => t.frame(obs),
-            None => Ok(()),
-        }
     }
 }

@@ -289,7 +289,7 @@ fn a_pickup_after_a_put_takes_the_receptacle_put_into() {
         ("PutObject dishsponge pot", true),
         ("PickupObject pot", true),
     ] {
-        let s = agent::planning::parse_step(step).unwrap();
+        let s = envs::alfred::PlanStep::parse(step).unwrap();
         let done = body.execute(&s).unwrap();
         assert!(!must || done.is_ok(), "{step}: {done:?}");
     }

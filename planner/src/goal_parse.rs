@@ -3,7 +3,7 @@
 //! module, as small heads over the frozen MiniLM.
 //!
 //! Why: the decoder reads the goal tokens poorly (a linear probe on the same states names the
-//! object of 92% of held-out train goals; the decoder's plans name it far less often). The
+//! object far more often than the decoder's plans do). The
 //! parse is written into the planning prompt as a canonical sentence (` Goal: put a hot apple in
 //! the fridge.`) that the decoder learns to copy from, beside the goal tokens themselves.
 //!
@@ -161,8 +161,8 @@ pub enum Pooling {
 
 /// How much less likely a parse is for each pair of its labels no training goal held together
 /// (log units: e^-2, about 1/7). Soft, so that sure heads can still name a combination the
-/// training split never posed: in ALFRED train, a tenth of the floor plans held out, 91–98% of
-/// their goals have every pair seen in the other plans, against 75–86% for the whole tuple.
+/// training split never posed: with floor plans held out of ALFRED train, most held-out goals
+/// have every pair seen in the other plans, far fewer the whole tuple.
 const UNSEEN_PAIR_LOG_PENALTY: f32 = 2.0;
 /// Labels per head the joint reading weighs (the sliced head has two).
 const CANDIDATES: usize = 4;

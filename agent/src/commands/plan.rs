@@ -164,7 +164,7 @@ fn print_episode(planner: &dyn StaticPlanner, e: &EpisodePlan, input: &EpisodeIn
     }
     let mut picked: Vec<String> = done
         .iter()
-        .filter_map(|s| agent::planning::parse_step(s))
+        .filter_map(|s| envs::alfred::PlanStep::parse(s))
         .filter(|s| s.action == "PickupObject")
         .map(|s| s.object)
         .collect();

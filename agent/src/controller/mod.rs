@@ -56,6 +56,13 @@ pub trait FrameSink {
     fn frame(&mut self, obs: &Observation) -> anyhow::Result<()>;
 }
 
+/// A sink the body borrows: the loop's planner watches the frames while the loop keeps it.
+impl<T: FrameSink + ?Sized> FrameSink for &mut T {
+    fn frame(&mut self, obs: &Observation) -> anyhow::Result<()> {
+        (**self).frame(obs)
+    }
+}
+
 impl FrameSink for () {
     fn frame(&mut self, _: &Observation) -> anyhow::Result<()> {
         Ok(())

@@ -2,27 +2,30 @@
 //! high-level step, the egocentric query turns the current frame into "I saw …", the scene
 //! memory has taken every frame through F(t+1) = F(t)·(1 − V̂) + F̂·V̂, the planning query
 //! gives "Next-step:", and the controller executes it. A failed step is re-planned.
-
 //!
+//! The loop drives any [`LoopPlanner`]:
+//! - [`scene_llm`]: Scene-LLM, which owns its scene memory and its search for an unseen object.
+//! - [`oracle`]: the ground-truth plan, the controller's upper bound.
+//! - [`search`]: that search (another place for a step's object, then the step there).
 //! - [`result`]: what an episode leaves (its records, results, why it ended).
-//! - [`search`]: the search for a step's object elsewhere.
 
+mod oracle;
 mod result;
+mod scene_llm;
 mod search;
 
-use std::collections::BTreeSet;
 use std::time::Instant;
 
 use anyhow::Result;
 use envs::alfred::{ground_truth_plan, Constants, Episode, Goal, GoalProgress, Limits, PlanStep};
-use envs::Env;
-use planner::supports::Supports;
+use envs::{Env, Observation};
 use serde::{Deserialize, Serialize};
 
-use crate::controller::{Body, StepFailure};
-use crate::planning::{parse_step, Query, SceneLlm, SceneTracker};
+use crate::controller::{Body, FrameSink, StepFailure};
+use crate::planning::SceneLlm;
+pub use oracle::OracleLoop;
 pub use result::{Ended, EpisodeResult, HighLevelRecord};
-use search::{other_place, Reached, Search};
+pub use scene_llm::SceneLlmLoop;
 
 /// Which high-level planner drives the loop.
 pub enum Planner<'m> {
@@ -30,6 +33,35 @@ pub enum Planner<'m> {
     SceneLlm(&'m SceneLlm),
     /// The ground-truth plan, step by step: the controller's upper bound.
     Oracle,
+}
+
+/// A high-level planner of the loop. It watches every frame the body sees (its `FrameSink`),
+/// describes the current one, names the next step, and hears how each step went.
+pub trait LoopPlanner: FrameSink {
+    /// Whether the body looks around before the first step.
+    fn looks_around(&self) -> bool {
+        false
+    }
+    /// Once, with the body at the start (after the look-around).
+    fn start(&mut self, _obs: &Observation) -> Result<()> {
+        Ok(())
+    }
+    /// The "I saw" the next query reads (empty: the planner reads none).
+    fn describe(&mut self, _obs: &Observation) -> Result<String> {
+        Ok(String::new())
+    }
+    /// The next step after `done` (every step completed or passed over), having read `saw`;
+    /// `None` for Stop.
+    fn next_step(&mut self, saw: &str, done: &[PlanStep]) -> Result<Option<PlanStep>>;
+    /// What became of `step` (`ok`: it completed), before the loop counts it.
+    fn outcome(&mut self, _step: &PlanStep, _ok: bool) {}
+    /// `step` counts as done (completed, or a Navigation passed over).
+    fn completed(&mut self, _step: &PlanStep) {}
+    /// Whether to look for `step`'s `class`, which never came into view where the plan led,
+    /// elsewhere: the next step asked is then another place.
+    fn look_elsewhere(&mut self, _step: &PlanStep, _class: &str) -> bool {
+        false
+    }
 }
 
 /// The paper's ablation switches.
@@ -62,13 +94,6 @@ impl Default for LoopOptions {
     }
 }
 
-/// At most this many high-level steps (planned or failed) per episode.
-const MAX_HIGH_LEVEL_STEPS: usize = 40;
-/// A step that failed this many times in a row ends the episode.
-const MAX_REPEATED_FAILURES: usize = 3;
-/// Such re-plans in one episode: a search that finds nothing should not spend the step budget.
-const MAX_REPLANS: usize = 5;
-
 /// What a demo adds to an episode: its own instruction, and a look at every step.
 #[derive(Default)]
 pub struct Hooks<'h> {
@@ -79,17 +104,12 @@ pub struct Hooks<'h> {
     pub on_step: Option<Box<dyn FnMut(&HighLevelRecord, GoalProgress) + 'h>>,
 }
 
-/// The egocentric query on the current frame (empty for the oracle, which needs none).
-fn describe(
-    planner: &Planner<'_>,
-    tracker: &mut Option<SceneTracker>,
-    obs: &envs::Observation,
-) -> Result<String> {
-    match (planner, tracker) {
-        (Planner::SceneLlm(m), Some(t)) => Ok(m.describe(&t.tokens.frame_features(obs)?)?),
-        _ => Ok(String::new()),
-    }
-}
+/// At most this many high-level steps (planned or failed) per episode.
+const MAX_HIGH_LEVEL_STEPS: usize = 40;
+/// A step that failed this many times in a row ends the episode.
+const MAX_REPEATED_FAILURES: usize = 3;
+/// Such re-plans in one episode: a search that finds nothing should not spend the step budget.
+const MAX_REPLANS: usize = 5;
 
 /// Run one episode on `env`; returns the result and the step log.
 pub fn run_episode<E: Env + ?Sized>(
@@ -102,35 +122,48 @@ pub fn run_episode<E: Env + ?Sized>(
     run_episode_with(env, episode, constants, planner, options, Hooks::default())
 }
 
-/// What the loop keeps of the start: the first frame's "I saw", and the look-around's scene
-/// tokens, classes and supports (the ablations read these instead of the updated ones).
-struct Start {
-    saw: String,
-    scene: Option<Vec<f32>>,
-    seen: BTreeSet<String>,
-    supports: Supports,
-}
-
-/// Where the episode stands between high-level steps.
-#[derive(Default)]
-struct Progress {
-    done: Vec<PlanStep>,
-    /// What the planner reads as completed: `done`, less a Navigation that led where the next
-    /// step's object was not (and the steps after it), so the plan reads as if it had gone to
-    /// the new place at once, as every training plan does.
-    context: Vec<PlanStep>,
-    search: Option<Search>,
-    replans: usize,
-    repeated: usize,
-    last_failed: Option<String>,
-}
-
 /// [`run_episode`] with hooks.
 pub fn run_episode_with<E: Env + ?Sized>(
     env: &mut E,
     episode: &Episode,
     constants: &Constants,
     planner: &Planner<'_>,
+    options: &LoopOptions,
+    hooks: Hooks<'_>,
+) -> Result<(EpisodeResult, Vec<HighLevelRecord>)> {
+    let goal = hooks
+        .goal
+        .clone()
+        .unwrap_or_else(|| episode.goal_instruction().to_string());
+    match planner {
+        Planner::SceneLlm(m) => {
+            let mut p = SceneLlmLoop::new(m, *options, constants, goal)?;
+            drive(env, episode, constants, &mut p, options, hooks)
+        }
+        Planner::Oracle => {
+            let truth = ground_truth_plan(&episode.trajectory, constants)?;
+            let mut p = OracleLoop::new(&truth);
+            drive(env, episode, constants, &mut p, options, hooks)
+        }
+    }
+}
+
+/// Where the episode stands between high-level steps.
+#[derive(Default)]
+struct Progress {
+    /// Every step completed or passed over.
+    done: Vec<PlanStep>,
+    replans: usize,
+    repeated: usize,
+    last_failed: Option<String>,
+}
+
+/// The loop itself, with any planner.
+pub fn drive<E: Env + ?Sized, P: LoopPlanner>(
+    env: &mut E,
+    episode: &Episode,
+    constants: &Constants,
+    planner: &mut P,
     options: &LoopOptions,
     mut hooks: Hooks<'_>,
 ) -> Result<(EpisodeResult, Vec<HighLevelRecord>)> {
@@ -142,17 +175,12 @@ pub fn run_episode_with<E: Env + ?Sized>(
         .unwrap_or_else(|| episode.goal_instruction().to_string());
     let goal = Goal::from_trajectory(t)?;
     let truth = ground_truth_plan(t, constants)?;
-    let truth_steps: Vec<PlanStep> = truth.steps().cloned().collect();
     env.reset(episode)?;
-    let tracker = match planner {
-        Planner::SceneLlm(m) => Some(SceneTracker::new(
-            m.tokenizer_3d()?,
-            m.support_classes().clone(),
-        )?),
-        Planner::Oracle => None,
-    };
-    let mut body = Body::new(env, tracker, options.limits)?;
-    let start = start(planner, &mut body)?;
+    let mut body = Body::new(env, planner, options.limits)?;
+    if body.sink.looks_around() {
+        body.look_around()?;
+    }
+    body.sink.start(&body.obs)?;
     let mut at = Progress::default();
     let mut log: Vec<HighLevelRecord> = Vec::new();
     // What ended the episode: the planner's Stop, a budget, a failing step, or else this.
@@ -162,26 +190,8 @@ pub fn run_episode_with<E: Env + ?Sized>(
             ended = Ended::OutOfBudget;
             break;
         }
-        let saw = if options.egocentric_update {
-            describe(planner, &mut body.sink, &body.obs)?
-        } else {
-            start.saw.clone()
-        };
-        let step = match planner {
-            Planner::Oracle => truth_steps.get(at.done.len()).cloned(),
-            Planner::SceneLlm(m) => {
-                let ask = Ask {
-                    model: m,
-                    options,
-                    start: &start,
-                    saw: &saw,
-                    goal: &goal_text,
-                    constants,
-                };
-                ask.next_step(&body.sink, &at)?
-            }
-        };
-        let Some(step) = step else {
+        let saw = body.sink.describe(&body.obs)?;
+        let Some(step) = body.sink.next_step(&saw, &at.done)? else {
             ended = Ended::Stop;
             break;
         };
@@ -196,7 +206,7 @@ pub fn run_episode_with<E: Env + ?Sized>(
         if let (Some(f), Some(last)) = (hooks.on_step.as_mut(), log.last()) {
             f(last, goal.progress(&body.env().world_state()?));
         }
-        if let Some(stop) = at.after(planner, &body.sink, step, outcome) {
+        if let Some(stop) = at.after(&mut *body.sink, step, outcome) {
             ended = stop;
             break;
         }
@@ -221,113 +231,28 @@ pub fn run_episode_with<E: Env + ?Sized>(
     ))
 }
 
-/// The body at the start: the Scene-LLM loop looks around first (the scene tokens the model
-/// was trained on come from this look-around), and keeps what the start showed.
-fn start<E: Env + ?Sized>(
-    planner: &Planner<'_>,
-    body: &mut Body<'_, E, Option<SceneTracker>>,
-) -> Result<Start> {
-    if let Planner::SceneLlm(_) = planner {
-        body.look_around()?;
-    }
-    let saw = describe(planner, &mut body.sink, &body.obs)?;
-    let tracker = body.sink.as_ref();
-    Ok(Start {
-        saw,
-        scene: tracker.map(SceneTracker::scene_features),
-        seen: tracker.map(|t| t.seen.clone()).unwrap_or_default(),
-        supports: tracker.map(|t| t.supports.clone()).unwrap_or_default(),
-    })
-}
-
-/// One planning question to the model at a high-level step.
-struct Ask<'a> {
-    model: &'a SceneLlm,
-    options: &'a LoopOptions,
-    start: &'a Start,
-    saw: &'a str,
-    goal: &'a str,
-    constants: &'a Constants,
-}
-
-impl Ask<'_> {
-    /// The model's next step: another place while a search asks for one, a choice between
-    /// the searched step and the place's opening at the place reached, else its next step.
-    /// `None` for Stop.
-    fn next_step(&self, tracker: &Option<SceneTracker>, at: &Progress) -> Result<Option<PlanStep>> {
-        let (scene, seen, supports) = match (tracker, self.options.scene_update) {
-            (Some(t), true) => (t.scene_features(), &t.seen, &t.supports),
-            _ => (
-                self.start.scene.clone().unwrap_or_default(),
-                &self.start.seen,
-                &self.start.supports,
-            ),
-        };
-        let names: Vec<String> = at.context.iter().map(ToString::to_string).collect();
-        let retry = at
-            .search
-            .as_ref()
-            .and_then(|s| s.retry_options(&self.constants.openable_class_list));
-        let query = Query {
-            scene: &scene,
-            seen,
-            supports: self.options.seen_places.then_some(supports),
-            description: self.saw,
-            goal: self.goal,
-            done: &names,
-        };
-        let m = self.model;
-        let text = match (at.search.as_ref().filter(|s| s.asking), retry) {
-            (Some(s), _) => m.next_navigation(&query, &s.tried, s.hidden)?,
-            (None, Some(options)) => Some(m.choose_among(&query, &options)?),
-            (None, None) => Some(m.next_step(&query)?),
-        };
-        Ok(match text {
-            Some(t) if t != "Stop" => parse_step(&t),
-            _ => None,
-        })
-    }
-}
-
 impl Progress {
-    /// Takes a step's outcome: the search's bookkeeping, the step done (or passed over, or
-    /// its place re-planned), the run of failures. `Some` when the episode ends here.
+    /// Takes a step's outcome: the planner hears it, the step is done (or passed over, or its
+    /// place re-planned), failures in a row are counted. `Some` when the episode ends here.
     fn after(
         &mut self,
-        planner: &Planner<'_>,
-        tracker: &Option<SceneTracker>,
+        planner: &mut impl LoopPlanner,
         step: PlanStep,
         outcome: Result<(), StepFailure>,
     ) -> Option<Ended> {
-        if let Some(s) = self.search.as_mut() {
-            if outcome.is_ok() {
-                if s.asking {
-                    s.reached = Some(Reached {
-                        place: step.object.clone(),
-                        opened: false,
-                    });
-                } else if let Some(r) = s.reached.as_mut() {
-                    r.opened |= step.action == "OpenObject";
-                }
-            }
-            s.asking = false;
-        }
+        planner.outcome(&step, outcome.is_ok());
         match outcome {
-            Ok(()) => {
-                if let Some(s) = self.search.take_if(|s| s.step == step.to_string()) {
-                    s.found(&mut self.context);
-                }
-                self.completed(step);
-            }
+            Ok(()) => self.completed(planner, step),
             Err(StepFailure::OutOfBudget) => return Some(Ended::OutOfBudget),
             // A Navigation target never found is passed over: the next interaction searches
             // for its own object (a stove burner hidden under the pan to pick up, say).
-            Err(StepFailure::NotFound(_)) if step.action == "Navigation" => self.completed(step),
+            Err(StepFailure::NotFound(_)) if step.action == "Navigation" => {
+                self.completed(planner, step)
+            }
             // The object is not where the plan went (a tomato looked for on the counter, in
-            // the fridge): re-plan the place, the model naming the next likeliest one.
+            // the fridge): the planner may re-plan the place.
             Err(StepFailure::Unseen(class))
-                if self.replans < MAX_REPLANS
-                    && self.search_elsewhere(planner, tracker, &step, &class) =>
+                if self.replans < MAX_REPLANS && planner.look_elsewhere(&step, &class) =>
             {
                 self.last_failed = Some(step.to_string());
                 self.repeated = 0;
@@ -353,35 +278,10 @@ impl Progress {
         None
     }
 
-    fn completed(&mut self, step: PlanStep) {
-        self.done.push(step.clone());
-        self.context.push(step);
+    fn completed(&mut self, planner: &mut impl LoopPlanner, step: PlanStep) {
+        planner.completed(&step);
+        self.done.push(step);
         self.repeated = 0;
         self.last_failed = None;
-    }
-
-    /// Whether the model may look for `step`'s unseen `class` elsewhere ([`other_place`]):
-    /// only Scene-LLM re-plans a place.
-    fn search_elsewhere(
-        &mut self,
-        planner: &Planner<'_>,
-        tracker: &Option<SceneTracker>,
-        step: &PlanStep,
-        class: &str,
-    ) -> bool {
-        let Planner::SceneLlm(m) = planner else {
-            return false;
-        };
-        let finds = !m.is_place(class);
-        let shown = tracker
-            .as_ref()
-            .is_some_and(|t| t.seen.iter().any(|c| c.eq_ignore_ascii_case(class)));
-        other_place(
-            &mut self.context,
-            &mut self.search,
-            step,
-            finds,
-            finds && !shown,
-        )
     }
 }

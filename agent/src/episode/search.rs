@@ -38,9 +38,7 @@ impl Search {
     pub(super) fn found(self, context: &mut [PlanStep]) {
         let (Some(r), Some(first)) = (
             self.reached.as_ref(),
-            self.tried
-                .first()
-                .and_then(|t| crate::planning::parse_step(t)),
+            self.tried.first().and_then(|t| PlanStep::parse(t)),
         ) else {
             return;
         };
@@ -120,9 +118,7 @@ mod tests {
     use super::*;
 
     fn steps(plan: &str) -> Vec<PlanStep> {
-        plan.split(", ")
-            .filter_map(crate::planning::parse_step)
-            .collect()
+        plan.split(", ").filter_map(PlanStep::parse).collect()
     }
 
     fn names(plan: &[PlanStep]) -> String {

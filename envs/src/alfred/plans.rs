@@ -30,6 +30,23 @@ pub struct PlanStep {
     pub receptacle: Option<String>,
 }
 
+impl PlanStep {
+    /// A step as plans write it, `"PutObject mug sink"`: the action, the object and the
+    /// receptacle if any (names kept as written; the controller matches any case). `None` for
+    /// fewer than two words. The inverse of `Display` up to the names' case.
+    pub fn parse(text: &str) -> Option<PlanStep> {
+        let mut words = text.split_whitespace();
+        let action = words.next()?.to_string();
+        let object = words.next()?.to_string();
+        let receptacle = words.next().map(str::to_string);
+        Some(PlanStep {
+            action,
+            object,
+            receptacle,
+        })
+    }
+}
+
 impl fmt::Display for PlanStep {
     /// The string form: the action as is, the names lower-cased.
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
@@ -193,6 +210,34 @@ pub fn plan_is_prefix(completed: &str, ground_truth: &str) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_step_reads_back_from_its_text() {
+        let put = PlanStep {
+            action: "PutObject".into(),
+            object: "ButterKnife".into(),
+            receptacle: Some("SinkBasin".into()),
+        };
+        assert_eq!(put.to_string(), "PutObject butterknife sinkbasin");
+        assert_eq!(
+            PlanStep::parse("PutObject butterknife sinkbasin"),
+            Some(PlanStep {
+                action: "PutObject".into(),
+                object: "butterknife".into(),
+                receptacle: Some("sinkbasin".into()),
+            })
+        );
+        assert_eq!(
+            PlanStep::parse("  Navigation   fridge "),
+            Some(PlanStep {
+                action: "Navigation".into(),
+                object: "fridge".into(),
+                receptacle: None,
+            })
+        );
+        assert_eq!(PlanStep::parse("Stop"), None);
+        assert_eq!(PlanStep::parse(""), None);
+    }
 
     #[test]
     fn plan_classes_follow_llm_planner() {

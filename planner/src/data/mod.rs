@@ -333,4 +333,58 @@ mod tests {
             text.push_str(a);
         }
     }
+
+    /// Two bundled trajectories looked around and made into pairs: every annotation a plan
+    /// sequence reading the trajectory's scene block (3i) that walks its ground-truth plan to
+    /// Stop, and two frame pairs pointing at blocks 3i + 1 and 3i + 2.
+    #[test]
+    fn expert_pairs_point_at_their_feature_blocks() {
+        let dir = envs::alfred::default_data_dir();
+        let layouts =
+            std::sync::Arc::new(envs::alfred::Layouts::load(&dir.join("layouts.json.gz")).unwrap());
+        let constants = std::sync::Arc::new(Constants::load(&dir.join("constants.json")).unwrap());
+        let mut records = envs::alfred::read_records(&dir.join("valid_seen.jsonl.gz")).unwrap();
+        records.truncate(2);
+        let sim = Simulator::new(layouts, constants.clone());
+        let inputs = inputs::inputs_of(
+            &records,
+            &sim,
+            &constants,
+            TokenRecipe::PAPER,
+            SawFormat::Grounded,
+        )
+        .unwrap();
+        let words = crate::step_classes::step_words(&constants);
+        let (pairs, features) = pairs_of(&inputs, &constants, &words).unwrap();
+        assert_eq!(features.len(), 6);
+        let dim = crate::tokens::bundled(TokenRecipe::PAPER)
+            .unwrap()
+            .feature_dim();
+        assert!(features.iter().all(|f| !f.is_empty() && f.len() % dim == 0));
+        for (i, input) in inputs.iter().enumerate() {
+            let t = &input.trajectory;
+            let mine: Vec<&PlanningPair> = pairs.iter().filter(|p| p.task == t.task).collect();
+            let (frames, plans): (Vec<&PlanningPair>, Vec<&PlanningPair>) =
+                mine.iter().partition(|p| p.task_type == FRAME_PAIR);
+            assert_eq!(plans.len(), t.turk_annotations.anns.len());
+            let truth = ground_truth_plan(t, &constants).unwrap();
+            let spoken: Vec<String> = truth
+                .steps()
+                .map(|s| format!("{}.", words.speak(&s.to_string())))
+                .chain(["Stop.".to_string()])
+                .collect();
+            for p in &plans {
+                assert_eq!(p.features, Some(3 * i));
+                let answers: Vec<&str> = std::iter::once(p.answer.as_str())
+                    .chain(p.follow.iter().map(|(_, a)| a.as_str()))
+                    .collect();
+                assert_eq!(answers, spoken, "{}", t.task);
+            }
+            let blocks: Vec<Option<usize>> = frames.iter().map(|p| p.features).collect();
+            assert_eq!(blocks, [Some(3 * i + 1), Some(3 * i + 2)]);
+            // The first frame pair's text is the start's "I saw", which the plans read.
+            assert_eq!(frames[0].answer, input.description);
+            assert!(plans[0].prompt.contains(&input.description));
+        }
+    }
 }

@@ -36,7 +36,7 @@ use crate::vocab;
 
 use goal::GoalEntry;
 pub use plan::MAX_PLAN_STEPS;
-pub use steps::{ground_pickups, parse_step, place_for_pickup};
+pub use steps::{ground_pickups, place_for_pickup};
 
 /// One planning query: what the model reads to choose a step.
 #[derive(Clone, Copy)]

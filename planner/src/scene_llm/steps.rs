@@ -36,7 +36,8 @@ pub fn place_for_pickup(
 /// [`place_for_pickup`] on every `Navigation` of a plan that a pickup follows.
 pub fn ground_pickups(plan: &mut [String], goal_place: Option<&str>, supports: &Supports) {
     for i in 1..plan.len() {
-        let (Some(nav), Some(pick)) = (parse_step(&plan[i - 1]), parse_step(&plan[i])) else {
+        let (Some(nav), Some(pick)) = (PlanStep::parse(&plan[i - 1]), PlanStep::parse(&plan[i]))
+        else {
             continue;
         };
         if nav.action == "Navigation" && pick.action == "PickupObject" {
@@ -45,19 +46,6 @@ pub fn ground_pickups(plan: &mut [String], goal_place: Option<&str>, supports: &
             }
         }
     }
-}
-
-/// `"PutObject mug sink"` → the step (names kept lower-case; the controller matches any case).
-pub fn parse_step(text: &str) -> Option<PlanStep> {
-    let mut words = text.split_whitespace();
-    let action = words.next()?.to_string();
-    let object = words.next()?.to_string();
-    let receptacle = words.next().map(str::to_string);
-    Some(PlanStep {
-        action,
-        object,
-        receptacle,
-    })
 }
 
 /// The place a `Navigation` step walks to; a sink is its basin, a bathtub its basin (one
@@ -83,7 +71,7 @@ impl SceneLlm {
         // Only a Navigation that some pickup the goal allows would send elsewhere is worth
         // decoding the next step for.
         let peek = |step: &str| {
-            parse_step(step).is_some_and(|nav| {
+            PlanStep::parse(step).is_some_and(|nav| {
                 nav.action == "Navigation"
                     && self.grammar.kept(mask.as_deref()).any(|s| {
                         s.strip_prefix("PickupObject ").is_some_and(|object| {
