@@ -7,7 +7,7 @@ use anyhow::{Context, Result};
 use agent::data::{self, StaticData};
 use agent::episode::{LoopOptions, Planner};
 
-use super::eval::{load_model, LoopPlanner};
+use super::eval::{load_model, PlannerArg};
 
 /// `scene-llm demo`.
 #[derive(clap::Args)]
@@ -26,7 +26,7 @@ pub struct DemoArgs {
     goal: Option<String>,
     /// Who plans the high-level steps.
     #[arg(long, value_enum, default_value = "scene-llm")]
-    planner: LoopPlanner,
+    planner: PlannerArg,
     /// Checkpoint folder (default: the bundled data/model).
     #[arg(long)]
     checkpoint: Option<PathBuf>,
@@ -160,7 +160,7 @@ fn write_view(
     statics: &StaticData,
     data: &Path,
     dir: &Path,
-    kind: LoopPlanner,
+    kind: PlannerArg,
     episode: &envs::alfred::Episode,
     records: &[agent::episode::HighLevelRecord],
     result: &agent::episode::EpisodeResult,
@@ -170,8 +170,8 @@ fn write_view(
     let data =
         std::fs::canonicalize(data).with_context(|| format!("reading {}", data.display()))?;
     let name = match kind {
-        LoopPlanner::SceneLlm => "scene-llm",
-        LoopPlanner::Oracle => "oracle",
+        PlannerArg::SceneLlm => "scene-llm",
+        PlannerArg::Oracle => "oracle",
     };
     agent::episode_log::write_log(&log, &data, name, records, result)?;
     let table_path = envs::bundled::SEMANTIC.require()?;

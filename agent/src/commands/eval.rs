@@ -63,8 +63,9 @@ pub fn backend(
     }
 }
 
+/// `--planner` of `eval` and `demo`: who plans the high-level steps.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
-pub enum LoopPlanner {
+pub enum PlannerArg {
     /// The Scene-LLM checkpoint (default: the bundled one).
     SceneLlm,
     /// The ground-truth plan: the controller's upper bound.
@@ -81,7 +82,7 @@ pub struct EvalArgs {
     choose: ChooseArgs,
     /// Who plans the high-level steps.
     #[arg(long, value_enum, default_value = "scene-llm")]
-    planner: LoopPlanner,
+    planner: PlannerArg,
     /// Checkpoint folder (default: the bundled data/model).
     #[arg(long)]
     checkpoint: Option<PathBuf>,
@@ -157,7 +158,7 @@ impl EvalArgs {
             .results
             .clone()
             .unwrap_or_else(|| self.default_results());
-        let scene_llm = self.planner == LoopPlanner::SceneLlm;
+        let scene_llm = self.planner == PlannerArg::SceneLlm;
         let run = EvalCmd {
             data: super::episodes_file(self.data, &data_dir),
             selection: self.choose.selection(),
@@ -185,8 +186,8 @@ impl EvalArgs {
     /// runs of different kinds never resume each other's file.
     fn default_results(&self) -> PathBuf {
         let mut name = match self.planner {
-            LoopPlanner::SceneLlm => "scene-llm".to_string(),
-            LoopPlanner::Oracle => "oracle".to_string(),
+            PlannerArg::SceneLlm => "scene-llm".to_string(),
+            PlannerArg::Oracle => "oracle".to_string(),
         };
         for (on, suffix) in [
             (self.no_egocentric_update, "-no-ego"),
@@ -213,7 +214,7 @@ impl EvalArgs {
 struct EvalCmd {
     data: PathBuf,
     selection: agent::eval::Selection,
-    planner: LoopPlanner,
+    planner: PlannerArg,
     checkpoint: Option<PathBuf>,
     workers: usize,
     results: PathBuf,
@@ -305,18 +306,18 @@ fn report_with(
 /// planner is Scene-LLM.
 pub fn load_model(
     statics: &StaticData,
-    planner: LoopPlanner,
+    planner: PlannerArg,
     checkpoint: Option<&Path>,
 ) -> Result<(Option<SceneLlm>, PathBuf)> {
     match planner {
-        LoopPlanner::SceneLlm => {
+        PlannerArg::SceneLlm => {
             let checkpoint = data::checkpoint_or_bundled(checkpoint)?;
             Ok((
                 Some(SceneLlm::load(&checkpoint, &statics.constants)?),
                 checkpoint,
             ))
         }
-        LoopPlanner::Oracle => {
+        PlannerArg::Oracle => {
             anyhow::ensure!(
                 checkpoint.is_none(),
                 "--checkpoint does not apply to --planner oracle (it follows the ground-truth plan)"
