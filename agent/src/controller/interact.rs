@@ -12,6 +12,29 @@ use super::path::shortest_path;
 use super::{mask, Acted, Body, FrameSink, StepFailure};
 use super::{CONTAINER_TRIES, NAV_BUDGET, POSE_TRIES, SEARCH_STATES, SURFACE_TRIES};
 
+/// What one way of doing a step came to: trying the objects in view, opening the other
+/// containers, walking to the other surfaces.
+#[must_use]
+pub(super) enum Attempt {
+    /// The step is done.
+    Done,
+    /// The step failed, and no other way is worth trying (out of budget, not executable).
+    Failed(StepFailure),
+    /// Nothing was acted on this way, or all of it refused: the next way may still do it.
+    Untried,
+}
+
+impl Attempt {
+    /// The step's outcome, once this way decided it.
+    fn outcome(self) -> Option<Result<(), StepFailure>> {
+        match self {
+            Attempt::Done => Some(Ok(())),
+            Attempt::Failed(f) => Some(Err(f)),
+            Attempt::Untried => None,
+        }
+    }
+}
+
 impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
     /// The low-level action of an interaction step on `object`.
     pub(super) fn action_for(step: &PlanStep, object: ObjectId) -> Option<Action> {
@@ -67,16 +90,16 @@ impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
             if !self.bring_into_view(class)? {
                 continue;
             }
-            if let Some(done) = self.try_objects(step, class, &mut last)? {
-                return Ok(done);
+            if let Some(outcome) = self.try_objects(step, class, &mut last)?.outcome() {
+                return Ok(outcome);
             }
         }
         if step.action == "PickupObject" {
-            if let Some(done) = self.search_containers(step, class, &mut last)? {
-                return Ok(done);
+            if let Some(outcome) = self.search_containers(step, class, &mut last)?.outcome() {
+                return Ok(outcome);
             }
-            if let Some(done) = self.search_surfaces(step, class, &mut last)? {
-                return Ok(done);
+            if let Some(outcome) = self.search_surfaces(step, class, &mut last)?.outcome() {
+                return Ok(outcome);
             }
         }
         Ok(Err(if last.is_empty() {
@@ -86,17 +109,17 @@ impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
         }))
     }
 
-    /// Act on the best two visible candidates; `None` when both were refused.
+    /// Act on the best two visible candidates; untried when both were refused.
     pub(super) fn try_objects(
         &mut self,
         step: &PlanStep,
         class: &str,
         last: &mut String,
-    ) -> anyhow::Result<Option<Result<(), StepFailure>>> {
+    ) -> anyhow::Result<Attempt> {
         let ranked = self.candidates(step, class);
         for object in ranked.into_iter().take(2) {
             let Some(action) = Self::action_for(step, object.clone()) else {
-                return Ok(Some(Err(StepFailure::Invalid(step.to_string()))));
+                return Ok(Attempt::Failed(StepFailure::Invalid(step.to_string())));
             };
             match self.act(action)? {
                 Acted::Ok => {
@@ -117,15 +140,15 @@ impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
                         "OpenObject" => self.last_opened = Some(object),
                         _ => {}
                     }
-                    return Ok(Some(Ok(())));
+                    return Ok(Attempt::Done);
                 }
                 // Already open, closed, on or off: the step's intent holds.
-                Acted::Failed(ActionFailure::AlreadyInState { .. }) => return Ok(Some(Ok(()))),
+                Acted::Failed(ActionFailure::AlreadyInState { .. }) => return Ok(Attempt::Done),
                 Acted::Failed(f) => *last = f.to_string(),
-                Acted::OutOfBudget => return Ok(Some(Err(StepFailure::OutOfBudget))),
+                Acted::OutOfBudget => return Ok(Attempt::Failed(StepFailure::OutOfBudget)),
             }
         }
-        Ok(None)
+        Ok(Attempt::Untried)
     }
 
     /// The object to pick up was not in the container just opened: close it and open the
@@ -135,9 +158,9 @@ impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
         step: &PlanStep,
         class: &str,
         last: &mut String,
-    ) -> anyhow::Result<Option<Result<(), StepFailure>>> {
+    ) -> anyhow::Result<Attempt> {
         let Some(first) = self.last_opened.clone() else {
-            return Ok(None);
+            return Ok(Attempt::Untried);
         };
         let kind = first.object_type().to_string();
         let anchor = self.map.object_position(&first);
@@ -147,7 +170,7 @@ impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
             if let Some(open) = tried.last().cloned() {
                 if self.sees_instance(&open) {
                     if let Acted::OutOfBudget = self.act(Action::Close(open))? {
-                        return Ok(Some(Err(StepFailure::OutOfBudget)));
+                        return Ok(Attempt::Failed(StepFailure::OutOfBudget));
                     }
                 }
             }
@@ -172,7 +195,9 @@ impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
             let rest: Vec<ObjectId> = known.into_iter().filter(|id| id != &next).collect();
             match self.navigate_excluding(&kind, &HashSet::new(), &rest)? {
                 Ok(()) => {}
-                Err(StepFailure::OutOfBudget) => return Ok(Some(Err(StepFailure::OutOfBudget))),
+                Err(StepFailure::OutOfBudget) => {
+                    return Ok(Attempt::Failed(StepFailure::OutOfBudget))
+                }
                 Err(_) => continue,
             }
             if !self.sees_instance(&next) && !self.bring_into_view(&kind)? {
@@ -186,15 +211,16 @@ impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
                 }
                 // A container that will not open says nothing of where the object is.
                 Acted::Failed(_) => continue,
-                Acted::OutOfBudget => return Ok(Some(Err(StepFailure::OutOfBudget))),
+                Acted::OutOfBudget => return Ok(Attempt::Failed(StepFailure::OutOfBudget)),
             }
             if self.bring_into_view(class)? {
-                if let Some(done) = self.try_objects(step, class, last)? {
-                    return Ok(Some(done));
+                let tried = self.try_objects(step, class, last)?;
+                if !matches!(tried, Attempt::Untried) {
+                    return Ok(tried);
                 }
             }
         }
-        Ok(None)
+        Ok(Attempt::Untried)
     }
 
     /// The object to pick up never showed where the last Navigation led: walk to the other
@@ -204,13 +230,13 @@ impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
         step: &PlanStep,
         class: &str,
         last: &mut String,
-    ) -> anyhow::Result<Option<Result<(), StepFailure>>> {
+    ) -> anyhow::Result<Attempt> {
         let Some((kind, reached)) = self
             .last_nav
             .clone()
             .filter(|(k, _)| !k.eq_ignore_ascii_case(class))
         else {
-            return Ok(None);
+            return Ok(Attempt::Untried);
         };
         let known = self.map.objects_of(&kind);
         let mut tried: Vec<ObjectId> = reached.into_iter().collect();
@@ -227,16 +253,19 @@ impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
             let rest: Vec<ObjectId> = known.iter().filter(|id| **id != next).cloned().collect();
             match self.navigate_excluding(&kind, &HashSet::new(), &rest)? {
                 Ok(()) => {}
-                Err(StepFailure::OutOfBudget) => return Ok(Some(Err(StepFailure::OutOfBudget))),
+                Err(StepFailure::OutOfBudget) => {
+                    return Ok(Attempt::Failed(StepFailure::OutOfBudget))
+                }
                 Err(_) => continue,
             }
             if self.bring_into_view(class)? {
-                if let Some(done) = self.try_objects(step, class, last)? {
-                    return Ok(Some(done));
+                let tried = self.try_objects(step, class, last)?;
+                if !matches!(tried, Attempt::Untried) {
+                    return Ok(tried);
                 }
             }
         }
-        Ok(None)
+        Ok(Attempt::Untried)
     }
 
     /// `ids` with a known position, nearest to the camera first.
