@@ -1,5 +1,6 @@
 //! `agent`: what users run on top of `envs` and `planner` — the Scene-LLM loop, the low-level
-//! controller, ALFRED evaluation, and the expert replay.
+//! controller, ALFRED evaluation, static planning, episode logs and their replay, the expert
+//! replay and the viewer. ARCHITECTURE.md has a line per module.
 
 pub mod backend;
 pub mod controller;
