@@ -83,7 +83,7 @@ fn checkpoint_state() {
         if let Ok(state) = serde_json::from_slice::<planner::train::TrainState>(bytes) {
             if state.validate().is_ok() {
                 // What the loader does next with a valid state: the RoPE table and the sizes.
-                let _ = state.model.head_dim();
+                let _ = state.card.model.head_dim();
             }
         }
     });

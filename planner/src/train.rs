@@ -65,10 +65,10 @@ pub struct Example {
     pub follow: Vec<(String, String)>,
 }
 
-/// What a checkpoint's `state.json` holds.
+/// A checkpoint's model card: what the model is and how its inputs are made — everything
+/// inference needs of a checkpoint, apart from the schedule it was trained with.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct TrainState {
-    pub step: usize,
+pub struct ModelCard {
     pub model: LlamaConfig,
     pub feature_dim: usize,
     /// How the 3D tokens it reads are made.
@@ -94,6 +94,15 @@ pub struct TrainState {
     /// A pretrained base fine-tuned whole: its weights are saved in `llm.safetensors`.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub full_finetune: bool,
+}
+
+/// What a checkpoint's `state.json` holds: the step, the model card (its fields at the top
+/// level of the file, as before the card had a name) and the training schedule.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrainState {
+    pub step: usize,
+    #[serde(flatten)]
+    pub card: ModelCard,
     pub train: TrainConfig,
 }
 
@@ -114,15 +123,17 @@ impl TrainState {
     ) -> Self {
         TrainState {
             step: 0,
-            model,
-            feature_dim,
-            tokens: TokenRecipe::PAPER,
-            goal_dim: 0,
-            saw: crate::saw::SawFormat::Plain,
-            goal_parse: false,
-            backbone,
-            lora: None,
-            full_finetune: false,
+            card: ModelCard {
+                model,
+                feature_dim,
+                tokens: TokenRecipe::PAPER,
+                goal_dim: 0,
+                saw: crate::saw::SawFormat::Plain,
+                goal_parse: false,
+                backbone,
+                lora: None,
+                full_finetune: false,
+            },
             train,
         }
     }
@@ -130,15 +141,18 @@ impl TrainState {
     /// Whether the checkpoint holds the LLM's weights (`llm.safetensors`): the tiny backbone's
     /// always, a pretrained base's only when it was fine-tuned whole.
     pub fn saves_llm(&self) -> bool {
-        !self.backbone.is_pretrained() || self.full_finetune
+        !self.card.backbone.is_pretrained() || self.card.full_finetune
     }
 
     /// Sizes a model can be built from (checked before any allocation).
     pub fn validate(&self) -> std::result::Result<(), String> {
-        self.model.validate().map_err(|m| format!("model: {m}"))?;
+        self.card
+            .model
+            .validate()
+            .map_err(|m| format!("model: {m}"))?;
         for (field, v) in [
-            ("feature_dim", self.feature_dim),
-            ("goal_dim", self.goal_dim),
+            ("feature_dim", self.card.feature_dim),
+            ("goal_dim", self.card.goal_dim),
         ] {
             if v > 1 << 16 || (field == "feature_dim" && v == 0) {
                 return Err(format!("{field} is {v}; it must be from 1 to 65536"));
@@ -218,7 +232,7 @@ impl Trainer {
     /// stay constants (no gradient is kept for them).
     fn on_base(base: Base, state: TrainState, seed: u64, device: Device) -> Result<Trainer> {
         let llm = VarMap::new();
-        let vb = if state.full_finetune {
+        let vb = if state.card.full_finetune {
             let mut data = llm
                 .data()
                 .lock()
@@ -233,7 +247,7 @@ impl Trainer {
             VarBuilder::from_tensors(base.tensors, DType::F32, &device)
         };
         let llama = Llama::load(vb, &base.config).map_err(|e| PlannerError::Table {
-            path: state.backbone.name().into(),
+            path: state.card.backbone.name().into(),
             message: format!("weights do not fit its config: {e}"),
         })?;
         Trainer::assemble(llama, llm, base.tokenizer, base.eos, state, seed, device)
@@ -251,8 +265,8 @@ impl Trainer {
         let proj = VarMap::new();
         let projector = Projector::new(
             VarBuilder::from_varmap(&proj, DType::F32, &device),
-            state.feature_dim,
-            state.model.hidden_size,
+            state.card.feature_dim,
+            state.card.model.hidden_size,
         )?;
         seeded_init(&proj, seed ^ 0x9e37_79b9_7f4a_7c15, 0.02)?;
         Ok(Trainer {
@@ -274,7 +288,7 @@ impl Trainer {
     /// Put a fresh LoRA adapter (A drawn from `seed`, B zero) on the LLM; stage 2 then trains
     /// it instead of the LLM's weights. Kept if the same adapter is already on.
     pub fn attach_lora(&mut self, cfg: LoraConfig, seed: u64) -> Result<()> {
-        if let (Some(on), Some(_)) = (&self.state.lora, &self.lora) {
+        if let (Some(on), Some(_)) = (&self.state.card.lora, &self.lora) {
             if *on == cfg {
                 return Ok(());
             }
@@ -286,7 +300,7 @@ impl Trainer {
                 ),
             });
         }
-        if self.state.full_finetune {
+        if self.state.card.full_finetune {
             return Err(PlannerError::Table {
                 path: "state.json".into(),
                 message: "the base is fine-tuned whole; LoRA and full fine-tuning do not mix"
@@ -301,7 +315,7 @@ impl Trainer {
         )?;
         seeded_lora_init(&map, seed ^ 0xbb67_ae85_84ca_a73b)?;
         self.lora = Some(map);
-        self.state.lora = Some(cfg);
+        self.state.card.lora = Some(cfg);
         Ok(())
     }
 
@@ -311,20 +325,20 @@ impl Trainer {
         if self.state.saves_llm() {
             return Ok(());
         }
-        if self.state.lora.is_some() {
+        if self.state.card.lora.is_some() {
             return Err(PlannerError::Table {
                 path: "state.json".into(),
                 message: "the model carries a LoRA adapter; LoRA and full fine-tuning do not mix"
                     .into(),
             });
         }
-        let base = Trainer::base(&self.state.backbone, &self.device)?;
+        let base = Trainer::base(&self.state.card.backbone, &self.device)?;
         let mut state = self.state.clone();
-        state.full_finetune = true;
+        state.card.full_finetune = true;
         let whole = Trainer::on_base(base, state, 0, self.device.clone())?;
         self.llama = whole.llama;
         self.llm = whole.llm;
-        self.state.full_finetune = true;
+        self.state.card.full_finetune = true;
         Ok(())
     }
 
@@ -342,7 +356,7 @@ impl Trainer {
     /// Read the goal as goal tokens of width `dim` through a fresh projection drawn from
     /// `seed` (kept if the model already reads goal tokens of that width).
     pub fn enable_goal_tokens(&mut self, dim: usize, seed: u64) -> Result<()> {
-        if self.goal.is_some() && self.state.goal_dim == dim {
+        if self.goal.is_some() && self.state.card.goal_dim == dim {
             return Ok(());
         }
         if dim == 0 {
@@ -355,10 +369,10 @@ impl Trainer {
         self.goal = Some(Projector::new(
             VarBuilder::from_varmap(&self.goal_map, DType::F32, &self.device),
             dim,
-            self.state.model.hidden_size,
+            self.state.card.model.hidden_size,
         )?);
         seeded_init(&self.goal_map, seed ^ 0x6a09_e667_f3bc_c908, 0.02)?;
-        self.state.goal_dim = dim;
+        self.state.card.goal_dim = dim;
         Ok(())
     }
 
@@ -415,10 +429,10 @@ impl Trainer {
             parts.push(self.goal_block(&ex.goal)?);
         }
         if !ex.features.is_empty() {
-            let rows = ex.features.len() / self.state.feature_dim;
+            let rows = ex.features.len() / self.state.card.feature_dim;
             let f = Tensor::from_slice(
-                &ex.features[..rows * self.state.feature_dim],
-                (rows, self.state.feature_dim),
+                &ex.features[..rows * self.state.card.feature_dim],
+                (rows, self.state.card.feature_dim),
                 &self.device,
             )?;
             parts.push(self.projector.scene_block(&f)?);
@@ -430,7 +444,7 @@ impl Trainer {
 
     /// `[goal] projected goal tokens [/goal]`, (N + 2, H).
     pub fn goal_block(&self, goal: &[f32]) -> Result<Tensor> {
-        let (Some(projector), dim) = (&self.goal, self.state.goal_dim) else {
+        let (Some(projector), dim) = (&self.goal, self.state.card.goal_dim) else {
             return Err(PlannerError::Table {
                 path: "state.json".into(),
                 message: "this model reads the goal as words; it has no goal projection".into(),
@@ -444,7 +458,8 @@ impl Trainer {
     /// Rows before the text: the goal block and the 3D block.
     fn prefix_rows(&self, ex: &Example) -> usize {
         let block = |len: usize, dim: usize| if len == 0 { 0 } else { len / dim.max(1) + 2 };
-        block(ex.goal.len(), self.state.goal_dim) + block(ex.features.len(), self.state.feature_dim)
+        block(ex.goal.len(), self.state.card.goal_dim)
+            + block(ex.features.len(), self.state.card.feature_dim)
     }
 
     /// Mean cross-entropy over every answer token of the batch, in one forward pass: sequences
@@ -479,7 +494,7 @@ impl Trainer {
             rows.push(self.sequence(ex, &text)?);
         }
         let t_max = rows.iter().map(|r| r.dims()[0]).max().unwrap_or(0);
-        let hidden = self.state.model.hidden_size;
+        let hidden = self.state.card.model.hidden_size;
         let padded = rows
             .into_iter()
             .map(|r| {
@@ -569,8 +584,8 @@ impl Trainer {
             self.llm.save(at.join("llm.safetensors"))?;
         }
         self.proj.save(at.join("projector.safetensors"))?;
-        if let (Some(cfg), Some(map)) = (&self.state.lora, &self.lora) {
-            let base = self.state.backbone.name();
+        if let (Some(cfg), Some(map)) = (&self.state.card.lora, &self.lora) {
+            let base = self.state.card.backbone.name();
             AdapterFiles::new(&at.join(ADAPTER)).write(cfg, Some(&base), map)?;
         }
         if self.goal.is_some() {
@@ -588,7 +603,7 @@ impl Trainer {
         })?;
         std::fs::write(at.join("state.json"), state).map_err(io(&at.join("state.json")))?;
         // A pretrained base's tokenizer is the base's own.
-        if !self.state.backbone.is_pretrained() {
+        if !self.state.card.backbone.is_pretrained() {
             self.tokenizer
                 .save(at.join("tokenizer.json"), false)
                 .map_err(|e| PlannerError::Tokenizer {
@@ -674,17 +689,17 @@ impl Trainer {
 
     /// Record which "I saw" texts this model reads (saved with the next checkpoint).
     pub fn set_saw_format(&mut self, saw: crate::saw::SawFormat) {
-        self.state.saw = saw;
+        self.state.card.saw = saw;
     }
 
     /// Record whether its planning prompts hold the goal parser's sentence.
     pub fn set_goal_parse(&mut self, on: bool) {
-        self.state.goal_parse = on;
+        self.state.card.goal_parse = on;
     }
 
     /// Record how the 3D tokens this model reads are made (saved with the next checkpoint).
     pub fn set_token_recipe(&mut self, recipe: TokenRecipe) {
-        self.state.tokens = recipe;
+        self.state.card.tokens = recipe;
     }
 
     /// Start a new run (step 0, fresh optimiser) from these weights: stage 2 after stage 1.
@@ -725,21 +740,21 @@ impl Trainer {
         let state_path = dir.join("state.json");
         let new_stage = train.as_ref().is_some_and(|t| t.stage != state.train.stage);
         let train_config = train.clone().unwrap_or(state.train.clone());
-        let mut trainer = if state.backbone.is_pretrained() {
-            state.backbone.verify(&state_path)?;
+        let mut trainer = if state.card.backbone.is_pretrained() {
+            state.card.backbone.verify(&state_path)?;
             let device = crate::model::device()?;
-            let base = Trainer::base(&state.backbone, &device)?;
-            if base.config != state.model {
+            let base = Trainer::base(&state.card.backbone, &device)?;
+            if base.config != state.card.model {
                 return Err(PlannerError::Table {
                     path: state_path,
                     message: format!(
                         "its model config differs from the one {} describes",
-                        state.backbone.name()
+                        state.card.backbone.name()
                     ),
                 });
             }
             let mut fresh = state.clone();
-            (fresh.train, fresh.lora) = (train_config, None);
+            (fresh.train, fresh.card.lora) = (train_config, None);
             Trainer::on_base(base, fresh, 0, device)?
         } else {
             let tokenizer_path = dir.join("tokenizer.json");
@@ -749,17 +764,17 @@ impl Trainer {
                     message: e.to_string(),
                 })?;
             Trainer::new(
-                state.model.clone(),
-                state.feature_dim,
+                state.card.model.clone(),
+                state.card.feature_dim,
                 tokenizer,
                 train_config,
                 0,
             )?
         };
-        if state.goal_dim > 0 {
-            trainer.enable_goal_tokens(state.goal_dim, 0)?;
+        if state.card.goal_dim > 0 {
+            trainer.enable_goal_tokens(state.card.goal_dim, 0)?;
         }
-        if let Some(cfg) = &state.lora {
+        if let Some(cfg) = &state.card.lora {
             let files = AdapterFiles::new(&dir.join(ADAPTER));
             let on_disk = files.config()?;
             if on_disk != *cfg {
@@ -783,7 +798,7 @@ impl Trainer {
         if state.saves_llm() {
             maps.push((&mut trainer.llm, dir.join("llm.safetensors")));
         }
-        if state.goal_dim > 0 {
+        if state.card.goal_dim > 0 {
             maps.push((
                 &mut trainer.goal_map,
                 dir.join("goal_projector.safetensors"),
@@ -921,6 +936,32 @@ fn seeded_lora_init(map: &VarMap, seed: u64) -> Result<()> {
 mod tests {
     use super::*;
 
+    /// The model card's fields stay at the top level of `state.json`: the bundled checkpoint's
+    /// file reads into a card, and writes back with the same fields (and its backbone, which
+    /// files from before backbones were recorded leave out) that read back as the same state.
+    #[test]
+    fn the_model_card_sits_at_the_top_level_of_state_json() {
+        let dir = Trainer::checkpoint_files(&envs::bundled::MODEL.require().unwrap()).unwrap();
+        let text = std::fs::read_to_string(dir.join("state.json")).unwrap();
+        let state: TrainState = serde_json::from_str(&text).unwrap();
+        assert!(
+            state.card.goal_dim > 0 && state.card.goal_parse,
+            "{state:?}"
+        );
+        let written = serde_json::to_string_pretty(&state).unwrap();
+        let keys = |json: &str| -> Vec<String> {
+            let v: serde_json::Value = serde_json::from_str(json).unwrap();
+            let mut k: Vec<String> = v.as_object().unwrap().keys().cloned().collect();
+            k.sort();
+            k
+        };
+        let mut expected = keys(&text);
+        expected.push("backbone".into());
+        expected.sort();
+        assert_eq!(keys(&written), expected);
+        assert_eq!(serde_json::from_str::<TrainState>(&written).unwrap(), state);
+    }
+
     #[test]
     fn a_state_that_names_no_token_recipe_read_the_coarse_tokens() {
         let state = r#"{"step": 3, "model": {"vocab_size": 10, "hidden_size": 8,
@@ -930,8 +971,8 @@ mod tests {
             "train": {"stage": "Two", "learning_rate": 0.001, "warmup_steps": 1,
             "total_steps": 3, "clip_norm": 1.0, "weight_decay": 0.01}}"#;
         let s: TrainState = serde_json::from_str(state).unwrap();
-        assert_eq!(s.tokens, TokenRecipe::COARSE);
-        assert_eq!((s.tokens.resolution_m, s.step), (0.5, 3));
+        assert_eq!(s.card.tokens, TokenRecipe::COARSE);
+        assert_eq!((s.card.tokens.resolution_m, s.step), (0.5, 3));
         let back: TrainState = serde_json::from_str(&serde_json::to_string(&s).unwrap()).unwrap();
         assert_eq!(back, s);
     }
@@ -1272,7 +1313,7 @@ mod goal_token_tests {
         let dir = tempfile::tempdir().unwrap();
         t.save(dir.path()).unwrap();
         let back = Trainer::load_weights(dir.path()).unwrap();
-        assert_eq!(back.state().goal_dim, 4);
+        assert_eq!(back.state().card.goal_dim, 4);
         for ex in examples() {
             let (a, b) = (t.loss(&ex).unwrap(), back.loss(&ex).unwrap());
             assert_eq!(a.to_scalar::<f32>().unwrap(), b.to_scalar::<f32>().unwrap());
@@ -1287,7 +1328,7 @@ mod goal_token_tests {
         // A model without goal tokens refuses a goal block instead of ignoring it.
         let mut plain = examples()[0].clone();
         let words = Trainer::new(
-            back.state().model.clone(),
+            back.state().card.model.clone(),
             6,
             back.tokenizer().clone(),
             back.state().train.clone(),
@@ -1375,7 +1416,7 @@ mod backbone_tests {
         assert!(!files.join("llm.safetensors").exists());
         assert!(!files.join("tokenizer.json").exists());
         let back = Trainer::load_weights(&ckpt).unwrap();
-        assert_eq!(back.state().backbone, t.state().backbone);
+        assert_eq!(back.state().card.backbone, t.state().card.backbone);
         let ex = &examples()[1];
         assert_eq!(
             back.loss(ex).unwrap().to_scalar::<f32>().unwrap(),

@@ -168,7 +168,7 @@ impl BackboneArgs {
         if self.full_finetune {
             return Ok(trainer.fine_tune_whole()?);
         }
-        let rank = match (self.lora_rank, &trainer.state().lora) {
+        let rank = match (self.lora_rank, &trainer.state().card.lora) {
             (Some(rank), _) => usize::try_from(rank)?,
             (None, Some(_)) => return Ok(()),
             (None, None) if !trainer.state().saves_llm() => DEFAULT_LORA_RANK,
@@ -322,7 +322,7 @@ fn trainer_for(
     };
     if let Some(spec) = &args.backbone.backbone {
         anyhow::ensure!(
-            trainer.state().backbone.is(spec),
+            trainer.state().card.backbone.is(spec),
             "{} is built on {}, not {spec:?} (--backbone); a new backbone needs a new --out",
             if resumed {
                 Trainer::checkpoint_files(&args.out)?.join("state.json")
@@ -330,7 +330,7 @@ fn trainer_for(
                 args.init.clone().unwrap_or_default()
             }
             .display(),
-            trainer.state().backbone.name()
+            trainer.state().card.backbone.name()
         );
     }
     Ok(trainer)
@@ -361,17 +361,17 @@ fn record_model_card(trainer: &mut Trainer, args: &TrainArgs, resumed: bool) -> 
     if resumed {
         let state = trainer.state();
         anyhow::ensure!(
-            state.tokens == tokens,
+            state.card.tokens == tokens,
             "{} was trained on {} 3D tokens, not the {} asked for (--tokens)",
             state_file.display(),
-            state.tokens.name(),
+            state.card.tokens.name(),
             tokens.name()
         );
         anyhow::ensure!(
-            state.saw == saw,
+            state.card.saw == saw,
             "{} was trained on {} \"I saw\" texts, not the {} asked for (--saw)",
             state_file.display(),
-            state.saw.name(),
+            state.card.saw.name(),
             saw.name()
         );
     }
@@ -382,7 +382,7 @@ fn record_model_card(trainer: &mut Trainer, args: &TrainArgs, resumed: bool) -> 
     if args.goal_tokens && !resumed {
         trainer.enable_goal_tokens(planner::text_encoder::GOAL_DIM, args.seed)?;
     }
-    let reads_tokens = trainer.state().goal_dim > 0;
+    let reads_tokens = trainer.state().card.goal_dim > 0;
     anyhow::ensure!(
         reads_tokens == args.goal_tokens,
         "{} reads the goal as {}; pass --goal-tokens {}",
@@ -395,7 +395,7 @@ fn record_model_card(trainer: &mut Trainer, args: &TrainArgs, resumed: bool) -> 
         }
     );
     if resumed {
-        let parsed = trainer.state().goal_parse;
+        let parsed = trainer.state().card.goal_parse;
         anyhow::ensure!(
             parsed == args.goal_parse,
             "{} was trained {} the goal parser's sentence; {}",

@@ -28,7 +28,7 @@ impl SceneLlm {
     /// `[3D] features [/3D]` (if any) followed by the prompt's embeddings, as (T, H).
     pub(super) fn prefix(&self, features: &[f32], prompt: &str) -> Result<Tensor> {
         let device = self.trainer.device();
-        let dim = self.trainer.state().feature_dim;
+        let dim = self.trainer.state().card.feature_dim;
         let mut parts = Vec::new();
         if !features.is_empty() {
             let f = Tensor::from_slice(features, (features.len() / dim, dim), device)?;
@@ -88,7 +88,7 @@ impl SceneLlm {
         let mut cache = Cache::default();
         let mut logits = self.next_logits(&prefix, 0, &mut cache)?;
         let mut out = Vec::new();
-        let cap = max_description_tokens(self.trainer.state().saw);
+        let cap = max_description_tokens(self.trainer.state().card.saw);
         let mut ended = false;
         for pos in prefix.dims()[0]..prefix.dims()[0] + cap {
             let best = logits

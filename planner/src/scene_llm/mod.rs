@@ -31,7 +31,7 @@ use crate::step_classes::{grammar_steps, places, step_classes, step_words};
 use crate::supports::{Places, Supports};
 use crate::text_encoder::TextEncoder;
 use crate::tokens::Tokenizer3d;
-use crate::train::{TrainState, Trainer};
+use crate::train::{ModelCard, TrainState, Trainer};
 use crate::vocab;
 
 use goal::GoalEntry;
@@ -141,7 +141,7 @@ pub fn decode_weights(pretrained: bool) -> Result<Option<candle_core::quantized:
 /// holds, else the bundled one), checked against its model card.
 fn goal_reader(dir: &Path, card: &TrainState) -> Result<(Option<TextEncoder>, Option<GoalParser>)> {
     let state_file = dir.join("state.json");
-    let encoder = if card.goal_dim > 0 {
+    let encoder = if card.card.goal_dim > 0 {
         let own = dir.join("encoder");
         let at = if own.exists() {
             own
@@ -150,12 +150,12 @@ fn goal_reader(dir: &Path, card: &TrainState) -> Result<(Option<TextEncoder>, Op
         };
         let encoder = TextEncoder::load(&at)
             .in_context(|| format!("loading the goal encoder {}", at.display()))?;
-        if encoder.dim() != card.goal_dim {
+        if encoder.dim() != card.card.goal_dim {
             return Err(PlannerError::data(
                 &state_file,
                 format!(
                     "goal tokens of width {}, but the encoder {} gives {}",
-                    card.goal_dim,
+                    card.card.goal_dim,
                     at.display(),
                     encoder.dim()
                 ),
@@ -165,7 +165,7 @@ fn goal_reader(dir: &Path, card: &TrainState) -> Result<(Option<TextEncoder>, Op
     } else {
         None
     };
-    if !card.goal_parse {
+    if !card.card.goal_parse {
         return Ok((encoder, None));
     }
     if encoder.is_none() {
@@ -188,7 +188,7 @@ impl SceneLlm {
         let mut trainer = Trainer::load_weights(dir)
             .and_then(Trainer::merged)
             .in_context(|| format!("loading {}", dir.display()))?;
-        let decoding = decode_weights(trainer.state().backbone.is_pretrained())?;
+        let decoding = decode_weights(trainer.state().card.backbone.is_pretrained())?;
         trainer
             .llama
             .quantize_decoding(decoding)
@@ -205,7 +205,7 @@ impl SceneLlm {
         })
         .in_context(|| format!("the step grammar of {}", dir.display()))?;
         let (goal_encoder, goal_parser) = goal_reader(dir, trainer.state())?;
-        let tokens = crate::tokens::bundled(trainer.state().tokens)?;
+        let tokens = crate::tokens::bundled(trainer.state().card.tokens)?;
         Ok(SceneLlm {
             tokens,
             trainer,
@@ -282,7 +282,7 @@ impl SceneLlm {
 
     /// The checkpoint's model card: its backbone, 3D-token recipe, "I saw" format, goal
     /// width and adapter (and the schedule it was trained with).
-    pub fn card(&self) -> &TrainState {
-        self.trainer.state()
+    pub fn card(&self) -> &ModelCard {
+        &self.trainer.state().card
     }
 }
