@@ -37,9 +37,7 @@ pub struct DemoArgs {
 
 impl DemoArgs {
     pub fn run(self, data_dir: Option<&Path>) -> Result<()> {
-        let data_dir = super::data_dir(data_dir)?;
-        let statics = StaticData::load(&data_dir)?;
-        let data = super::episodes_file(self.data.clone(), &data_dir);
+        let (statics, data) = super::statics_and_episodes(data_dir, self.data.clone())?;
         demo(&statics, &data, &self)
     }
 }

@@ -35,9 +35,7 @@ pub struct DescribeArgs {
 
 impl DescribeArgs {
     pub fn run(self, data_dir: Option<&Path>) -> Result<()> {
-        let data_dir = super::data_dir(data_dir)?;
-        let statics = StaticData::load(&data_dir)?;
-        let data = super::episodes_file(self.data.clone(), &data_dir);
+        let (statics, data) = super::statics_and_episodes(data_dir, self.data.clone())?;
         describe_scores(&statics, &data, &self)
     }
 }

@@ -152,15 +152,14 @@ impl EvalArgs {
             self.thor_executable.as_deref(),
             self.visibility.rule(),
         )?;
-        let data_dir = super::data_dir(data_dir)?;
-        let statics = StaticData::load(&data_dir)?;
+        let (statics, data) = super::statics_and_episodes(data_dir, self.data.clone())?;
         let results = self
             .results
             .clone()
             .unwrap_or_else(|| self.default_results());
         let scene_llm = self.planner == PlannerArg::SceneLlm;
         let run = EvalCmd {
-            data: super::episodes_file(self.data, &data_dir),
+            data,
             selection: self.choose.selection(),
             planner: self.planner,
             checkpoint: self.checkpoint,

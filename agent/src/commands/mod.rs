@@ -24,6 +24,19 @@ pub fn episodes_file(data: Option<PathBuf>, data_dir: &Path) -> PathBuf {
     data.unwrap_or_else(|| data_dir.join(agent::data::VALID_SEEN))
 }
 
+/// The data folder's layouts and constants, and the episodes to read (`--data`, or the folder's
+/// valid_seen): what every command that runs episodes starts from.
+pub fn statics_and_episodes(
+    data_dir: Option<&Path>,
+    data: Option<PathBuf>,
+) -> anyhow::Result<(agent::data::StaticData, PathBuf)> {
+    let dir = self::data_dir(data_dir)?;
+    Ok((
+        agent::data::StaticData::load(&dir)?,
+        episodes_file(data, &dir),
+    ))
+}
+
 /// Which episodes `eval` and `plan` run (an episode: a trajectory under one annotation).
 #[derive(clap::Args)]
 pub struct ChooseArgs {

@@ -6,7 +6,6 @@ use std::path::{Path, PathBuf};
 use anyhow::Result;
 use planner::data::inputs::EpisodeInput;
 
-use agent::data::StaticData;
 use agent::planning::SceneLlm;
 use agent::static_plan::{self, EpisodePlan, ModelStatic, PlanRun, StaticPlanner, Symbolic};
 
@@ -67,9 +66,7 @@ pub struct PlanArgs {
 
 impl PlanArgs {
     pub fn run(self, data_dir: Option<&Path>) -> Result<()> {
-        let data_dir = super::data_dir(data_dir)?;
-        let statics = StaticData::load(&data_dir)?;
-        let data = super::episodes_file(self.data.clone(), &data_dir);
+        let (statics, data) = super::statics_and_episodes(data_dir, self.data.clone())?;
         self.check()?;
         if let Some(j) = &self.json {
             agent::files::check_output_file(j, "--json")?;

@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 use crate::episode::EpisodeResult;
 
 /// The summary `scene-llm eval --json` and `merge --json` write (the shape `plan --json`
-/// shares: README's "Summaries").
+/// shares: ARCHITECTURE.md's "Summaries").
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Summary {
     /// `eval` (dynamic scores; `merge` writes the same); empty inside `by_task_type`.
