@@ -3,7 +3,7 @@
 
 use std::collections::HashMap;
 
-use envs::alfred::{ground_truth_plan, plans_match, Constants, PlanStep};
+use envs::alfred::{ground_truth_plan, plans_match, Constants, PlanStep, StepAction};
 use integration_tests::valid_seen;
 use serde::Deserialize;
 
@@ -17,7 +17,7 @@ struct Reference {
 
 fn step(v: &[String]) -> PlanStep {
     PlanStep {
-        action: v[0].clone(),
+        action: StepAction::parse(&v[0]).unwrap_or_else(|| panic!("unknown action {v:?}")),
         object: v[1].clone(),
         receptacle: v.get(2).cloned(),
     }

@@ -6,7 +6,7 @@
 use std::sync::Arc;
 
 use agent::data::{self, StaticData};
-use envs::alfred::ground_truth_plan;
+use envs::alfred::{ground_truth_plan, StepAction};
 use envs::Simulator;
 use integration_tests::valid_seen;
 use planner::loop_data::{interaction_frames, loop_steps};
@@ -51,7 +51,7 @@ fn every_plan_step_is_asked_once_in_order_with_the_memory_so_far() {
             again += usize::from(r.again);
             if let Some(step) = steps
                 .get(r.done)
-                .filter(|s| s.action == "PickupObject" && !r.again)
+                .filter(|s| s.is(StepAction::PickupObject) && !r.again)
             {
                 pickups += 1;
                 let items = reader.items(&r.description);

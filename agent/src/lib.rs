@@ -10,6 +10,7 @@ pub mod episode_log;
 pub mod eval;
 pub mod files;
 pub mod interrupt;
+pub mod metrics;
 pub mod pictures;
 pub mod planning;
 pub mod replay;

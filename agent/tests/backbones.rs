@@ -11,6 +11,7 @@ use std::process::{Command, Output};
 
 use candle_core::quantized::{gguf_file, GgmlDType, QTensor};
 use candle_core::{Device, Tensor};
+use planner::model::SceneLlmModel;
 use planner::train::{Example, Trainer};
 
 fn scene_llm() -> Command {
@@ -343,17 +344,21 @@ fn a_hugging_face_llama_trains_with_lora_then_plans_and_evaluates() {
         follow: Vec::new(),
     };
     let loss = |t: &Trainer| t.loss(&ex).unwrap().to_scalar::<f32>().unwrap();
-    let unmerged = Trainer::load_weights(&s2).unwrap();
-    let merged = Trainer::load_weights(&s2).unwrap().merged().unwrap();
+    let resumed = Trainer::resume(&s2, None).unwrap();
+    let model = || SceneLlmModel::load(&s2).unwrap();
+    let (unmerged, merged) = (model(), model().merged().unwrap());
     assert_eq!(unmerged.llama.adapted(), 2 * 3);
     assert_eq!(merged.llama.adapted(), 0);
+    let schedule = resumed.schedule().clone();
+    let unmerged = Trainer::on(unmerged, schedule.clone());
+    let merged = Trainer::on(merged, schedule);
     assert!(
         (loss(&unmerged) - loss(&merged)).abs() < 1e-4,
         "{} vs {}",
         loss(&unmerged),
         loss(&merged)
     );
-    assert_eq!(loss(&Trainer::resume(&s2, None).unwrap()), loss(&unmerged));
+    assert_eq!(loss(&resumed), loss(&unmerged));
 
     // plan and eval read the backbone from the checkpoint.
     let report = dir.path().join("plan.json");

@@ -58,11 +58,7 @@ fn exploration_finds_a_class_the_start_frame_does_not_show() {
 fn a_pickup_resolves_the_mask_to_the_object_in_view() {
     let (mut sim, _) = start("look_at_obj_in_light-AlarmClock-None-DeskLamp-323");
     let mut body = Body::new(&mut sim, (), Limits::default()).unwrap();
-    let step = |a: &str, o: &str| PlanStep {
-        action: a.into(),
-        object: o.into(),
-        receptacle: None,
-    };
+    let step = |a: &str, o: &str| PlanStep::parse(&format!("{a} {o}")).unwrap();
     assert_eq!(
         body.execute(&step("Navigation", "Dresser")).unwrap(),
         Ok(())

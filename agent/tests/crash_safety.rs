@@ -298,7 +298,7 @@ fn a_killed_training_resumes_to_the_same_weights() {
     assert!(kills >= 20, "only {kills} kills landed mid-run");
     ok(&train(&cut).output().unwrap());
     let params = |p: &Path| {
-        planner::train::Trainer::load_weights(p)
+        planner::model::SceneLlmModel::load(p)
             .unwrap()
             .parameters()
             .unwrap()

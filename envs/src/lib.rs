@@ -15,6 +15,7 @@ pub mod object;
 pub mod observation;
 pub mod render;
 pub mod sim;
+pub mod sync;
 
 pub use action::Action;
 pub use env::{ActionFailure, Env, StepOutcome};

@@ -4,7 +4,7 @@
 
 use std::collections::BTreeMap;
 
-use envs::alfred::plans::STEP_ACTIONS;
+use envs::alfred::StepAction;
 
 use crate::error::{PlannerError, Result};
 
@@ -12,10 +12,10 @@ use crate::error::{PlannerError, Result};
 /// receptacle class, and `Stop`.
 pub fn valid_steps(objects: &[String], receptacles: &[String]) -> Vec<String> {
     let mut steps = vec!["Stop".to_string()];
-    for action in STEP_ACTIONS {
+    for action in StepAction::ALL {
         for o in objects {
             let o = o.to_lowercase();
-            if action == "PutObject" {
+            if action == StepAction::PutObject {
                 steps.extend(
                     receptacles
                         .iter()
@@ -214,7 +214,7 @@ mod tests {
         let steps = valid_steps(&objects, &receptacles);
         assert_eq!(steps.len(), 1 + 7 * 2 + 2 * 2);
         let mut vocab: Vec<&str> = vec!["Stop"];
-        vocab.extend(STEP_ACTIONS);
+        vocab.extend(StepAction::ALL.map(StepAction::name));
         vocab.extend(["apple", "mug", "fridge", "sink"]);
         let grammar = StepGrammar::new(steps.clone(), 0, words(&vocab)).unwrap();
         // Pseudo-random scores over a vocabulary larger than the grammar's, many times.
@@ -258,7 +258,7 @@ mod tests {
         let objects = vec!["Apple".to_string(), "Mug".to_string()];
         let receptacles = vec!["Fridge".to_string(), "Sink".to_string()];
         let mut vocab: Vec<&str> = vec!["Stop"];
-        vocab.extend(STEP_ACTIONS);
+        vocab.extend(StepAction::ALL.map(StepAction::name));
         vocab.extend(["apple", "mug", "fridge", "sink"]);
         let steps = valid_steps(&objects, &receptacles);
         let grammar = StepGrammar::new(steps.clone(), 0, words(&vocab)).unwrap();
@@ -273,7 +273,7 @@ mod tests {
         let objects = vec!["Apple".to_string(), "Mug".to_string()];
         let receptacles = vec!["Fridge".to_string(), "Sink".to_string()];
         let mut vocab: Vec<&str> = vec!["Stop"];
-        vocab.extend(STEP_ACTIONS);
+        vocab.extend(StepAction::ALL.map(StepAction::name));
         vocab.extend(["apple", "mug", "fridge", "sink"]);
         let tok = words(&vocab);
         let grammar =

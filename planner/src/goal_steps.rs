@@ -17,6 +17,8 @@
 
 use std::collections::BTreeSet;
 
+use envs::alfred::{PlanStep, StepAction};
+
 use crate::goal_parse::ReadGoal;
 
 /// A head at least this sure constrains the steps (the parser's probability of its label).
@@ -157,24 +159,23 @@ impl StepFilter {
 
     /// Whether the step (`Action object [receptacle]`, or `Stop`) keeps to the parse.
     pub fn allows(&self, step: &str) -> bool {
-        let mut words = step.split_whitespace();
-        let (Some(action), Some(object)) = (words.next(), words.next()) else {
+        let Some(step) = PlanStep::parse(step) else {
             return true;
         };
-        let object = object.to_lowercase();
-        let target = words.next().map(str::to_lowercase);
+        let object = step.object.to_lowercase();
+        let target = step.receptacle.as_deref().map(str::to_lowercase);
         let may_hold = |o: &str| self.held.as_ref().is_none_or(|h| any_of(h, o));
-        match action {
-            "PickupObject" => may_hold(&object),
-            "SliceObject" => self.sliced.as_ref().is_none_or(|s| any_of(s, &object)),
-            "ToggleObjectOn" | "ToggleObjectOff" => {
+        match step.action {
+            StepAction::PickupObject => may_hold(&object),
+            StepAction::SliceObject => self.sliced.as_ref().is_none_or(|s| any_of(s, &object)),
+            StepAction::ToggleObjectOn | StepAction::ToggleObjectOff => {
                 self.toggled.as_ref().is_none_or(|t| any_of(t, &object))
             }
             // A lamp is walked to only to be turned on: to the parse's lamp.
-            "Navigation" if LAMPS.contains(&object.as_str()) => {
+            StepAction::Navigation if LAMPS.contains(&object.as_str()) => {
                 self.toggled.as_ref().is_none_or(|t| any_of(t, &object))
             }
-            "PutObject" => {
+            StepAction::PutObject => {
                 let Some(into) = target else { return false };
                 if !may_hold(&object) {
                     return false;

@@ -4,6 +4,7 @@
 //! and parser, training data (`data`) and training (`train`), and inference (`scene_llm`).
 
 pub mod backbone;
+pub mod checkpoint;
 pub mod data;
 pub mod decode;
 pub mod error;

@@ -6,7 +6,7 @@
 //! teach the model to read a fresh description and a grown memory. A Navigation is also asked
 //! again from the middle of its walk, as the loop asks again after a failed step.
 
-use envs::alfred::{expert_actions, Plan, Trajectory};
+use envs::alfred::{expert_actions, Plan, StepAction, Trajectory};
 use envs::{Action, Env, Observation, Simulator};
 
 use crate::error::{PlannerError, Result};
@@ -84,17 +84,9 @@ fn step_of_actions(t: &Trajectory, plan: &Plan) -> Result<Vec<usize>> {
         };
         let last = plan.grouped[g].len().saturating_sub(1);
         out.push(first[g] + done_in[g].min(last));
-        let interaction = matches!(
-            low.api_action.action.as_str(),
-            "OpenObject"
-                | "CloseObject"
-                | "PickupObject"
-                | "PutObject"
-                | "ToggleObjectOn"
-                | "ToggleObjectOff"
-                | "SliceObject"
-        );
-        if interaction && plan.grouped[g][0].action != "Navigation" {
+        let interaction =
+            StepAction::parse(&low.api_action.action).is_some_and(|a| a != StepAction::Navigation);
+        if interaction && !plan.grouped[g][0].is(StepAction::Navigation) {
             done_in[g] += 1;
         }
     }
@@ -149,7 +141,7 @@ pub fn loop_steps(
             let navigation = plan
                 .steps()
                 .nth(step)
-                .is_some_and(|s| s.action == "Navigation");
+                .is_some_and(|s| s.is(StepAction::Navigation));
             if navigation && walk >= 4 && into == walk / 2 {
                 out.push(record(sim, tokens, &memory, step, true)?);
             }

@@ -6,15 +6,11 @@
 //! (we take the one nearest the agent) and where it put the knife after slicing (we put it back
 //! where it lay).
 
-use envs::alfred::{Goal, Plan, PlanStep, TaskType};
+use envs::alfred::{Goal, Plan, PlanStep, StepAction, TaskType};
 use envs::{ObjectId, ObjectState, WorldState};
 
-fn step(action: &str, object: &str, receptacle: Option<&str>) -> PlanStep {
-    PlanStep {
-        action: action.to_string(),
-        object: object.to_string(),
-        receptacle: receptacle.map(str::to_string),
-    }
+fn step(action: StepAction, object: &str, receptacle: Option<&str>) -> PlanStep {
+    PlanStep::new(action, object, receptacle)
 }
 
 /// A Put names the receptacle by its id's first field: a sink basin is `Sink`.
@@ -83,7 +79,8 @@ impl<'a> Planner<'a> {
     }
 
     fn navigate(&mut self, class: &str) {
-        self.groups.push(vec![step("Navigation", class, None)]);
+        self.groups
+            .push(vec![step(StepAction::Navigation, class, None)]);
     }
 
     /// Go to where `o` lies and pick it up (opening its container around the pickup).
@@ -94,11 +91,11 @@ impl<'a> Planner<'a> {
         let mut group = Vec::new();
         match parent.filter(|p| openable(&p.object_type) && !p.is_open) {
             Some(c) => {
-                group.push(step("OpenObject", &c.object_type, None));
-                group.push(step("PickupObject", class, None));
-                group.push(step("CloseObject", &c.object_type, None));
+                group.push(step(StepAction::OpenObject, &c.object_type, None));
+                group.push(step(StepAction::PickupObject, class, None));
+                group.push(step(StepAction::CloseObject, &c.object_type, None));
             }
-            None => group.push(step("PickupObject", class, None)),
+            None => group.push(step(StepAction::PickupObject, class, None)),
         }
         self.groups.push(group);
     }
@@ -112,12 +109,12 @@ impl<'a> Planner<'a> {
         let name = put_name(receptacle);
         self.groups.push(if openable(receptacle) {
             vec![
-                step("OpenObject", receptacle, None),
-                step("PutObject", class, Some(name)),
-                step("CloseObject", receptacle, None),
+                step(StepAction::OpenObject, receptacle, None),
+                step(StepAction::PutObject, class, Some(name)),
+                step(StepAction::CloseObject, receptacle, None),
             ]
         } else {
-            vec![step("PutObject", class, Some(name))]
+            vec![step(StepAction::PutObject, class, Some(name))]
         });
     }
 }
@@ -152,11 +149,11 @@ pub fn plan_with(goal: &Goal, state: &WorldState, choice: &Choice) -> Option<Pla
             .filter(|c| openable(&c.object_type) && !c.is_open);
         p.groups.push(match container {
             Some(c) => vec![
-                step("OpenObject", &c.object_type, None),
-                step("SliceObject", &whole, None),
-                step("CloseObject", &c.object_type, None),
+                step(StepAction::OpenObject, &c.object_type, None),
+                step(StepAction::SliceObject, &whole, None),
+                step(StepAction::CloseObject, &c.object_type, None),
             ],
-            None => vec![step("SliceObject", &whole, None)],
+            None => vec![step(StepAction::SliceObject, &whole, None)],
         });
         let home = knife_home.unwrap_or_else(|| "CounterTop".to_string());
         p.put(&knife.object_type, &home);
@@ -174,20 +171,20 @@ pub fn plan_with(goal: &Goal, state: &WorldState, choice: &Choice) -> Option<Pla
         TaskType::LookAtObjInLight => {
             p.navigate(&goal.toggle);
             p.groups
-                .push(vec![step("ToggleObjectOn", &goal.toggle, None)]);
+                .push(vec![step(StepAction::ToggleObjectOn, &goal.toggle, None)]);
         }
         TaskType::PickHeatThenPlaceInRecep => {
             p.navigate("Microwave");
             let m = "Microwave";
             p.groups.push(vec![
-                step("OpenObject", m, None),
-                step("PutObject", class, Some(m)),
-                step("CloseObject", m, None),
-                step("ToggleObjectOn", m, None),
-                step("ToggleObjectOff", m, None),
-                step("OpenObject", m, None),
-                step("PickupObject", class, None),
-                step("CloseObject", m, None),
+                step(StepAction::OpenObject, m, None),
+                step(StepAction::PutObject, class, Some(m)),
+                step(StepAction::CloseObject, m, None),
+                step(StepAction::ToggleObjectOn, m, None),
+                step(StepAction::ToggleObjectOff, m, None),
+                step(StepAction::OpenObject, m, None),
+                step(StepAction::PickupObject, class, None),
+                step(StepAction::CloseObject, m, None),
             ]);
             p.put(class, &goal.parent);
         }
@@ -195,22 +192,22 @@ pub fn plan_with(goal: &Goal, state: &WorldState, choice: &Choice) -> Option<Pla
             p.navigate("Fridge");
             let f = "Fridge";
             p.groups.push(vec![
-                step("OpenObject", f, None),
-                step("PutObject", class, Some(f)),
-                step("CloseObject", f, None),
-                step("OpenObject", f, None),
-                step("PickupObject", class, None),
-                step("CloseObject", f, None),
+                step(StepAction::OpenObject, f, None),
+                step(StepAction::PutObject, class, Some(f)),
+                step(StepAction::CloseObject, f, None),
+                step(StepAction::OpenObject, f, None),
+                step(StepAction::PickupObject, class, None),
+                step(StepAction::CloseObject, f, None),
             ]);
             p.put(class, &goal.parent);
         }
         TaskType::PickCleanThenPlaceInRecep => {
             p.navigate("SinkBasin");
             p.groups.push(vec![
-                step("PutObject", class, Some("Sink")),
-                step("ToggleObjectOn", "Faucet", None),
-                step("ToggleObjectOff", "Faucet", None),
-                step("PickupObject", class, None),
+                step(StepAction::PutObject, class, Some("Sink")),
+                step(StepAction::ToggleObjectOn, "Faucet", None),
+                step(StepAction::ToggleObjectOff, "Faucet", None),
+                step(StepAction::PickupObject, class, None),
             ]);
             p.put(class, &goal.parent);
         }
@@ -223,15 +220,15 @@ pub fn plan_with(goal: &Goal, state: &WorldState, choice: &Choice) -> Option<Pla
             if m_parent.map(|r| &r.id) != p.parent_of(target).map(|r| &r.id) {
                 p.navigate(&m_class);
             }
-            let put = step("PutObject", class, Some(put_name(&m_class)));
-            let pick = step("PickupObject", &m_class, None);
+            let put = step(StepAction::PutObject, class, Some(put_name(&m_class)));
+            let pick = step(StepAction::PickupObject, &m_class, None);
             p.groups.push(
                 match m_parent.filter(|c| openable(&c.object_type) && !c.is_open) {
                     Some(c) => vec![
-                        step("OpenObject", &c.object_type, None),
+                        step(StepAction::OpenObject, &c.object_type, None),
                         put,
                         pick,
-                        step("CloseObject", &c.object_type, None),
+                        step(StepAction::CloseObject, &c.object_type, None),
                     ],
                     None => vec![put, pick],
                 },

@@ -149,7 +149,7 @@ fn print_episode(planner: &dyn StaticPlanner, e: &EpisodePlan, input: &EpisodeIn
     let done = &e.planned.steps;
     println!(
         "{} {}#{}: {}\n  predicted: {}\n  expected:  {}",
-        if e.exact { "OK  " } else { "MISS" },
+        if e.judged.exact { "OK  " } else { "MISS" },
         e.task,
         e.repeat_idx,
         e.goal,
@@ -162,7 +162,7 @@ fn print_episode(planner: &dyn StaticPlanner, e: &EpisodePlan, input: &EpisodeIn
     let mut picked: Vec<String> = done
         .iter()
         .filter_map(|s| envs::alfred::PlanStep::parse(s))
-        .filter(|s| s.action == "PickupObject")
+        .filter(|s| s.is(envs::alfred::StepAction::PickupObject))
         .map(|s| s.object)
         .collect();
     picked.dedup();

@@ -9,6 +9,7 @@ use envs::Simulator;
 use planner::backbone::BackboneSpec;
 use planner::data::batch::Pools;
 use planner::data::{PlanningPair, Source, TrainingSet};
+use planner::model::SceneLlmModel;
 use planner::model::{LlamaConfig, LoraConfig};
 use planner::saw::SawFormat;
 use planner::tokens::TokenRecipe;
@@ -166,15 +167,15 @@ impl BackboneArgs {
             return Ok(());
         }
         if self.full_finetune {
-            return Ok(trainer.fine_tune_whole()?);
+            return Ok(trainer.model_mut().fine_tune_whole()?);
         }
-        let rank = match (self.lora_rank, &trainer.state().card.lora) {
+        let rank = match (self.lora_rank, &trainer.card().lora) {
             (Some(rank), _) => usize::try_from(rank)?,
             (None, Some(_)) => return Ok(()),
-            (None, None) if !trainer.state().saves_llm() => DEFAULT_LORA_RANK,
+            (None, None) if !trainer.card().saves_llm() => DEFAULT_LORA_RANK,
             (None, None) => return Ok(()),
         };
-        Ok(trainer.attach_lora(self.lora(rank), seed)?)
+        Ok(trainer.model_mut().attach_lora(self.lora(rank), seed)?)
     }
 }
 
@@ -210,8 +211,8 @@ impl TrainArgs {
     /// lower schedule that keeps the optimiser's moments: scripts/train_bundled.sh's third
     /// phase), which is said aloud; a new stage starts its own.
     fn config(&self, stage: Stage) -> Result<TrainConfig> {
-        let stored = if Trainer::has_checkpoint(&self.out) {
-            Some(Trainer::read_state(&self.out)?.train).filter(|t| t.stage == stage)
+        let stored = if planner::checkpoint::exists(&self.out) {
+            Some(planner::checkpoint::read_state(&self.out)?.train).filter(|t| t.stage == stage)
         } else {
             None
         };
@@ -245,7 +246,7 @@ fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
     let stage = args.stage()?;
     let config = args.config(stage)?;
     let dim = agent::planning::tokenizer_3d(args.token_recipe())?.feature_dim();
-    let resumed = Trainer::has_checkpoint(&args.out);
+    let resumed = planner::checkpoint::exists(&args.out);
     let sim = Simulator::new(statics.layouts.clone(), statics.constants.clone());
     let source = Source {
         data: &args.data,
@@ -302,9 +303,9 @@ fn trainer_for(
         eprintln!("resuming {} at step {}", args.out.display(), t.step_count());
         t
     } else if let Some(init) = &args.init {
-        Trainer::load_weights(init)
-            .with_context(|| format!("loading {}", init.display()))?
-            .restart(config)
+        let model =
+            SceneLlmModel::load(init).with_context(|| format!("loading {}", init.display()))?;
+        Trainer::on(model, config)
     } else if let Some(spec) = args
         .backbone
         .backbone
@@ -322,15 +323,15 @@ fn trainer_for(
     };
     if let Some(spec) = &args.backbone.backbone {
         anyhow::ensure!(
-            trainer.state().card.backbone.is(spec),
+            trainer.card().backbone.is(spec),
             "{} is built on {}, not {spec:?} (--backbone); a new backbone needs a new --out",
             if resumed {
-                Trainer::checkpoint_files(&args.out)?.join("state.json")
+                planner::checkpoint::files(&args.out)?.join("state.json")
             } else {
                 args.init.clone().unwrap_or_default()
             }
             .display(),
-            trainer.state().card.backbone.name()
+            trainer.card().backbone.name()
         );
     }
     Ok(trainer)
@@ -356,33 +357,35 @@ fn corpus(statics: &StaticData, pairs: &[PlanningPair]) -> Vec<String> {
 /// Records in the checkpoint how its inputs are made (3D tokens, "I saw", goal tokens, goal
 /// parser); a resumed run must ask for what it was trained on.
 fn record_model_card(trainer: &mut Trainer, args: &TrainArgs, resumed: bool) -> Result<()> {
-    let state_file = Trainer::checkpoint_files(&args.out)?.join("state.json");
+    let state_file = planner::checkpoint::files(&args.out)?.join("state.json");
     let (tokens, saw) = (args.token_recipe(), args.saw_format());
     if resumed {
-        let state = trainer.state();
+        let card = trainer.card();
         anyhow::ensure!(
-            state.card.tokens == tokens,
+            card.tokens == tokens,
             "{} was trained on {} 3D tokens, not the {} asked for (--tokens)",
             state_file.display(),
-            state.card.tokens.name(),
+            card.tokens.name(),
             tokens.name()
         );
         anyhow::ensure!(
-            state.card.saw == saw,
+            card.saw == saw,
             "{} was trained on {} \"I saw\" texts, not the {} asked for (--saw)",
             state_file.display(),
-            state.card.saw.name(),
+            card.saw.name(),
             saw.name()
         );
     }
-    trainer.set_token_recipe(tokens);
-    trainer.set_saw_format(saw);
+    trainer.model_mut().set_token_recipe(tokens);
+    trainer.model_mut().set_saw_format(saw);
     // A new run may start reading goal tokens (a fresh projection); a resumed one keeps what
     // it was trained on.
     if args.goal_tokens && !resumed {
-        trainer.enable_goal_tokens(planner::text_encoder::GOAL_DIM, args.seed)?;
+        trainer
+            .model_mut()
+            .enable_goal_tokens(planner::text_encoder::GOAL_DIM, args.seed)?;
     }
-    let reads_tokens = trainer.state().card.goal_dim > 0;
+    let reads_tokens = trainer.card().goal_dim > 0;
     anyhow::ensure!(
         reads_tokens == args.goal_tokens,
         "{} reads the goal as {}; pass --goal-tokens {}",
@@ -395,7 +398,7 @@ fn record_model_card(trainer: &mut Trainer, args: &TrainArgs, resumed: bool) -> 
         }
     );
     if resumed {
-        let parsed = trainer.state().card.goal_parse;
+        let parsed = trainer.card().goal_parse;
         anyhow::ensure!(
             parsed == args.goal_parse,
             "{} was trained {} the goal parser's sentence; {}",
@@ -408,7 +411,7 @@ fn record_model_card(trainer: &mut Trainer, args: &TrainArgs, resumed: bool) -> 
             }
         );
     }
-    trainer.set_goal_parse(args.goal_parse);
+    trainer.model_mut().set_goal_parse(args.goal_parse);
     Ok(())
 }
 
@@ -465,7 +468,7 @@ fn run_steps(
             log,
             "{},{loss},{}",
             step + 1,
-            trainer.state().train.learning_rate_at(step)
+            trainer.schedule().learning_rate_at(step)
         )?;
         log.flush()?;
         progress.set_message(format!("loss {loss:.3}"));

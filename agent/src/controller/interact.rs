@@ -4,7 +4,7 @@
 
 use std::collections::HashSet;
 
-use envs::alfred::PlanStep;
+use envs::alfred::{PlanStep, StepAction};
 use envs::geometry::{Cell, Pose, HORIZON_MAX_DEG, HORIZON_MIN_DEG};
 use envs::{Action, ActionFailure, Env, ObjectId, Observation};
 
@@ -36,20 +36,6 @@ impl Attempt {
 }
 
 impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
-    /// The low-level action of an interaction step on `object`.
-    pub(super) fn action_for(step: &PlanStep, object: ObjectId) -> Option<Action> {
-        Some(match step.action.as_str() {
-            "PickupObject" => Action::Pickup(object),
-            "PutObject" => Action::Put(object),
-            "OpenObject" => Action::Open(object),
-            "CloseObject" => Action::Close(object),
-            "ToggleObjectOn" => Action::ToggleOn(object),
-            "ToggleObjectOff" => Action::ToggleOff(object),
-            "SliceObject" => Action::Slice(object),
-            _ => return None,
-        })
-    }
-
     /// Find `class` in view (tilting if needed), resolve its mask and act; on refusal try the
     /// next object, then another standing pose.
     pub(super) fn interact(
@@ -73,14 +59,17 @@ impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
             // before settling for another of its class.
             if let Some(put) = self.recent_put.clone().filter(|p| {
                 attempt == 0
-                    && step.action == "PickupObject"
+                    && step.is(StepAction::PickupObject)
                     && p.object_type().eq_ignore_ascii_case(class)
             }) {
                 self.tilt_until(|o| shows(o, &put))?;
             }
             // A second put into a class goes into the same receptacle: tilt onto it, or walk
             // to where it shows.
-            if let Some((used, pose)) = self.used_of(class).filter(|_| step.action == "PutObject") {
+            if let Some((used, pose)) = self
+                .used_of(class)
+                .filter(|_| step.is(StepAction::PutObject))
+            {
                 if !self.tilt_until(|o| shows(o, &used))? {
                     if let Acted::OutOfBudget = self.return_to(&pose)? {
                         return Ok(Err(StepFailure::OutOfBudget));
@@ -94,7 +83,7 @@ impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
                 return Ok(outcome);
             }
         }
-        if step.action == "PickupObject" {
+        if step.is(StepAction::PickupObject) {
             if let Some(outcome) = self.search_containers(step, class, &mut last)?.outcome() {
                 return Ok(outcome);
             }
@@ -118,26 +107,26 @@ impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
     ) -> anyhow::Result<Attempt> {
         let ranked = self.candidates(step, class);
         for object in ranked.into_iter().take(2) {
-            let Some(action) = Self::action_for(step, object.clone()) else {
+            let Some(action) = step.action.on(object.clone()) else {
                 return Ok(Attempt::Failed(StepFailure::Invalid(step.to_string())));
             };
             match self.act(action)? {
                 Acted::Ok => {
                     self.last_target = Some(object.clone());
-                    match step.action.as_str() {
-                        "PickupObject" => {
+                    match step.action {
+                        StepAction::PickupObject => {
                             self.map.forget(&object);
                             self.held = Some(object);
                             self.last_opened = None;
                         }
-                        "PutObject" => {
+                        StepAction::PutObject => {
                             self.put_into.push((object.clone(), self.obs.pose));
                             if let Some(h) = self.held.take() {
                                 self.placed.push(h.clone());
                                 self.recent_put = Some(h);
                             }
                         }
-                        "OpenObject" => self.last_opened = Some(object),
+                        StepAction::OpenObject => self.last_opened = Some(object),
                         _ => {}
                     }
                     return Ok(Attempt::Done);
@@ -310,7 +299,7 @@ impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
                 }
             }
         };
-        if step.action == "PickupObject" {
+        if step.is(StepAction::PickupObject) {
             add_visible(&mut ranked);
             let recent = self.recent_put.as_ref();
             ranked.retain(|id| Some(id) == recent || !self.placed.contains(id));
@@ -343,7 +332,7 @@ impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
             // Stable: IoU order breaks ties.
             ranked.sort_by(|a, b| d(a).total_cmp(&d(b)));
         }
-        if step.action == "PutObject" {
+        if step.is(StepAction::PutObject) {
             add_visible(&mut ranked);
             if let Some((used, _)) = self.put_into.iter().rev().find(|(r, _)| ranked.contains(r)) {
                 let used = used.clone();

@@ -20,7 +20,7 @@ pub mod path;
 
 use std::collections::HashSet;
 
-use envs::alfred::{Budget, Limits, PlanStep};
+use envs::alfred::{Budget, Limits, PlanStep, StepAction};
 use envs::geometry::{Cell, Pose, HORIZON_MIN_DEG};
 use envs::{Action, ActionFailure, Env, ObjectId, Observation, StepOutcome};
 use serde::{Deserialize, Serialize};
@@ -202,8 +202,8 @@ impl<'e, E: Env + ?Sized, S: FrameSink> Body<'e, E, S> {
 
     /// Execute one high-level step.
     pub fn execute(&mut self, step: &PlanStep) -> anyhow::Result<Result<(), StepFailure>> {
-        match step.action.as_str() {
-            "Navigation" => {
+        match step.action {
+            StepAction::Navigation => {
                 self.recent_put = None;
                 self.last_opened = None;
                 let others = self.other_than_used(&step.object);
@@ -213,13 +213,11 @@ impl<'e, E: Env + ?Sized, S: FrameSink> Body<'e, E, S> {
                 self.last_nav = Some((kind, reached));
                 Ok(done)
             }
-            "PickupObject" | "OpenObject" | "CloseObject" | "ToggleObjectOn"
-            | "ToggleObjectOff" | "SliceObject" => self.interact(step, &step.object),
-            "PutObject" => match &step.receptacle {
+            StepAction::PutObject => match &step.receptacle {
                 Some(r) => self.interact(step, r),
                 None => Ok(Err(StepFailure::Invalid(step.to_string()))),
             },
-            _ => Ok(Err(StepFailure::Invalid(step.to_string()))),
+            _ => self.interact(step, &step.object),
         }
     }
 

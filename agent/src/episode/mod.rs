@@ -17,7 +17,9 @@ mod search;
 use std::time::Instant;
 
 use anyhow::Result;
-use envs::alfred::{ground_truth_plan, Constants, Episode, Goal, GoalProgress, Limits, PlanStep};
+use envs::alfred::{
+    ground_truth_plan, Constants, Episode, Goal, GoalProgress, Limits, PlanStep, StepAction,
+};
 use envs::{Env, Observation};
 use serde::{Deserialize, Serialize};
 
@@ -246,7 +248,7 @@ impl Progress {
             Err(StepFailure::OutOfBudget) => return Some(Ended::OutOfBudget),
             // A Navigation target never found is passed over: the next interaction searches
             // for its own object (a stove burner hidden under the pan to pick up, say).
-            Err(StepFailure::NotFound(_)) if step.action == "Navigation" => {
+            Err(StepFailure::NotFound(_)) if step.is(StepAction::Navigation) => {
                 self.completed(planner, step)
             }
             // The object is not where the plan went (a tomato looked for on the counter, in

@@ -7,6 +7,7 @@ use envs::alfred::{
 use serde::{Deserialize, Serialize};
 
 use crate::controller::{LowLevelRecord, StepFailure};
+use crate::metrics::PlanJudgement;
 
 /// One high-level step as the log records it.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -181,10 +182,7 @@ impl EpisodeResult {
             None => executed.clone(),
         };
         let task_type = t.task_type.clone().unwrap_or_default();
-        let parameters_match = t
-            .pddl_params
-            .as_ref()
-            .is_some_and(|p| envs::alfred::parameters_named(&pursued, &task_type, p).all());
+        let judged = PlanJudgement::of(&executed, &pursued, &truth_string, t);
         Ok(EpisodeResult {
             task: t.task.clone(),
             repeat_idx: episode.repeat_idx,
@@ -196,14 +194,23 @@ impl EpisodeResult {
             path_len_agent: budget.steps,
             path_len_expert: envs::alfred::expert_actions(t)?.len(),
             fails: budget.fails,
-            plan_match: envs::alfred::plans_match(&executed, &truth_string),
-            plan_prefix_match: envs::alfred::plan_is_prefix(&executed, &truth_string),
-            parameters_match,
+            plan_match: judged.exact,
+            plan_prefix_match: judged.prefix,
+            parameters_match: judged.parameters,
             executed_plan: executed,
             ground_truth_plan: truth_string,
             ended_because: ended,
             seconds: 0.0,
         })
+    }
+
+    /// How its executed plan was judged.
+    pub fn judged(&self) -> PlanJudgement {
+        PlanJudgement {
+            exact: self.plan_match,
+            prefix: self.plan_prefix_match,
+            parameters: self.parameters_match,
+        }
     }
 
     pub fn score(&self) -> EpisodeScore {

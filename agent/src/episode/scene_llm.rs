@@ -5,7 +5,7 @@
 use std::collections::BTreeSet;
 
 use anyhow::Result;
-use envs::alfred::{Constants, PlanStep};
+use envs::alfred::{Constants, PlanStep, StepAction};
 use envs::Observation;
 use planner::supports::Supports;
 
@@ -142,7 +142,7 @@ impl LoopPlanner for SceneLlmLoop<'_> {
                         opened: false,
                     });
                 } else if let Some(r) = s.reached.as_mut() {
-                    r.opened |= step.action == "OpenObject";
+                    r.opened |= step.is(StepAction::OpenObject);
                 }
             }
             s.asking = false;

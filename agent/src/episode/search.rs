@@ -2,7 +2,7 @@
 //! the plan led, the loop drops that walk from what the model reads as done and asks for
 //! another place, then retries the step there.
 
-use envs::alfred::PlanStep;
+use envs::alfred::{PlanStep, StepAction};
 
 /// Other places the planner may name for one step whose object never came into view.
 const MAX_OTHER_PLACES: usize = 3;
@@ -54,7 +54,7 @@ impl Search {
         if let Some(walk) = context
             .iter_mut()
             .rev()
-            .find(|s| s.action == "Navigation" && s.object == r.place)
+            .find(|s| s.is(StepAction::Navigation) && s.object == r.place)
         {
             *walk = first;
         }
@@ -84,7 +84,7 @@ pub(super) fn other_place(
     hidden: bool,
 ) -> bool {
     let name = step.to_string();
-    let Some(at) = context.iter().rposition(|s| s.action == "Navigation") else {
+    let Some(at) = context.iter().rposition(|s| s.is(StepAction::Navigation)) else {
         return false;
     };
     let s = match search {

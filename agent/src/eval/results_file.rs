@@ -166,10 +166,10 @@ impl Header {
 /// The digest of the files a checkpoint's planner reads (its `.json` and `.safetensors`, its
 /// adapter's; a pretrained base is named by SHA-256 in `state.json`).
 fn checkpoint_digest(dir: &Path) -> Result<String> {
-    let at = planner::train::Trainer::checkpoint_files(dir)?;
+    let at = planner::checkpoint::files(dir)?;
     let mut files: Vec<std::path::PathBuf> = Vec::new();
     // The adapter folder too: a LoRA checkpoint's trained weights are there.
-    for folder in [at.clone(), at.join(planner::train::ADAPTER)] {
+    for folder in [at.clone(), at.join(planner::checkpoint::ADAPTER)] {
         if !folder.is_dir() {
             continue;
         }

@@ -102,16 +102,12 @@ fn run_workers(run: &EvalRun<'_>, todo: &[&Episode], skipped: usize) -> Result<V
                 let result = run_one(run, &mut **env, episode)?;
                 append(run, &file, &result)?;
                 (run.on_episode)(&result);
-                new.lock()
-                    .unwrap_or_else(std::sync::PoisonError::into_inner)
-                    .push(result);
+                envs::sync::lock(&new).push(result);
                 Ok(())
             },
         )
     });
-    let new = new
-        .into_inner()
-        .unwrap_or_else(std::sync::PoisonError::into_inner);
+    let new = envs::sync::into_inner(new);
     if let Err(e) = outcome {
         if e.downcast_ref::<Stop>().is_some() {
             bail!(crate::interrupt::Interrupted {
@@ -167,9 +163,7 @@ fn run_one(
 /// killed run keeps it.
 fn append(run: &EvalRun<'_>, file: &Mutex<std::fs::File>, result: &EpisodeResult) -> Result<()> {
     let line = serde_json::to_string(result)? + "\n";
-    let mut f = file
-        .lock()
-        .unwrap_or_else(std::sync::PoisonError::into_inner);
+    let mut f = envs::sync::lock(file);
     f.write_all(line.as_bytes())
         .and_then(|()| f.flush())
         .with_context(|| format!("appending to {}", run.results.display()))

@@ -7,6 +7,7 @@ use envs::alfred::Metrics;
 use serde::{Deserialize, Serialize};
 
 use crate::episode::EpisodeResult;
+use crate::metrics::{self, PlanScores};
 
 /// The summary `scene-llm eval --json` and `merge --json` write (the shape `plan --json`
 /// shares: ARCHITECTURE.md's "Summaries").
@@ -48,24 +49,16 @@ pub struct Summary {
 
 impl Summary {
     pub fn of(results: &[EpisodeResult]) -> Summary {
-        let mut by: BTreeMap<String, Vec<EpisodeResult>> = BTreeMap::new();
-        for r in results {
-            by.entry(r.task_type.clone()).or_default().push(r.clone());
-        }
-        let mut s = Summary::flat(results);
-        s.by_task_type = by
-            .into_iter()
-            .map(|(k, v)| (k, Summary::flat(&v)))
-            .collect();
+        let all: Vec<&EpisodeResult> = results.iter().collect();
+        let mut s = Summary::flat(&all);
+        s.by_task_type = metrics::by_task_type(results, |r| &r.task_type, Summary::flat);
         s
     }
 
-    fn flat(results: &[EpisodeResult]) -> Summary {
-        let scores: Vec<_> = results.iter().map(EpisodeResult::score).collect();
+    fn flat(results: &[&EpisodeResult]) -> Summary {
+        let scores: Vec<_> = results.iter().map(|r| r.score()).collect();
         let m = Metrics::of(&scores);
-        let share = |f: fn(&EpisodeResult) -> bool| {
-            results.iter().filter(|r| f(r)).count() as f64 / results.len().max(1) as f64
-        };
+        let plans = PlanScores::of(results, |r| r.judged());
         Summary {
             command: String::new(),
             planner: String::new(),
@@ -75,9 +68,9 @@ impl Summary {
             goal_condition_rate: m.goal_condition_rate,
             plw_success_rate: m.plw_success_rate,
             plw_goal_condition_rate: m.plw_goal_condition_rate,
-            hlp_accuracy: share(|r| r.plan_match),
-            hlp_prefix_accuracy: share(|r| r.plan_prefix_match),
-            parameters_accuracy: share(|r| r.parameters_match),
+            hlp_accuracy: plans.hlp_accuracy,
+            hlp_prefix_accuracy: metrics::share(results, |r| r.plan_prefix_match),
+            parameters_accuracy: plans.parameters_accuracy,
             errors: results.iter().filter(|r| r.is_error()).count(),
             by_task_type: BTreeMap::new(),
             merge_problems: Vec::new(),

@@ -13,10 +13,10 @@ pub mod rewording;
 
 use std::collections::{BTreeMap, HashSet};
 use std::path::Path;
-use std::sync::{Arc, Mutex, PoisonError};
+use std::sync::{Arc, Mutex};
 
 use anyhow::{bail, Context, Result};
-use envs::alfred::{ground_truth_plan, plans_match, read_records, Record, Trajectory};
+use envs::alfred::{ground_truth_plan, read_records, Record, Trajectory};
 use envs::Simulator;
 use planner::data::inputs::{inputs_of, EpisodeInput};
 use planner::goal_parse::GoalParse;
@@ -24,12 +24,14 @@ use planner::saw::SawFormat;
 use planner::tokens::TokenRecipe;
 use rayon::prelude::*;
 
+pub use crate::metrics::PlanScores;
 pub use planners::{ModelStatic, Planned, StaticPlanner, Symbolic};
-pub use report::{ChoiceCeiling, HlpReport, PlanScores, WordingReport};
+pub use report::{ChoiceCeiling, HlpReport, WordingReport};
 pub use rewording::{read_rewordings, Rewording};
 
 use crate::data::StaticData;
 use crate::eval::Selection;
+use crate::metrics::{self, PlanJudgement};
 
 /// What one `plan` run covers.
 pub struct PlanRun<'a> {
@@ -52,10 +54,8 @@ pub struct EpisodePlan {
     pub planned: Planned,
     /// The ground-truth plan.
     pub expected: String,
-    /// The plan is exactly the ground truth.
-    pub exact: bool,
-    /// The plan names every task parameter.
-    pub named: bool,
+    /// The plan against the ground truth.
+    pub judged: PlanJudgement,
     /// The model's goal parser read every parameter (a model with a goal parser only).
     pub parse_right: Option<bool>,
 }
@@ -101,9 +101,7 @@ pub fn evaluate(
             let input = &inputs[*i];
             let episode = plan_episode(planner, statics, input, &descriptions[*i], *k, reworded)?;
             progress.suspend(|| on_episode(&episode, input));
-            done.lock()
-                .unwrap_or_else(PoisonError::into_inner)
-                .push(episode);
+            envs::sync::lock(&done).push(episode);
             progress.inc(1);
             Ok(())
         })?;
@@ -112,7 +110,7 @@ pub fn evaluate(
         Some(all) => Some(wording(model, all, &inputs)?),
         None => None,
     };
-    let mut episodes = done.into_inner().unwrap_or_else(PoisonError::into_inner);
+    let mut episodes = envs::sync::into_inner(done);
     episodes.sort_by(|a, b| {
         (&a.task, a.repeat_idx, a.reworded).cmp(&(&b.task, b.repeat_idx, b.reworded))
     });
@@ -258,10 +256,7 @@ fn plan_episode(
     let planned = planner.plan(input, description, &goal)?;
     let text = planned.steps.join(", ");
     let task_type = t.task_type.clone().unwrap_or_default();
-    let named = t
-        .pddl_params
-        .as_ref()
-        .is_some_and(|p| envs::alfred::parameters_named(&text, &task_type, p).all());
+    let judged = PlanJudgement::of(&text, &text, &expected, t);
     let parse_right = match (planner.model(), &t.pddl_params) {
         (Some(m), Some(p)) => m
             .parse_goal(&goal)?
@@ -273,11 +268,10 @@ fn plan_episode(
         repeat_idx: k,
         task_type,
         reworded: reworded.is_some(),
-        exact: plans_match(&text, &expected),
         goal,
         planned,
         expected,
-        named,
+        judged,
         parse_right,
     })
 }
@@ -319,14 +313,8 @@ impl Planning {
             .iter()
             .filter(|e| e.reworded == self.headline_reworded)
             .collect();
-        let mut by: BTreeMap<String, Vec<(bool, bool)>> = BTreeMap::new();
-        for e in &headline {
-            by.entry(e.task_type.clone())
-                .or_default()
-                .push((e.exact, e.named));
-        }
-        let all: Vec<(bool, bool)> = headline.iter().map(|e| (e.exact, e.named)).collect();
-        let overall = PlanScores::of(&all);
+        let judged = |e: &&EpisodePlan| e.judged;
+        let overall = PlanScores::of(&headline, judged);
         let parses: Vec<bool> = headline.iter().filter_map(|e| e.parse_right).collect();
         let ceilings: Vec<ChoiceCeiling> = self
             .episodes
@@ -334,13 +322,9 @@ impl Planning {
             .filter_map(|e| e.planned.ceiling.clone())
             .collect();
         let wording = self.wording.clone().map(|mut w| {
-            let original: Vec<(bool, bool)> = self
-                .episodes
-                .iter()
-                .filter(|e| !e.reworded)
-                .map(|e| (e.exact, e.named))
-                .collect();
-            w.original = PlanScores::of(&original);
+            let original: Vec<&EpisodePlan> =
+                self.episodes.iter().filter(|e| !e.reworded).collect();
+            w.original = PlanScores::of(&original, judged);
             w
         });
         HlpReport {
@@ -348,10 +332,11 @@ impl Planning {
             episodes: overall.episodes,
             hlp_accuracy: overall.hlp_accuracy,
             parameters_accuracy: overall.parameters_accuracy,
-            by_task_type: by
-                .into_iter()
-                .map(|(k, v)| (k, PlanScores::of(&v)))
-                .collect(),
+            by_task_type: metrics::by_task_type(
+                &headline,
+                |e| &e.task_type,
+                |group| PlanScores::of(group, |e| e.judged),
+            ),
             planner: planner.to_string(),
             checkpoint: None,
             beam: 1,
@@ -369,7 +354,7 @@ impl Planning {
     pub fn hits(&self) -> usize {
         self.episodes
             .iter()
-            .filter(|e| e.reworded == self.headline_reworded && e.exact)
+            .filter(|e| e.reworded == self.headline_reworded && e.judged.exact)
             .count()
     }
 }

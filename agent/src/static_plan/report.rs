@@ -6,27 +6,7 @@ use std::collections::BTreeMap;
 use envs::alfred::plans_match;
 use serde::{Deserialize, Serialize};
 
-/// Static planning scores over a set of episodes.
-#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
-pub struct PlanScores {
-    pub episodes: usize,
-    /// The whole static plan is exactly the ground truth.
-    pub hlp_accuracy: f64,
-    /// The static plan names the task's object, destination, movable receptacle and lamp.
-    pub parameters_accuracy: f64,
-}
-
-impl PlanScores {
-    /// From (exact match, parameters named) per episode.
-    pub fn of(hits: &[(bool, bool)]) -> PlanScores {
-        let n = hits.len().max(1) as f64;
-        PlanScores {
-            episodes: hits.len(),
-            hlp_accuracy: hits.iter().filter(|h| h.0).count() as f64 / n,
-            parameters_accuracy: hits.iter().filter(|h| h.1).count() as f64 / n,
-        }
-    }
-}
+use crate::metrics::PlanScores;
 
 #[derive(Serialize, Deserialize)]
 pub struct HlpReport {

@@ -15,7 +15,7 @@ pub use goals::{Goal, GoalProgress, TaskType};
 pub use layout::{Layout, Layouts};
 pub use metrics::{Budget, EpisodeScore, Limits, Metrics};
 pub use parameters::{parameters_named, ParametersNamed};
-pub use plans::{ground_truth_plan, plan_is_prefix, plans_match, Plan, PlanStep};
+pub use plans::{ground_truth_plan, plan_is_prefix, plans_match, Plan, PlanStep, StepAction};
 pub use trajectory::Trajectory;
 
 /// The project's bundled ALFRED files (`data/alfred`: valid_seen, layouts, constants),

@@ -7,7 +7,7 @@ use std::collections::HashMap;
 
 use serde::{Deserialize, Serialize};
 
-use super::plans::parse_plan_string;
+use super::plans::{parse_plan_string, PlanStep, StepAction};
 use super::trajectory::PddlParams;
 
 /// Which of the task's parameters a plan names. A parameter the task type lacks counts as named.
@@ -55,33 +55,38 @@ struct Placed {
 
 /// Where the agent is, by the receptacle a step names: a pickup takes back what was put
 /// there only when the agent is where it was put (pick_two fetches its second object elsewhere).
-fn place_of(action: &str, object: &str, recep: Option<&str>) -> Option<String> {
-    match action {
-        "Navigation" | "OpenObject" => Some(receptacle(object)),
-        "PutObject" => recep.map(receptacle),
+fn place_of(step: &PlanStep) -> Option<String> {
+    match step.action {
+        StepAction::Navigation | StepAction::OpenObject => Some(receptacle(&step.object)),
+        StepAction::PutObject => step.receptacle.as_deref().map(receptacle),
         _ => None,
     }
 }
 
 impl Placed {
-    fn of(steps: &[(String, String, Option<String>)]) -> Placed {
+    fn of(steps: &[PlanStep]) -> Placed {
         let mut p = Placed::default();
         let mut here: Option<String> = None;
-        for (action, object, recep) in steps {
-            match action.as_str() {
-                "PutObject" => {
-                    let r = recep.as_deref().map(receptacle).unwrap_or_default();
+        for step in steps {
+            let object = &step.object;
+            match step.action {
+                StepAction::PutObject => {
+                    let r = step
+                        .receptacle
+                        .as_deref()
+                        .map(receptacle)
+                        .unwrap_or_default();
                     *p.count.entry((object.clone(), r.clone())).or_default() += 1;
                     p.at.insert(object.clone(), r);
                 }
-                "PickupObject" if p.at.get(object) == here.as_ref() => {
+                StepAction::PickupObject if p.at.get(object) == here.as_ref() => {
                     if let Some(r) = p.at.remove(object) {
                         if let Some(n) = p.count.get_mut(&(object.clone(), r)) {
                             *n = n.saturating_sub(1);
                         }
                     }
                 }
-                "SliceObject" => {
+                StepAction::SliceObject => {
                     if let Some(r) = p.at.remove(object) {
                         let n = p.count.remove(&(object.clone(), r.clone())).unwrap_or(0);
                         let sliced = format!("{object}sliced");
@@ -91,7 +96,7 @@ impl Placed {
                 }
                 _ => {}
             }
-            if let Some(place) = place_of(action, object, recep.as_deref()) {
+            if let Some(place) = place_of(step) {
                 here = Some(place);
             }
         }
@@ -128,8 +133,9 @@ pub fn parameters_named(plan: &str, task_type: &str, params: &PddlParams) -> Par
     };
     let in_mrecep = placed.count(&object, &mrecep) >= 1;
     ParametersNamed {
-        object: steps.iter().any(|(a, o, _)| {
-            *o == object || (params.object_sliced && *o == whole && a == "SliceObject")
+        object: steps.iter().any(|s| {
+            s.object == object
+                || (params.object_sliced && s.object == whole && s.is(StepAction::SliceObject))
         }),
         destination: parent.is_empty()
             || if mrecep.is_empty() {
@@ -139,8 +145,8 @@ pub fn parameters_named(plan: &str, task_type: &str, params: &PddlParams) -> Par
             },
         movable: mrecep.is_empty() || in_mrecep,
         lamp: params.toggle_target.is_empty()
-            || steps.iter().any(|(a, o, _)| {
-                a == "ToggleObjectOn" && *o == params.toggle_target.to_lowercase()
+            || steps.iter().any(|s| {
+                s.is(StepAction::ToggleObjectOn) && s.object == params.toggle_target.to_lowercase()
             }),
     }
 }

@@ -7,36 +7,100 @@ use serde::{Deserialize, Serialize};
 
 use super::constants::Constants;
 use super::trajectory::Trajectory;
+use crate::action::Action;
 use crate::error::{EnvError, Result};
 use crate::object::ObjectId;
 
-/// LLM-Planner's high-level vocabulary.
-pub const STEP_ACTIONS: [&str; 8] = [
-    "Navigation",
-    "PickupObject",
-    "PutObject",
-    "OpenObject",
-    "CloseObject",
-    "ToggleObjectOn",
-    "ToggleObjectOff",
-    "SliceObject",
-];
+/// LLM-Planner's high-level vocabulary: a step's action, written as its name.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+pub enum StepAction {
+    Navigation,
+    PickupObject,
+    PutObject,
+    OpenObject,
+    CloseObject,
+    ToggleObjectOn,
+    ToggleObjectOff,
+    SliceObject,
+}
+
+impl StepAction {
+    /// Every action, Navigation first, then the interactions in ALFRED's order.
+    pub const ALL: [StepAction; 8] = [
+        StepAction::Navigation,
+        StepAction::PickupObject,
+        StepAction::PutObject,
+        StepAction::OpenObject,
+        StepAction::CloseObject,
+        StepAction::ToggleObjectOn,
+        StepAction::ToggleObjectOff,
+        StepAction::SliceObject,
+    ];
+
+    /// The name plans write (and THOR's API action, for the interactions).
+    pub fn name(self) -> &'static str {
+        match self {
+            StepAction::Navigation => "Navigation",
+            StepAction::PickupObject => "PickupObject",
+            StepAction::PutObject => "PutObject",
+            StepAction::OpenObject => "OpenObject",
+            StepAction::CloseObject => "CloseObject",
+            StepAction::ToggleObjectOn => "ToggleObjectOn",
+            StepAction::ToggleObjectOff => "ToggleObjectOff",
+            StepAction::SliceObject => "SliceObject",
+        }
+    }
+
+    /// The action a name writes, exactly (case matters, as in plans).
+    pub fn parse(name: &str) -> Option<StepAction> {
+        StepAction::ALL.into_iter().find(|a| a.name() == name)
+    }
+
+    /// The low-level action that does this step to `object` (`None` for Navigation).
+    pub fn on(self, object: ObjectId) -> Option<Action> {
+        Some(match self {
+            StepAction::Navigation => return None,
+            StepAction::PickupObject => Action::Pickup(object),
+            StepAction::PutObject => Action::Put(object),
+            StepAction::OpenObject => Action::Open(object),
+            StepAction::CloseObject => Action::Close(object),
+            StepAction::ToggleObjectOn => Action::ToggleOn(object),
+            StepAction::ToggleObjectOff => Action::ToggleOff(object),
+            StepAction::SliceObject => Action::Slice(object),
+        })
+    }
+}
+
+impl fmt::Display for StepAction {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
 
 /// One step: `Action Object [Receptacle]`, names as THOR classes (CamelCase).
 #[derive(Clone, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 pub struct PlanStep {
-    pub action: String,
+    pub action: StepAction,
     pub object: String,
     pub receptacle: Option<String>,
 }
 
 impl PlanStep {
-    /// A step as plans write it, `"PutObject mug sink"`: the action, the object and the
+    pub fn new(action: StepAction, object: &str, receptacle: Option<&str>) -> PlanStep {
+        PlanStep {
+            action,
+            object: object.to_string(),
+            receptacle: receptacle.map(str::to_string),
+        }
+    }
+
+    /// A step as plans write it, `"PutObject mug sink"`: a known action, the object and the
     /// receptacle if any (names kept as written; the controller matches any case). `None` for
-    /// fewer than two words. The inverse of `Display` up to the names' case.
+    /// fewer than two words or an unknown action. The inverse of `Display` up to the names'
+    /// case.
     pub fn parse(text: &str) -> Option<PlanStep> {
         let mut words = text.split_whitespace();
-        let action = words.next()?.to_string();
+        let action = StepAction::parse(words.next()?)?;
         let object = words.next()?.to_string();
         let receptacle = words.next().map(str::to_string);
         Some(PlanStep {
@@ -44,6 +108,10 @@ impl PlanStep {
             object,
             receptacle,
         })
+    }
+
+    pub fn is(&self, action: StepAction) -> bool {
+        self.action == action
     }
 }
 
@@ -119,11 +187,7 @@ pub fn ground_truth_plan(t: &Trajectory, constants: &Constants) -> Result<Plan> 
                             hp.high_idx
                         ))
                     })?;
-                grouped.push(vec![PlanStep {
-                    action: "Navigation".into(),
-                    object: object.clone(),
-                    receptacle: None,
-                }]);
+                grouped.push(vec![PlanStep::new(StepAction::Navigation, object, None)]);
             }
             _ => {
                 let mut group = Vec::new();
@@ -133,16 +197,18 @@ pub fn ground_truth_plan(t: &Trajectory, constants: &Constants) -> Result<Plan> 
                     .filter(|l| l.high_idx == hp.high_idx)
                 {
                     let api = &low.api_action;
-                    if !STEP_ACTIONS[1..].contains(&api.action.as_str()) {
+                    let Some(action) =
+                        StepAction::parse(&api.action).filter(|a| *a != StepAction::Navigation)
+                    else {
                         continue;
-                    }
+                    };
                     let object = api.object_id.as_ref().ok_or_else(|| {
                         data(format!(
                             "subgoal {}: {} without objectId",
                             hp.high_idx, api.action
                         ))
                     })?;
-                    let receptacle = (api.action == "PutObject")
+                    let receptacle = (action == StepAction::PutObject)
                         .then(|| {
                             api.receptacle_object_id
                                 .as_ref()
@@ -150,7 +216,7 @@ pub fn ground_truth_plan(t: &Trajectory, constants: &Constants) -> Result<Plan> 
                         })
                         .flatten();
                     group.push(PlanStep {
-                        action: api.action.clone(),
+                        action,
                         object: plan_class(&ObjectId(object.clone())),
                         receptacle,
                     });
@@ -164,7 +230,7 @@ pub fn ground_truth_plan(t: &Trajectory, constants: &Constants) -> Result<Plan> 
 
 /// A plan string parsed for scoring: leading "Next Plans:" stripped, steps split on commas,
 /// trimmed, names lower-cased. `None` if a step is not `Action obj [recep]` with a known action.
-pub fn parse_plan_string(text: &str) -> Option<Vec<(String, String, Option<String>)>> {
+pub fn parse_plan_string(text: &str) -> Option<Vec<PlanStep>> {
     let text = text.trim();
     let text = text.strip_prefix("Next Plans:").unwrap_or(text);
     text.split(',')
@@ -177,9 +243,11 @@ pub fn parse_plan_string(text: &str) -> Option<Vec<(String, String, Option<Strin
                 [a, o, r] => (*a, *o, Some(r.to_lowercase())),
                 _ => return None,
             };
-            STEP_ACTIONS
-                .contains(&action)
-                .then(|| (action.to_string(), object.to_lowercase(), receptacle))
+            Some(PlanStep {
+                action: StepAction::parse(action)?,
+                object: object.to_lowercase(),
+                receptacle,
+            })
         })
         .collect()
 }
@@ -214,7 +282,7 @@ mod tests {
     #[test]
     fn a_step_reads_back_from_its_text() {
         let put = PlanStep {
-            action: "PutObject".into(),
+            action: StepAction::PutObject,
             object: "ButterKnife".into(),
             receptacle: Some("SinkBasin".into()),
         };
@@ -222,7 +290,7 @@ mod tests {
         assert_eq!(
             PlanStep::parse("PutObject butterknife sinkbasin"),
             Some(PlanStep {
-                action: "PutObject".into(),
+                action: StepAction::PutObject,
                 object: "butterknife".into(),
                 receptacle: Some("sinkbasin".into()),
             })
@@ -230,13 +298,35 @@ mod tests {
         assert_eq!(
             PlanStep::parse("  Navigation   fridge "),
             Some(PlanStep {
-                action: "Navigation".into(),
+                action: StepAction::Navigation,
                 object: "fridge".into(),
                 receptacle: None,
             })
         );
         assert_eq!(PlanStep::parse("Stop"), None);
+        assert_eq!(PlanStep::parse("Walk fridge"), None);
+        assert_eq!(PlanStep::parse("navigation fridge"), None);
         assert_eq!(PlanStep::parse(""), None);
+    }
+
+    #[test]
+    fn every_action_reads_back_from_its_name_and_serializes_as_it() {
+        for a in StepAction::ALL {
+            assert_eq!(StepAction::parse(a.name()), Some(a));
+            assert_eq!(
+                serde_json::to_string(&a).unwrap(),
+                format!("\"{}\"", a.name())
+            );
+        }
+        let names: Vec<&str> = StepAction::ALL.iter().map(|a| a.name()).collect();
+        assert_eq!(
+            names.join(" "),
+            "Navigation PickupObject PutObject OpenObject CloseObject ToggleObjectOn \
+             ToggleObjectOff SliceObject"
+        );
+        let id = ObjectId("Mug|1|2|3".into());
+        assert_eq!(StepAction::Navigation.on(id.clone()), None);
+        assert_eq!(StepAction::PutObject.on(id.clone()), Some(Action::Put(id)));
     }
 
     #[test]
@@ -286,7 +376,7 @@ mod tests {
         ));
         assert!(!plan_is_prefix(&format!("{gt}, PickupObject fork"), gt));
         let step = PlanStep {
-            action: "PutObject".into(),
+            action: StepAction::PutObject,
             object: "ButterKnife".into(),
             receptacle: Some("Sink".into()),
         };

@@ -3,7 +3,7 @@
 //! visible when one of its pixels lies within reach).
 
 use std::collections::HashSet;
-use std::sync::{Mutex, MutexGuard, PoisonError};
+use std::sync::{Mutex, MutexGuard};
 
 use nalgebra::Point3;
 
@@ -306,7 +306,7 @@ pub struct ScratchData {
 
 impl Scratch {
     pub fn lock(&self) -> MutexGuard<'_, ScratchData> {
-        self.0.lock().unwrap_or_else(PoisonError::into_inner)
+        crate::sync::lock(&self.0)
     }
 }
 

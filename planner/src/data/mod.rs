@@ -273,15 +273,12 @@ pub fn pairs_of(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use envs::alfred::PlanStep;
+    use envs::alfred::{PlanStep, StepAction};
 
     #[test]
     fn a_plan_sequence_walks_the_plan_and_ends_with_stop() {
-        let step = |a: &str, o: &str, r: Option<&str>| PlanStep {
-            action: a.into(),
-            object: o.into(),
-            receptacle: r.map(str::to_string),
-        };
+        let step =
+            |a: &str, o: &str, r: Option<&str>| PlanStep::new(StepAction::parse(a).unwrap(), o, r);
         let plan = Plan {
             grouped: vec![
                 vec![step("Navigation", "CounterTop", None)],

@@ -72,7 +72,7 @@ impl LlamaConfig {
                 return Err(format!("{field} is {v}; it must be from 1 to {max}"));
             }
         }
-        if !self.hidden_size.is_multiple_of(self.num_heads) || self.head_dim() % 2 != 0 {
+        if !self.hidden_size.is_multiple_of(self.num_heads) || !self.head_dim().is_multiple_of(2) {
             return Err(format!(
                 "hidden_size {} does not split into {} heads of an even width (RoPE)",
                 self.hidden_size, self.num_heads
@@ -84,9 +84,8 @@ impl LlamaConfig {
                 self.num_heads, self.num_kv_heads
             ));
         }
-        if !(self.rope_theta.is_finite() && self.rope_theta > 0.0)
-            || !(self.rms_norm_eps.is_finite() && self.rms_norm_eps > 0.0)
-        {
+        let positive = |x: f64| x.is_finite() && x > 0.0;
+        if !positive(f64::from(self.rope_theta)) || !positive(self.rms_norm_eps) {
             return Err(format!(
                 "rope_theta {} and rms_norm_eps {} must be positive numbers",
                 self.rope_theta, self.rms_norm_eps

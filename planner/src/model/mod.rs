@@ -4,15 +4,20 @@
 //! Why our own decoder: candle-transformers' llama returns last-position logits only, uses fused
 //! ops that silently cut gradients (docs/candle.md §1), and never resets its cache.
 
+pub mod card;
 pub mod gguf;
 pub mod hf;
+mod init;
 pub mod llama;
 pub mod lora;
 pub mod projector;
+pub mod scene_llm;
 
+pub use card::ModelCard;
 pub use llama::{Cache, Llama, LlamaConfig, Ops};
 pub use lora::{AdapterFiles, LoraConfig};
 pub use projector::Projector;
+pub use scene_llm::SceneLlmModel;
 
 #[cfg(test)]
 pub(crate) mod tests;

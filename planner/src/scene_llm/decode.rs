@@ -27,15 +27,8 @@ fn max_description_tokens(saw: crate::saw::SawFormat) -> usize {
 impl SceneLlm {
     /// `[3D] features [/3D]` (if any) followed by the prompt's embeddings, as (T, H).
     pub(super) fn prefix(&self, features: &[f32], prompt: &str) -> Result<Tensor> {
-        let device = self.trainer.device();
-        let dim = self.trainer.state().card.feature_dim;
-        let mut parts = Vec::new();
-        if !features.is_empty() {
-            let f = Tensor::from_slice(features, (features.len() / dim, dim), device)?;
-            parts.push(self.trainer.projector.scene_block(&f)?);
-        }
-        parts.push(self.embed(&vocab::encode(self.trainer.tokenizer(), prompt)?)?);
-        Ok(Tensor::cat(&parts, 0)?)
+        let text = vocab::encode(self.model.tokenizer(), prompt)?;
+        self.model.inputs(&[], features, &text)
     }
 
     /// The planning query: the goal's words, or `[goal] goal tokens [/goal]` before the rest.
@@ -55,16 +48,12 @@ impl SceneLlm {
         if let Some(r) = &read {
             rest = crate::prompt::with_goal_line(&rest, &r.parse.sentence());
         }
-        let rest = self.prefix(scene, &rest)?;
-        Ok(Tensor::cat(
-            &[&self.trainer.goal_block(&states)?, &rest],
-            0,
-        )?)
+        let text = vocab::encode(self.model.tokenizer(), &rest)?;
+        self.model.inputs(&states, scene, &text)
     }
 
     pub(super) fn embed(&self, ids: &[u32]) -> Result<Tensor> {
-        let t = Tensor::new(ids, self.trainer.device())?.unsqueeze(0)?;
-        Ok(self.trainer.llama.embed_ids(&t)?.squeeze(0)?)
+        self.model.embed(ids)
     }
 
     /// Logits after `x` (T, H) at `pos`, through the cache: the head on the last row only
@@ -76,7 +65,7 @@ impl SceneLlm {
         cache: &mut Cache,
     ) -> Result<Vec<f32>> {
         let n = x.dims()[0];
-        let llama = &self.trainer.llama;
+        let llama = &self.model.llama;
         let hidden = llama.forward_hidden(&x.unsqueeze(0)?, pos, Some(cache), Ops::Fused)?;
         let last = hidden.i((0, n - 1))?.unsqueeze(0)?;
         Ok(llama.logits(&last)?.squeeze(0)?.to_vec1::<f32>()?)
@@ -88,15 +77,15 @@ impl SceneLlm {
         let mut cache = Cache::default();
         let mut logits = self.next_logits(&prefix, 0, &mut cache)?;
         let mut out = Vec::new();
-        let cap = max_description_tokens(self.trainer.state().card.saw);
+        let cap = max_description_tokens(self.model.card().saw);
         let mut ended = false;
         for pos in prefix.dims()[0]..prefix.dims()[0] + cap {
             let best = logits
                 .iter()
                 .enumerate()
                 .max_by(|a, b| a.1.total_cmp(b.1))
-                .map_or(self.trainer.eos(), |(i, _)| i as u32);
-            if best == self.trainer.eos() {
+                .map_or(self.model.eos(), |(i, _)| i as u32);
+            if best == self.model.eos() {
                 ended = true;
                 break;
             }
@@ -104,7 +93,7 @@ impl SceneLlm {
             logits = self.next_logits(&self.embed(&[best])?, pos, &mut cache)?;
         }
         let text = self
-            .trainer
+            .model
             .tokenizer()
             .decode(&out, true)
             .map_err(|e| PlannerError::Invalid(format!("decoding the description: {e}")))?;
@@ -169,7 +158,7 @@ impl SceneLlm {
     /// `. Next-step:`.
     pub(super) fn between_steps(&self) -> Result<Vec<u32>> {
         Ok(std::iter::once(self.step_end)
-            .chain(vocab::encode(self.trainer.tokenizer(), NEXT_STEP)?)
+            .chain(vocab::encode(self.model.tokenizer(), NEXT_STEP)?)
             .collect())
     }
 }

@@ -2,7 +2,7 @@
 //! steps that reading allows, cached per goal (an episode asks with one goal at every step).
 
 use std::collections::BTreeSet;
-use std::sync::{Arc, PoisonError};
+use std::sync::Arc;
 
 use super::{SceneLlm, GOAL_CACHE};
 use crate::decode::StepMask;
@@ -24,12 +24,7 @@ impl SceneLlm {
     /// The goal's token states, its reading (when the model reads one) and the steps it
     /// allows, cached.
     pub(super) fn goal_entry(&self, encoder: &TextEncoder, goal: &str) -> Result<GoalEntry> {
-        let cached = self
-            .goal_cache
-            .lock()
-            .unwrap_or_else(PoisonError::into_inner)
-            .get(goal)
-            .cloned();
+        let cached = envs::sync::lock(&self.goal_cache).get(goal).cloned();
         if let Some(c) = cached {
             return Ok(c);
         }
@@ -47,10 +42,7 @@ impl SceneLlm {
             _ => None,
         };
         let entry = GoalEntry { states, read, kept };
-        let mut cache = self
-            .goal_cache
-            .lock()
-            .unwrap_or_else(PoisonError::into_inner);
+        let mut cache = envs::sync::lock(&self.goal_cache);
         // A few workers' episodes at a time; a long run does not grow it.
         if cache.len() >= GOAL_CACHE {
             cache.clear();
@@ -77,7 +69,7 @@ impl SceneLlm {
         if filter == base {
             return Ok(Some(base_mask));
         }
-        let mut masks = self.masks.lock().unwrap_or_else(PoisonError::into_inner);
+        let mut masks = envs::sync::lock(&self.masks);
         if let Some(m) = masks.get(&filter) {
             return Ok(Some(m.clone()));
         }

@@ -18,7 +18,6 @@ mod tests;
 
 use std::collections::{BTreeSet, HashMap};
 use std::path::Path;
-use std::sync::PoisonError;
 
 use envs::alfred::Constants;
 
@@ -26,12 +25,12 @@ use crate::decode::{StepGrammar, StepMask};
 use crate::error::{InContext, PlannerError, Result};
 use crate::goal_parse::{GoalParse, GoalParser, ReadGoal};
 use crate::goal_steps::StepFilter;
+use crate::model::{ModelCard, SceneLlmModel};
 use crate::prompt::{StepWords, STEP_END};
 use crate::step_classes::{grammar_steps, places, step_classes, step_words};
 use crate::supports::{Places, Supports};
 use crate::text_encoder::TextEncoder;
 use crate::tokens::Tokenizer3d;
-use crate::train::{ModelCard, TrainState, Trainer};
 use crate::vocab;
 
 use goal::GoalEntry;
@@ -87,7 +86,7 @@ impl<'a> Query<'a> {
 /// its model card), the goal encoder and parser it reads the goal with, and the step grammar
 /// its answers are decoded under.
 pub struct SceneLlm {
-    trainer: Trainer,
+    model: SceneLlmModel,
     /// The frozen goal encoder, for a checkpoint that reads the goal as goal tokens.
     goal_encoder: Option<TextEncoder>,
     /// The goal parser whose sentence its planning prompts hold, when it was trained so.
@@ -139,9 +138,9 @@ pub fn decode_weights(pretrained: bool) -> Result<Option<candle_core::quantized:
 
 /// The goal encoder and parser a checkpoint reads the goal with (the encoder its folder
 /// holds, else the bundled one), checked against its model card.
-fn goal_reader(dir: &Path, card: &TrainState) -> Result<(Option<TextEncoder>, Option<GoalParser>)> {
+fn goal_reader(dir: &Path, card: &ModelCard) -> Result<(Option<TextEncoder>, Option<GoalParser>)> {
     let state_file = dir.join("state.json");
-    let encoder = if card.card.goal_dim > 0 {
+    let encoder = if card.goal_dim > 0 {
         let own = dir.join("encoder");
         let at = if own.exists() {
             own
@@ -150,12 +149,12 @@ fn goal_reader(dir: &Path, card: &TrainState) -> Result<(Option<TextEncoder>, Op
         };
         let encoder = TextEncoder::load(&at)
             .in_context(|| format!("loading the goal encoder {}", at.display()))?;
-        if encoder.dim() != card.card.goal_dim {
+        if encoder.dim() != card.goal_dim {
             return Err(PlannerError::data(
                 &state_file,
                 format!(
                     "goal tokens of width {}, but the encoder {} gives {}",
-                    card.card.goal_dim,
+                    card.goal_dim,
                     at.display(),
                     encoder.dim()
                 ),
@@ -165,7 +164,7 @@ fn goal_reader(dir: &Path, card: &TrainState) -> Result<(Option<TextEncoder>, Op
     } else {
         None
     };
-    if !card.card.goal_parse {
+    if !card.goal_parse {
         return Ok((encoder, None));
     }
     if encoder.is_none() {
@@ -185,30 +184,30 @@ pub(super) const GOAL_CACHE: usize = 64;
 impl SceneLlm {
     pub fn load(dir: &Path, constants: &Constants) -> Result<SceneLlm> {
         // LoRA folded into the base: inference runs one matmul per projection.
-        let mut trainer = Trainer::load_weights(dir)
-            .and_then(Trainer::merged)
+        let mut model = SceneLlmModel::load(dir)
+            .and_then(SceneLlmModel::merged)
             .in_context(|| format!("loading {}", dir.display()))?;
-        let decoding = decode_weights(trainer.state().card.backbone.is_pretrained())?;
-        trainer
+        let decoding = decode_weights(model.card().backbone.is_pretrained())?;
+        model
             .llama
             .quantize_decoding(decoding)
             .in_context(|| format!("quantising {} for decoding", dir.display()))?;
         let words = step_words(constants);
-        let step_end = trainer.tokenizer().token_to_id(STEP_END).ok_or_else(|| {
+        let step_end = model.tokenizer().token_to_id(STEP_END).ok_or_else(|| {
             PlannerError::data(
                 &dir.join("tokenizer.json"),
                 format!("the tokenizer has no {STEP_END:?} token to close a step"),
             )
         })?;
         let grammar = StepGrammar::new(grammar_steps(constants), step_end, |s| {
-            vocab::encode(trainer.tokenizer(), &words.speak(s))
+            vocab::encode(model.tokenizer(), &words.speak(s))
         })
         .in_context(|| format!("the step grammar of {}", dir.display()))?;
-        let (goal_encoder, goal_parser) = goal_reader(dir, trainer.state())?;
-        let tokens = crate::tokens::bundled(trainer.state().card.tokens)?;
+        let (goal_encoder, goal_parser) = goal_reader(dir, model.card())?;
+        let tokens = crate::tokens::bundled(model.card().tokens)?;
         Ok(SceneLlm {
             tokens,
-            trainer,
+            model,
             goal_encoder,
             goal_parser,
             goal_cache: std::sync::Mutex::new(HashMap::new()),
@@ -235,7 +234,7 @@ impl SceneLlm {
         if let Some(e) = &self.goal_encoder {
             return e.unknown_words(text);
         }
-        let tokenizer = self.trainer.tokenizer();
+        let tokenizer = self.model.tokenizer();
         let unk = ["<unk>", "[UNK]", "<|unk|>"]
             .iter()
             .filter_map(|t| tokenizer.token_to_id(t))
@@ -251,10 +250,7 @@ impl SceneLlm {
     /// checkpoint has a parser; off: the decoder alone, as trained).
     pub fn set_keep_to_goal(&mut self, on: bool) {
         self.keep_to_goal = on;
-        self.goal_cache
-            .lock()
-            .unwrap_or_else(PoisonError::into_inner)
-            .clear();
+        envs::sync::lock(&self.goal_cache).clear();
     }
     /// Whether decoding keeps to the goal parser's reading: asked, and there is a parser.
     pub fn keeps_to_goal(&self) -> bool {
@@ -281,8 +277,8 @@ impl SceneLlm {
     }
 
     /// The checkpoint's model card: its backbone, 3D-token recipe, "I saw" format, goal
-    /// width and adapter (and the schedule it was trained with).
+    /// width and adapter.
     pub fn card(&self) -> &ModelCard {
-        &self.trainer.state().card
+        self.model.card()
     }
 }

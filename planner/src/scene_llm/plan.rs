@@ -136,7 +136,7 @@ impl SceneLlm {
         let mut total = 0.0;
         let stop = "Stop".to_string();
         for (i, step) in plan.iter().chain([&stop]).enumerate() {
-            for t in vocab::encode(self.trainer.tokenizer(), &self.words.speak(step))? {
+            for t in vocab::encode(self.model.tokenizer(), &self.words.speak(step))? {
                 total += lp(&log_probs, t);
                 log_probs = log_softmax(&self.next_logits(&self.embed(&[t])?, pos, &mut cache)?);
                 pos += 1;

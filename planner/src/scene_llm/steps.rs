@@ -3,7 +3,7 @@
 
 use std::collections::BTreeSet;
 
-use envs::alfred::PlanStep;
+use envs::alfred::{PlanStep, StepAction};
 
 use super::{Query, SceneLlm};
 use crate::error::{PlannerError, Result};
@@ -40,7 +40,7 @@ pub fn ground_pickups(plan: &mut [String], goal_place: Option<&str>, supports: &
         else {
             continue;
         };
-        if nav.action == "Navigation" && pick.action == "PickupObject" {
+        if nav.is(StepAction::Navigation) && pick.is(StepAction::PickupObject) {
             if let Some(place) = place_for_pickup(&nav.object, &pick.object, goal_place, supports) {
                 plan[i - 1] = format!("Navigation {place}");
             }
@@ -72,7 +72,7 @@ impl SceneLlm {
         // decoding the next step for.
         let peek = |step: &str| {
             PlanStep::parse(step).is_some_and(|nav| {
-                nav.action == "Navigation"
+                nav.is(StepAction::Navigation)
                     && self.grammar.kept(mask.as_deref()).any(|s| {
                         s.strip_prefix("PickupObject ").is_some_and(|object| {
                             place_for_pickup(&nav.object, object, goal_place.as_deref(), supports)

@@ -1,0 +1,225 @@
+use super::*;
+use crate::backbone::BackboneSpec;
+use crate::checkpoint::ADAPTER;
+use crate::model::SceneLlmModel;
+use crate::model::{AdapterFiles, Llama, LoraConfig};
+use candle_core::{DType, Device};
+
+fn config(stage: Stage) -> TrainConfig {
+    TrainConfig {
+        stage,
+        learning_rate: 2e-2,
+        warmup_steps: 2,
+        total_steps: 40,
+        clip_norm: 1.0,
+        weight_decay: 0.0,
+    }
+}
+
+fn examples() -> Vec<Example> {
+    let ex = |f: f32, p: &str, a: &str| Example {
+        features: vec![f; 2 * 6],
+        goal: Vec::new(),
+        prompt: p.into(),
+        answer: a.into(),
+        follow: Vec::new(),
+    };
+    vec![
+        ex(0.5, "w1 w2 w3", "w4 w5"),
+        ex(-0.5, "w1 w2 w3", "w6 w7"),
+        ex(0.1, "w8 w9", "w10"),
+    ]
+}
+
+/// Logits of a text-only sequence: what the base alone computes.
+fn text_logits(llama: &Llama) -> Vec<f32> {
+    let ids = Tensor::new(&[3u32, 9, 4, 11, 5], &Device::Cpu)
+        .unwrap()
+        .unsqueeze(0)
+        .unwrap();
+    llama
+        .forward_embeds(&llama.embed_ids(&ids).unwrap(), 0, None, Ops::Fused)
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .to_vec1()
+        .unwrap()
+}
+
+fn base(dir: &Path) -> (Backbone, Llama) {
+    let (original, _vars) = crate::model::tests::write_hf_checkpoint(dir, 2);
+    (BackboneSpec::Hf(dir.into()).resolve().unwrap(), original)
+}
+
+#[test]
+fn stage_one_on_a_pretrained_base_leaves_it_bit_identical() {
+    let dir = tempfile::tempdir().unwrap();
+    let (backbone, original) = base(&dir.path().join("base"));
+    let mut t = Trainer::pretrained(backbone, 6, config(Stage::One), 3).unwrap();
+    assert_eq!(text_logits(&t.model().llama), text_logits(&original));
+    let first = t.step(&examples()).unwrap();
+    for _ in 0..5 {
+        t.step(&examples()).unwrap();
+    }
+    assert!(t.loss(&examples()[0]).unwrap().to_scalar::<f32>().unwrap() < first);
+    assert_eq!(text_logits(&t.model().llama), text_logits(&original));
+    assert!(t
+        .model()
+        .parameters()
+        .unwrap()
+        .iter()
+        .all(|(n, _)| n.starts_with("projector.")));
+    // Its checkpoint holds the projection, names the base, and copies nothing of it.
+    let ckpt = dir.path().join("ckpt");
+    t.save(&ckpt).unwrap();
+    let files = crate::checkpoint::files(&ckpt).unwrap();
+    assert!(!files.join("llm.safetensors").exists());
+    assert!(!files.join("tokenizer.json").exists());
+    let back = Trainer::on(SceneLlmModel::load(&ckpt).unwrap(), t.schedule().clone());
+    assert_eq!(back.card().backbone, t.card().backbone);
+    let ex = &examples()[1];
+    assert_eq!(
+        back.loss(ex).unwrap().to_scalar::<f32>().unwrap(),
+        t.loss(ex).unwrap().to_scalar::<f32>().unwrap()
+    );
+}
+
+#[test]
+fn lora_trains_reloads_exactly_and_merges_to_the_same_model() {
+    let dir = tempfile::tempdir().unwrap();
+    let (backbone, original) = base(&dir.path().join("base"));
+    let mut t = Trainer::pretrained(backbone, 6, config(Stage::Two), 3).unwrap();
+    let cfg = LoraConfig {
+        rank: 4,
+        alpha: 8.0,
+        targets: vec!["q_proj".into(), "v_proj".into(), "gate_proj".into()],
+        rslora: false,
+    };
+    t.model_mut().attach_lora(cfg.clone(), 5).unwrap();
+    // B starts at zero: the adapter changes nothing yet.
+    assert_eq!(text_logits(&t.model().llama), text_logits(&original));
+    let data = examples();
+    let first = t.step(&data).unwrap();
+    let mut last = first;
+    for _ in 0..29 {
+        last = t.step(&data).unwrap();
+    }
+    assert!(last < first * 0.5, "loss {first} → {last}");
+    assert_ne!(text_logits(&t.model().llama), text_logits(&original));
+    let names: Vec<String> = t
+        .model()
+        .parameters()
+        .unwrap()
+        .into_iter()
+        .map(|p| p.0)
+        .collect();
+    assert!(names.iter().all(|n| !n.starts_with("llm.")), "{names:?}");
+    assert_eq!(
+        names.iter().filter(|n| n.contains("lora_")).count(),
+        2 * 3 * 2
+    );
+
+    let ckpt = dir.path().join("ckpt");
+    t.save(&ckpt).unwrap();
+    let files = crate::checkpoint::files(&ckpt).unwrap();
+    assert!(!files.join("llm.safetensors").exists());
+    assert_eq!(
+        AdapterFiles::new(&files.join(ADAPTER)).config().unwrap(),
+        cfg
+    );
+    let resumed = Trainer::resume(&ckpt, None).unwrap();
+    let merged = SceneLlmModel::load(&ckpt).unwrap().merged().unwrap();
+    assert_eq!(merged.llama.adapted(), 0);
+    let merged = Trainer::on(merged, t.schedule().clone());
+    for ex in &data {
+        let own = t.loss(ex).unwrap().to_scalar::<f32>().unwrap();
+        assert_eq!(resumed.loss(ex).unwrap().to_scalar::<f32>().unwrap(), own);
+        let m = merged.loss(ex).unwrap().to_scalar::<f32>().unwrap();
+        assert!((m - own).abs() < 1e-5, "merged {m} vs {own}");
+    }
+    // Training goes on from the saved moments as if never stopped.
+    let mut straight = t;
+    let mut resumed = resumed;
+    straight.step(&data).unwrap();
+    resumed.step(&data).unwrap();
+    assert_eq!(
+        straight.model().parameters().unwrap(),
+        resumed.model().parameters().unwrap()
+    );
+}
+
+#[test]
+fn a_base_fine_tuned_whole_saves_its_weights() {
+    let dir = tempfile::tempdir().unwrap();
+    let (backbone, original) = base(&dir.path().join("base"));
+    let mut t = Trainer::pretrained(backbone, 6, config(Stage::Two), 3).unwrap();
+    t.model_mut().fine_tune_whole().unwrap();
+    assert_eq!(text_logits(&t.model().llama), text_logits(&original));
+    for _ in 0..3 {
+        t.step(&examples()).unwrap();
+    }
+    assert_ne!(text_logits(&t.model().llama), text_logits(&original));
+    let ckpt = dir.path().join("ckpt");
+    t.save(&ckpt).unwrap();
+    assert!(crate::checkpoint::files(&ckpt)
+        .unwrap()
+        .join("llm.safetensors")
+        .exists());
+    let back = SceneLlmModel::load(&ckpt).unwrap();
+    assert_eq!(text_logits(&back.llama), text_logits(&t.model().llama));
+    let lora = LoraConfig {
+        rank: 2,
+        alpha: 2.0,
+        targets: vec!["q_proj".into()],
+        rslora: false,
+    };
+    let mut back = back;
+    let e = back.attach_lora(lora, 1).unwrap_err().to_string();
+    assert!(e.contains("do not mix"), "{e}");
+}
+
+/// Hugging Face weights stored in bf16 train whole as f32 variables.
+#[test]
+fn a_bf16_base_fine_tunes_whole() {
+    let dir = tempfile::tempdir().unwrap();
+    let at = dir.path().join("base");
+    let _ = crate::model::tests::write_hf_checkpoint(&at, 2);
+    let file = at.join("model.safetensors");
+    let bf16: HashMap<String, Tensor> = candle_core::safetensors::load(&file, &Device::Cpu)
+        .unwrap()
+        .into_iter()
+        .map(|(n, t)| (n, t.to_dtype(DType::BF16).unwrap()))
+        .collect();
+    candle_core::safetensors::save(&bf16, &file).unwrap();
+    let backbone = BackboneSpec::Hf(at).resolve().unwrap();
+    let mut t = Trainer::pretrained(backbone, 6, config(Stage::Two), 3).unwrap();
+    t.model_mut().fine_tune_whole().unwrap();
+    let first = t.step(&examples()).unwrap();
+    for _ in 0..4 {
+        t.step(&examples()).unwrap();
+    }
+    assert!(t.loss(&examples()[0]).unwrap().to_scalar::<f32>().unwrap() < first);
+    assert!(t
+        .model()
+        .parameters()
+        .unwrap()
+        .iter()
+        .any(|(n, _)| n.starts_with("llm.model.layers.1.mlp.up_proj")));
+}
+
+#[test]
+fn a_checkpoint_refuses_other_base_weights() {
+    let dir = tempfile::tempdir().unwrap();
+    let at = dir.path().join("base");
+    let (backbone, _) = base(&at);
+    let t = Trainer::pretrained(backbone, 6, config(Stage::One), 3).unwrap();
+    let ckpt = dir.path().join("ckpt");
+    t.save(&ckpt).unwrap();
+    // Other weights of the same shapes in the same place.
+    let _ = crate::model::tests::write_hf_checkpoint(&at, 2);
+    let e = SceneLlmModel::load(&ckpt).err().unwrap().to_string();
+    assert!(
+        e.contains("state.json") && e.contains("model.safetensors") && e.contains("SHA-256"),
+        "{e}"
+    );
+}
