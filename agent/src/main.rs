@@ -97,6 +97,7 @@ fn error_line(error: &anyhow::Error) -> String {
 }
 
 fn main() -> std::process::ExitCode {
+    planner::model::pin_thread_count();
     quiet_on_broken_pipe();
     let cli = Cli::parse();
     match run(cli) {

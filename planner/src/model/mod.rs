@@ -22,6 +22,24 @@ pub use scene_llm::SceneLlmModel;
 #[cfg(test)]
 pub(crate) mod tests;
 
+/// Candle asks for the number of physical cores at every matmul and, on Linux, reads
+/// `/proc/cpuinfo` to answer unless `RAYON_NUM_THREADS` holds it: a fifth of an evaluation's
+/// time went to that (BENCHMARKS.md, "Evaluation at the controller's pace"). Call once at the
+/// start of `main`, before any other thread: rayon's global pool is built at its own default
+/// first, then the variable is set to candle's own answer, so neither the pool nor any matmul's
+/// parallelism changes. A variable the user set is left as it is.
+pub fn pin_thread_count() {
+    if std::env::var_os("RAYON_NUM_THREADS").is_some() {
+        return;
+    }
+    // Already built (a second call): its size stands either way.
+    let _ = rayon::ThreadPoolBuilder::new().build_global();
+    std::env::set_var(
+        "RAYON_NUM_THREADS",
+        candle_core::utils::get_num_threads().to_string(),
+    );
+}
+
 /// The device models run on: the first CUDA GPU with the `cuda` feature, else the CPU.
 pub fn device() -> crate::Result<candle_core::Device> {
     #[cfg(feature = "cuda")]
