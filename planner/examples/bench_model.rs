@@ -1,6 +1,7 @@
 //! Model speed on this CPU: training tokens/s of the `tiny` backbone (stage 2, teacher forcing)
 //! and planning-query latency — prefill of 128 projected scene tokens plus a 40-token prompt,
-//! then 6 decoded tokens with the KV cache — for `tiny` and, given its GGUF, SmolLM2-135M.
+//! then 6 decoded tokens with the KV cache — for `tiny` and, given its GGUF, SmolLM2-135M; the
+//! query first as before `planner::model::pin_thread_count`, then with it, as `scene-llm` runs.
 //!
 //! `cargo run --release -p planner --example bench_model -- [SmolLM2-135M-Instruct.Q4_1.gguf]`
 
@@ -23,11 +24,7 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
-fn planning_latency(
-    name: &str,
-    llama: &Llama,
-    projector: &Projector,
-) -> Result<(), Box<dyn std::error::Error>> {
+fn planning_latency(name: &str, llama: &Llama, projector: &Projector) -> Res<()> {
     let dev = Device::Cpu;
     let vocab = llama.config().vocab_size as u32;
     let runs: Vec<(f64, f64)> = (0..5)
@@ -101,9 +98,23 @@ fn planning_latency(
     Ok(())
 }
 
-fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let dev = Device::Cpu;
-    // Training throughput of `tiny`: a realistic planning pair (scene tokens + prompt + answer).
+type Res<T> = Result<T, Box<dyn std::error::Error>>;
+
+/// Mean seconds of `f` over `steps` runs after one warm-up.
+fn time(steps: usize, f: &dyn Fn() -> Res<()>) -> Res<f64> {
+    f()?;
+    let t = Instant::now();
+    for _ in 0..steps {
+        f()?;
+    }
+    Ok(t.elapsed().as_secs_f64() / steps as f64)
+}
+
+/// Training throughput of `tiny` on a realistic planning pair (scene tokens + prompt +
+/// answer), and forward + backward of one padded batch against one pass per example (the
+/// trainer's first implementation, the baseline). Returns the trainer's model config and
+/// schedule for the sections after it.
+fn training(steps: usize) -> Res<(LlamaConfig, TrainConfig)> {
     let prompt = "task : put a chilled apple in the sink . completed steps : navigation fridge , openobject fridge . next - step :";
     let answer = "pickupobject apple";
     let tok = vocab::word_level_tokenizer([prompt, answer], 1)?;
@@ -116,7 +127,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         clip_norm: 1.0,
         weight_decay: 0.01,
     };
-    let mut trainer = Trainer::new(cfg.clone(), FEATURES, tok.clone(), train, 1)?;
+    let mut trainer = Trainer::new(cfg.clone(), FEATURES, tok.clone(), train.clone(), 1)?;
     let example = Example {
         features: vec![0.1; SCENE_TOKENS * FEATURES],
         goal: Vec::new(),
@@ -132,7 +143,6 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let batch = vec![example; 16];
     trainer.step(&batch)?; // warm-up
     let t = Instant::now();
-    let steps = 5;
     for _ in 0..steps {
         trainer.step(&batch)?;
     }
@@ -144,21 +154,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         (steps * batch.len() * tokens_per_example) as f64 / seconds,
         seconds / steps as f64 * 1e3
     );
-    // Forward + backward of the same batch: one padded pass against one pass per example (the
-    // trainer's first implementation, the baseline).
-    let time = |f: &dyn Fn() -> Result<(), Box<dyn std::error::Error>>| -> Result<f64, Box<dyn std::error::Error>> {
-        f()?;
-        let t = Instant::now();
-        for _ in 0..steps {
-            f()?;
-        }
-        Ok(t.elapsed().as_secs_f64() / steps as f64)
-    };
-    let batched = time(&|| {
+    let batched = time(steps, &|| {
         trainer.batch_loss(&batch)?.backward()?;
         Ok(())
     })?;
-    let per_example = time(&|| {
+    let per_example = time(steps, &|| {
         let mut total = trainer.loss(&batch[0])?;
         for ex in &batch[1..] {
             total = (total + trainer.loss(ex)?)?;
@@ -172,9 +172,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         per_example * 1e3,
         per_example / batched
     );
+    Ok((cfg, train))
+}
 
-    // A whole 10-step plan (then Stop) as one teacher-forced sequence against one query per step
-    // (the trainer's data before, the baseline): the same 11 supervised steps, 16 plans a batch.
+/// A whole 10-step plan (then Stop) as one teacher-forced sequence against one query per step
+/// (the trainer's data before, the baseline): the same 11 supervised steps, 16 plans a batch.
+fn plans_as_sequences(steps: usize, train: TrainConfig) -> Res<()> {
     let steps_text = [
         "Navigation counter top",
         "PickupObject knife",
@@ -199,13 +202,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .collect();
     let plan_tok = vocab::word_level_tokenizer(corpus.iter().map(String::as_str), 1)?;
     let plan_cfg = LlamaConfig::tiny(plan_tok.get_vocab_size(true).max(2000));
-    let plan_trainer = Trainer::new(
-        plan_cfg,
-        FEATURES,
-        plan_tok,
-        trainer.state().train.clone(),
-        1,
-    )?;
+    let plan_trainer = Trainer::new(plan_cfg, FEATURES, plan_tok, train, 1)?;
     let features = vec![0.1; 64 * FEATURES];
     let sequence = Example {
         features: features.clone(),
@@ -228,11 +225,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         })
         .collect();
     let sequences = vec![sequence; 16];
-    let as_sequences = time(&|| {
+    let as_sequences = time(steps, &|| {
         plan_trainer.batch_loss(&sequences)?.backward()?;
         Ok(())
     })?;
-    let as_queries = time(&|| {
+    let as_queries = time(steps, &|| {
         for ex in &per_step {
             plan_trainer.batch_loss(&vec![ex.clone(); 16])?.backward()?;
         }
@@ -244,23 +241,49 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         as_queries * 1e3,
         as_queries / as_sequences
     );
+    Ok(())
+}
+
+fn main() -> Res<()> {
+    let dev = Device::Cpu;
+    let steps = 5;
+    let (cfg, train) = training(steps)?;
+    plans_as_sequences(steps, train)?;
 
     let vm = VarMap::new();
     let vb = VarBuilder::from_varmap(&vm, DType::F32, &dev);
     let llama = Llama::load(vb.pp("llm"), &cfg)?;
     let projector = Projector::new(vb.pp("proj"), FEATURES, cfg.hidden_size)?;
-    planning_latency("tiny", &llama, &projector)?;
-
-    if let Some(path) = std::env::args().nth(1) {
-        let mut gguf = GgufFile::open(path.as_ref())?;
-        let llama = gguf.load_llama(&dev)?;
-        let vm = VarMap::new();
-        let projector = Projector::new(
-            VarBuilder::from_varmap(&vm, DType::F32, &dev),
-            FEATURES,
-            llama.config().hidden_size,
-        )?;
-        planning_latency("SmolLM2-135M (dequantised f32)", &llama, &projector)?;
+    let smollm = match std::env::args().nth(1) {
+        Some(path) => {
+            let mut gguf = GgufFile::open(path.as_ref())?;
+            let llama = gguf.load_llama(&dev)?;
+            let vm = VarMap::new();
+            let projector = Projector::new(
+                VarBuilder::from_varmap(&vm, DType::F32, &dev),
+                FEATURES,
+                llama.config().hidden_size,
+            )?;
+            Some((llama, projector))
+        }
+        None => None,
+    };
+    // The planning query as the figures before `pin_thread_count` measured it (candle counting
+    // the cores at every matmul), then as `scene-llm` runs it. The sections above ran unpinned,
+    // as their logged figures did. Nothing runs beside the main thread between two matmuls, so
+    // setting the variable here races with no reader.
+    let latency = |how: &str| -> Res<()> {
+        planning_latency(&format!("tiny, {how}"), &llama, &projector)?;
+        if let Some((llama, projector)) = &smollm {
+            let name = format!("SmolLM2-135M (dequantised f32), {how}");
+            planning_latency(&name, llama, projector)?;
+        }
+        Ok(())
+    };
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        latency("cores counted per matmul")?;
     }
+    planner::model::pin_thread_count();
+    latency("thread count pinned")?;
     Ok(())
 }

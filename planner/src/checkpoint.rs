@@ -44,7 +44,14 @@ pub fn files(dir: &Path) -> Result<PathBuf> {
 
 /// A checkpoint's `state.json`, checked, without its weights.
 pub fn read_state(dir: &Path) -> Result<TrainState> {
-    let state_path = files(dir)?.join("state.json");
+    state_in(&files(dir)?)
+}
+
+/// The `state.json` of the checkpoint files in `files` ([`files`]'s folder), checked: a reader
+/// of the weights too resolves `latest` once, so a save between two reads cannot pair one
+/// step's state with another's weights.
+pub fn state_in(files: &Path) -> Result<TrainState> {
+    let state_path = files.join("state.json");
     let text = std::fs::read_to_string(&state_path).map_err(io(&state_path))?;
     let state: TrainState = serde_json::from_str(&text).map_err(|e| PlannerError::Table {
         path: state_path.clone(),

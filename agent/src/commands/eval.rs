@@ -141,9 +141,9 @@ impl EvalArgs {
     pub fn run(self, data_dir: Option<&Path>) -> Result<()> {
         // Each worker runs whole episodes: its model queries (small matrices, one token at a
         // time) go faster on its own thread than split across cores every other worker also
-        // uses. candle reads this variable at each matmul; set here before any worker starts.
-        // A user's value wins.
-        if self.workers > 1 && std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        // uses. candle reads this variable at each matmul; set here before any worker starts,
+        // over the count `main` pinned. A user's value wins.
+        if self.workers > 1 && !planner::model::thread_count_is_users() {
             std::env::set_var("RAYON_NUM_THREADS", "1");
         }
         let backend = backend(

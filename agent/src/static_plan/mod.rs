@@ -24,14 +24,13 @@ use planner::saw::SawFormat;
 use planner::tokens::TokenRecipe;
 use rayon::prelude::*;
 
-pub use crate::metrics::PlanScores;
 pub use planners::{ModelStatic, Planned, StaticPlanner, Symbolic};
 pub use report::{ChoiceCeiling, HlpReport, WordingReport};
 pub use rewording::{read_rewordings, Rewording};
 
 use crate::data::StaticData;
 use crate::eval::Selection;
-use crate::metrics::{self, PlanJudgement};
+use crate::metrics::{self, PlanJudgement, PlanScores};
 
 /// What one `plan` run covers.
 pub struct PlanRun<'a> {

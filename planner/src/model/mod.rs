@@ -23,13 +23,17 @@ pub use scene_llm::SceneLlmModel;
 pub(crate) mod tests;
 
 /// Candle asks for the number of physical cores at every matmul and, on Linux, reads
-/// `/proc/cpuinfo` to answer unless `RAYON_NUM_THREADS` holds it: a fifth of an evaluation's
-/// time went to that (BENCHMARKS.md, "Evaluation at the controller's pace"). Call once at the
-/// start of `main`, before any other thread: rayon's global pool is built at its own default
-/// first, then the variable is set to candle's own answer, so neither the pool nor any matmul's
-/// parallelism changes. A variable the user set is left as it is.
+/// `/proc/cpuinfo` to answer unless `RAYON_NUM_THREADS` holds it: a fifth of a one-worker
+/// evaluation's time went to that (BENCHMARKS.md, "Evaluation at the controller's pace"). Call
+/// once at the start of `main`, before any other thread: rayon's global pool is built at its own
+/// default first, then the variable is set to candle's own answer, so neither the pool nor any
+/// matmul's parallelism changes. A variable the user set is left as it is
+/// ([`thread_count_is_users`]).
 pub fn pin_thread_count() {
-    if std::env::var_os("RAYON_NUM_THREADS").is_some() {
+    let users = std::env::var_os("RAYON_NUM_THREADS").is_some();
+    // A second call finds the first's answer, which is the one to keep.
+    let _ = USERS_THREAD_COUNT.set(users);
+    if users {
         return;
     }
     // Already built (a second call): its size stands either way.
@@ -38,6 +42,18 @@ pub fn pin_thread_count() {
         "RAYON_NUM_THREADS",
         candle_core::utils::get_num_threads().to_string(),
     );
+}
+
+static USERS_THREAD_COUNT: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+
+/// Whether `RAYON_NUM_THREADS` is the user's: set before [`pin_thread_count`], or set at all
+/// where it was never called. A command that chooses its own count (`eval`'s workers each on
+/// one thread) overrides a pinned value, never the user's.
+pub fn thread_count_is_users() -> bool {
+    USERS_THREAD_COUNT
+        .get()
+        .copied()
+        .unwrap_or_else(|| std::env::var_os("RAYON_NUM_THREADS").is_some())
 }
 
 /// The device models run on: the first CUDA GPU with the `cuda` feature, else the CPU.

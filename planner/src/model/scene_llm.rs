@@ -130,8 +130,9 @@ impl SceneLlmModel {
     /// A checkpoint's model (`dir` or the step folder its `latest` names), for inference: the
     /// optimiser file may be absent (bundled checkpoints leave it out).
     pub fn load(dir: &Path) -> Result<SceneLlmModel> {
-        let card = crate::checkpoint::read_state(dir)?.card;
-        SceneLlmModel::open(&crate::checkpoint::files(dir)?, card)
+        let files = crate::checkpoint::files(dir)?;
+        let card = crate::checkpoint::state_in(&files)?.card;
+        SceneLlmModel::open(&files, card)
     }
 
     /// The model `card` describes, with the weights of the checkpoint files in `dir`.

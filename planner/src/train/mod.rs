@@ -295,8 +295,8 @@ impl Trainer {
     /// Continue from a checkpoint written by [`Trainer::save`], optionally with a new training
     /// config; a new stage starts its own schedule and optimiser at step 0.
     pub fn resume(dir: &Path, train: Option<TrainConfig>) -> Result<Trainer> {
-        let state = crate::checkpoint::read_state(dir)?;
         let files = crate::checkpoint::files(dir)?;
+        let state = crate::checkpoint::state_in(&files)?;
         let model = SceneLlmModel::open(&files, state.card)?;
         let new_stage = train.as_ref().is_some_and(|t| t.stage != state.train.stage);
         let mut trainer = Trainer::on(model, train.unwrap_or(state.train));
