@@ -13,6 +13,7 @@ use serde::{Deserialize, Serialize};
 use std::path::Path;
 
 use super::lora::{self, Adapter, LoraConfig, Proj};
+use super::rows::{LayerRows, RowCache, RowDecoder};
 use crate::error::Result;
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -114,15 +115,18 @@ pub enum Ops {
     Differentiable,
 }
 
-/// Per-layer keys and values of the positions seen so far.
+/// Per-layer keys and values of the positions seen so far: the graph's tensors, or a
+/// [`RowDecoder`]'s rows.
 #[derive(Clone, Debug, Default)]
 pub struct Cache {
     kv: Vec<Option<(Tensor, Tensor)>>,
+    pub rows: RowCache,
 }
 
 impl Cache {
     pub fn clear(&mut self) {
         self.kv.clear();
+        self.rows = RowCache::default();
     }
 
     /// Positions held.
@@ -130,7 +134,7 @@ impl Cache {
         self.kv
             .first()
             .and_then(|kv| kv.as_ref())
-            .map_or(0, |(k, _)| k.dims()[2])
+            .map_or(self.rows.len(), |(k, _)| k.dims()[2])
     }
 
     pub fn is_empty(&self) -> bool {
@@ -355,6 +359,52 @@ impl Llama {
             Some(d) => Some(QMatMul::from_qtensor(QTensor::quantize(&head, d)?)?),
         };
         Ok(())
+    }
+
+    /// The weights as plain f32 rows for [`RowDecoder`] (LoRA must be merged first: the rows
+    /// are the base weights).
+    pub fn row_decoder(&self) -> Result<RowDecoder> {
+        if self.adapted() > 0 {
+            return Err(crate::PlannerError::Table {
+                path: "<model>".into(),
+                message: "merge the LoRA adapter before building the row decoder".into(),
+            });
+        }
+        let rows = |t: &Tensor| -> Result<Vec<f32>> {
+            Ok(t.to_dtype(DType::F32)?.flatten_all()?.to_vec1::<f32>()?)
+        };
+        let stacked = |parts: &[&Proj]| -> Result<Vec<f32>> {
+            let mut out = Vec::new();
+            for p in parts {
+                out.extend(rows(p.base.weight())?);
+            }
+            Ok(out)
+        };
+        let layers = self
+            .blocks
+            .iter()
+            .map(|b| {
+                Ok(LayerRows {
+                    attn_norm: rows(&b.attn_norm)?,
+                    qkv: stacked(&[&b.q, &b.k, &b.v])?,
+                    o: rows(b.o.base.weight())?,
+                    ffn_norm: rows(&b.ffn_norm)?,
+                    gate_up: stacked(&[&b.gate, &b.up])?,
+                    down: rows(b.down.base.weight())?,
+                })
+            })
+            .collect::<Result<Vec<_>>>()?;
+        Ok(RowDecoder::from_parts(
+            self.cfg.clone(),
+            rows(self.embed.embeddings())?,
+            layers,
+            rows(&self.norm)?,
+            self.lm_head
+                .as_ref()
+                .map(|h| rows(h.weight()))
+                .transpose()?,
+            (rows(&self.cos)?, rows(&self.sin)?),
+        ))
     }
 
     /// Final hidden states (…, H) → logits (…, V): the output head, or the tied embeddings.

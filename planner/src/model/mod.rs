@@ -8,15 +8,18 @@ pub mod card;
 pub mod gguf;
 pub mod hf;
 mod init;
+pub mod kernels;
 pub mod llama;
 pub mod lora;
 pub mod projector;
+pub mod rows;
 pub mod scene_llm;
 
 pub use card::ModelCard;
 pub use llama::{Cache, Llama, LlamaConfig, Ops};
 pub use lora::{AdapterFiles, LoraConfig};
 pub use projector::Projector;
+pub use rows::{RowCache, RowDecoder};
 pub use scene_llm::SceneLlmModel;
 
 #[cfg(test)]

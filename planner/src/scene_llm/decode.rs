@@ -7,7 +7,7 @@ use super::goal::GoalEntry;
 use super::{Query, SceneLlm};
 use crate::decode::StepMask;
 use crate::error::{PlannerError, Result};
-use crate::model::{Cache, Ops};
+use crate::model::{Cache, Ops, RowDecoder};
 use crate::prompt::NEXT_STEP;
 use crate::vocab;
 
@@ -65,10 +65,27 @@ impl SceneLlm {
         cache: &mut Cache,
     ) -> Result<Vec<f32>> {
         let n = x.dims()[0];
+        if let Some(rows) = &self.rows {
+            let x = x.flatten_all()?.to_vec1::<f32>()?;
+            return rows_logits(rows, &x, pos, cache);
+        }
         let llama = &self.model.llama;
         let hidden = llama.forward_hidden(&x.unsqueeze(0)?, pos, Some(cache), Ops::Fused)?;
         let last = hidden.i((0, n - 1))?.unsqueeze(0)?;
         Ok(llama.logits(&last)?.squeeze(0)?.to_vec1::<f32>()?)
+    }
+
+    /// [`SceneLlm::next_logits`] after the tokens `ids`.
+    pub(super) fn next_logits_ids(
+        &self,
+        ids: &[u32],
+        pos: usize,
+        cache: &mut Cache,
+    ) -> Result<Vec<f32>> {
+        match &self.rows {
+            Some(rows) => rows_logits(rows, &rows.embed(ids)?, pos, cache),
+            None => self.next_logits(&self.embed(ids)?, pos, cache),
+        }
     }
 
     /// The egocentric query: frame tokens, " I saw" → greedy text until the end token.
@@ -90,7 +107,7 @@ impl SceneLlm {
                 break;
             }
             out.push(best);
-            logits = self.next_logits(&self.embed(&[best])?, pos, &mut cache)?;
+            logits = self.next_logits_ids(&[best], pos, &mut cache)?;
         }
         let text = self
             .model
@@ -127,7 +144,7 @@ impl SceneLlm {
         }
         let between = self.between_steps()?;
         let pos = prefix.dims()[0] + tokens;
-        let logits = self.next_logits(&self.embed(&between)?, pos, &mut cache)?;
+        let logits = self.next_logits_ids(&between, pos, &mut cache)?;
         let (next, _) = self.decode_step(logits, pos + between.len(), &mut cache, mask)?;
         Ok((step, Some(next)))
     }
@@ -146,9 +163,7 @@ impl SceneLlm {
             self.grammar
                 .decode(mask, |so_far| match (so_far.last(), first.take()) {
                     (None, Some(l)) => Ok(l),
-                    (Some(&t), _) => {
-                        self.next_logits(&self.embed(&[t])?, pos + so_far.len() - 1, cache)
-                    }
+                    (Some(&t), _) => self.next_logits_ids(&[t], pos + so_far.len() - 1, cache),
                     (None, None) => unreachable_logits(),
                 })?;
         Ok((step, tokens.len()))
@@ -161,6 +176,25 @@ impl SceneLlm {
             .chain(vocab::encode(self.model.tokenizer(), NEXT_STEP)?)
             .collect())
     }
+}
+
+/// Logits after rows `x` fed at `pos` (0 starts afresh; a position before the cache's end
+/// takes back what followed it).
+fn rows_logits(rows: &RowDecoder, x: &[f32], pos: usize, cache: &mut Cache) -> Result<Vec<f32>> {
+    if pos == 0 {
+        cache.clear();
+    }
+    if pos != cache.rows.len() {
+        cache.rows.truncate(pos);
+        if pos != cache.rows.len() {
+            return Err(PlannerError::Invalid(format!(
+                "fed at position {pos}, but the cache holds {}",
+                cache.rows.len()
+            )));
+        }
+    }
+    let hidden = rows.forward(x, &mut cache.rows)?;
+    Ok(rows.last_logits(&hidden))
 }
 
 /// The grammar asks for the first logits once only; a second ask is a bug, reported as data.

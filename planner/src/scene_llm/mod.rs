@@ -25,7 +25,7 @@ use crate::decode::{StepGrammar, StepMask};
 use crate::error::{InContext, PlannerError, Result};
 use crate::goal_parse::{GoalParse, GoalParser, ReadGoal};
 use crate::goal_steps::StepFilter;
-use crate::model::{ModelCard, SceneLlmModel};
+use crate::model::{ModelCard, RowDecoder, SceneLlmModel};
 use crate::prompt::{StepWords, STEP_END};
 use crate::step_classes::{grammar_steps, places, step_classes, step_words};
 use crate::supports::{Places, Supports};
@@ -87,6 +87,9 @@ impl<'a> Query<'a> {
 /// its answers are decoded under.
 pub struct SceneLlm {
     model: SceneLlmModel,
+    /// The decoder as plain f32 rows, where decoding reads f32 weights (`tiny`): every query's
+    /// passes run on it instead of candle's graph.
+    rows: Option<RowDecoder>,
     /// The frozen goal encoder, for a checkpoint that reads the goal as goal tokens.
     goal_encoder: Option<TextEncoder>,
     /// The goal parser whose sentence its planning prompts hold, when it was trained so.
@@ -116,21 +119,31 @@ pub struct SceneLlm {
     tokens: Tokenizer3d,
 }
 
-/// The weights decoding reads (`SCENE_LLM_DECODE`: f32, q8_0, q4_0 or q4_1): by default q8_0
-/// for a pretrained backbone (BENCHMARKS.md, "Inference speed"), f32 for `tiny`, whose
-/// figures are measured exact.
-pub fn decode_weights(pretrained: bool) -> Result<Option<candle_core::quantized::GgmlDType>> {
+/// How a loaded checkpoint runs its passes (`SCENE_LLM_DECODE`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Decoding {
+    /// f32 weights as plain rows ([`RowDecoder`]): `f32`, and the default for `tiny`.
+    Rows,
+    /// Candle's graph, decoding with f32 weights (`graph`: the path before the row decoder,
+    /// kept to compare against) or quantised copies (`q8_0`, the default for a pretrained
+    /// backbone, BENCHMARKS.md "Inference speed"; `q4_0`, `q4_1`).
+    Graph(Option<candle_core::quantized::GgmlDType>),
+}
+
+/// The decoding `SCENE_LLM_DECODE` asks for, else the default for the backbone.
+pub fn decoding(pretrained: bool) -> Result<Decoding> {
     use candle_core::quantized::GgmlDType;
     let asked = std::env::var("SCENE_LLM_DECODE").ok();
     Ok(match asked.as_deref() {
-        None | Some("") => pretrained.then_some(GgmlDType::Q8_0),
-        Some("f32") => None,
-        Some("q8_0") => Some(GgmlDType::Q8_0),
-        Some("q4_0") => Some(GgmlDType::Q4_0),
-        Some("q4_1") => Some(GgmlDType::Q4_1),
+        None | Some("") if pretrained => Decoding::Graph(Some(GgmlDType::Q8_0)),
+        None | Some("") | Some("f32") => Decoding::Rows,
+        Some("graph") => Decoding::Graph(None),
+        Some("q8_0") => Decoding::Graph(Some(GgmlDType::Q8_0)),
+        Some("q4_0") => Decoding::Graph(Some(GgmlDType::Q4_0)),
+        Some("q4_1") => Decoding::Graph(Some(GgmlDType::Q4_1)),
         Some(other) => {
             return Err(PlannerError::Invalid(format!(
-                "SCENE_LLM_DECODE is {other:?}; use f32, q8_0, q4_0 or q4_1"
+                "SCENE_LLM_DECODE is {other:?}; use f32, graph, q8_0, q4_0 or q4_1"
             )))
         }
     })
@@ -187,11 +200,16 @@ impl SceneLlm {
         let mut model = SceneLlmModel::load(dir)
             .and_then(SceneLlmModel::merged)
             .in_context(|| format!("loading {}", dir.display()))?;
-        let decoding = decode_weights(model.card().backbone.is_pretrained())?;
-        model
-            .llama
-            .quantize_decoding(decoding)
-            .in_context(|| format!("quantising {} for decoding", dir.display()))?;
+        let rows = match decoding(model.card().backbone.is_pretrained())? {
+            Decoding::Rows => Some(model.llama.row_decoder()?),
+            Decoding::Graph(weights) => {
+                model
+                    .llama
+                    .quantize_decoding(weights)
+                    .in_context(|| format!("quantising {} for decoding", dir.display()))?;
+                None
+            }
+        };
         let words = step_words(constants);
         let step_end = model.tokenizer().token_to_id(STEP_END).ok_or_else(|| {
             PlannerError::data(
@@ -208,6 +226,7 @@ impl SceneLlm {
         Ok(SceneLlm {
             tokens,
             model,
+            rows,
             goal_encoder,
             goal_parser,
             goal_cache: std::sync::Mutex::new(HashMap::new()),

@@ -80,8 +80,8 @@ impl SceneLlm {
             b.score = score;
             match node {
                 Some(node) => {
-                    let x = self.embed(&[token])?;
-                    b.log_probs = log_softmax(&self.next_logits(&x, b.pos, &mut b.cache)?);
+                    b.log_probs =
+                        log_softmax(&self.next_logits_ids(&[token], b.pos, &mut b.cache)?);
                     b.pos += 1;
                     b.node = node;
                 }
@@ -105,8 +105,7 @@ impl SceneLlm {
         if b.done.len() >= MAX_PLAN_STEPS {
             b.finished = true;
         } else {
-            let x = self.embed(between)?;
-            b.log_probs = log_softmax(&self.next_logits(&x, b.pos, &mut b.cache)?);
+            b.log_probs = log_softmax(&self.next_logits_ids(between, b.pos, &mut b.cache)?);
             b.pos += between.len();
         }
         Ok(())
@@ -138,13 +137,12 @@ impl SceneLlm {
         for (i, step) in plan.iter().chain([&stop]).enumerate() {
             for t in vocab::encode(self.model.tokenizer(), &self.words.speak(step))? {
                 total += lp(&log_probs, t);
-                log_probs = log_softmax(&self.next_logits(&self.embed(&[t])?, pos, &mut cache)?);
+                log_probs = log_softmax(&self.next_logits_ids(&[t], pos, &mut cache)?);
                 pos += 1;
             }
             total += lp(&log_probs, self.step_end);
             if i < plan.len() {
-                log_probs =
-                    log_softmax(&self.next_logits(&self.embed(&between)?, pos, &mut cache)?);
+                log_probs = log_softmax(&self.next_logits_ids(&between, pos, &mut cache)?);
                 pos += between.len();
             }
         }

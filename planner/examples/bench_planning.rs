@@ -1,0 +1,150 @@
+//! The bundled Scene-LLM's two questions of a high-level step, timed on real inputs: the "I
+//! saw" of a look-around frame (`SceneLlm::describe`) and the planning query
+//! (`SceneLlm::next_step`, goal parser and goal constraint on, as the loop asks it) after 0, 2
+//! and 4 ground-truth steps, on the start of 14 valid_seen trajectories spread over the file.
+//! Both on candle's graph (`SCENE_LLM_DECODE=graph`, the path before the row decoder) and on the
+//! row decoder (the default for `tiny`), in one run: the median of each, their ratio, and
+//! whether the two answered every question alike. Threads are pinned as `scene-llm` pins them;
+//! `RAYON_NUM_THREADS=1` times them as one of `eval --workers 2`'s workers runs them.
+//!
+//! `cargo run --release -p planner --example bench_planning [-- ROUNDS]`
+
+use std::path::Path;
+use std::sync::Arc;
+use std::time::Instant;
+
+use envs::alfred::{ground_truth_plan, read_records, Constants, Layouts};
+use envs::Simulator;
+use planner::data::inputs::inputs_of;
+use planner::data::inputs::EpisodeInput;
+use planner::scene_llm::{Query, SceneLlm};
+
+type Res<T> = Result<T, Box<dyn std::error::Error>>;
+
+const TRAJECTORIES: usize = 14;
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+}
+
+fn main() -> Res<()> {
+    let rounds: usize = std::env::args()
+        .nth(1)
+        .map_or(Ok(3), |r| r.parse())
+        .map_err(|e| format!("ROUNDS: {e}"))?;
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../data");
+    let alfred = root.join("alfred");
+    let constants = Constants::load(&alfred.join("constants.json"))?;
+    let layouts = Layouts::load(&alfred.join("layouts.json.gz"))?;
+    planner::model::pin_thread_count();
+    let load = |decode: &str| {
+        std::env::set_var("SCENE_LLM_DECODE", decode);
+        SceneLlm::load(&root.join("model"), &constants)
+    };
+    let graph = load("graph")?;
+    let rows = load("f32")?;
+    std::env::remove_var("SCENE_LLM_DECODE");
+    let card = rows.card();
+    let records = read_records(&alfred.join("valid_seen.jsonl.gz"))?;
+    let every = (records.len() / TRAJECTORIES).max(1);
+    let chosen: Vec<_> = records
+        .into_iter()
+        .step_by(every)
+        .take(TRAJECTORIES)
+        .collect();
+    let sim = Simulator::new(Arc::new(layouts), Arc::new(constants.clone()));
+    let inputs = inputs_of(&chosen, &sim, &constants, card.tokens, card.saw)?;
+    let threads = std::env::var("RAYON_NUM_THREADS").unwrap_or_default();
+    println!(
+        "{} frames and {} queries, {rounds} rounds, RAYON_NUM_THREADS={threads}",
+        inputs.iter().map(|i| i.frames.len()).sum::<usize>(),
+        inputs.len() * 3
+    );
+    let mut times = Vec::new();
+    for (name, model) in [("candle graph", &graph), ("row decoder", &rows)] {
+        let t = time(model, &inputs, &constants, rounds)?;
+        println!(
+            "{name:>12}: \"I saw\" (describe) median {:.2} ms; planning query (next_step) median \
+             {:.2} ms",
+            t.saw * 1e3,
+            t.plan * 1e3
+        );
+        times.push(t);
+    }
+    if let [g, r] = times.as_slice() {
+        println!(
+            "row decoder against the graph: \"I saw\" {:.2}x, planning query {:.2}x faster; \
+             answers {}",
+            g.saw / r.saw,
+            g.plan / r.plan,
+            if g.answers == r.answers {
+                "identical"
+            } else {
+                "DIFFER"
+            }
+        );
+    }
+    Ok(())
+}
+
+struct Timing {
+    saw: f64,
+    plan: f64,
+    answers: Vec<String>,
+}
+
+/// Every round asks every question once; the first, untimed, warms the caches a long
+/// evaluation keeps warm (the goals' tokens, the step masks).
+fn time(
+    model: &SceneLlm,
+    inputs: &[EpisodeInput],
+    constants: &Constants,
+    rounds: usize,
+) -> Res<Timing> {
+    let (mut saw, mut plan) = (Vec::new(), Vec::new());
+    let mut answers = Vec::new();
+    for round in 0..=rounds {
+        answers.clear();
+        for input in inputs {
+            for (features, _) in &input.frames {
+                let t = Instant::now();
+                let text = model.describe(features)?;
+                if round > 0 {
+                    saw.push(t.elapsed().as_secs_f64());
+                }
+                answers.push(text);
+            }
+            let goal = input
+                .trajectory
+                .turk_annotations
+                .anns
+                .first()
+                .map_or("", |a| a.task_desc.as_str());
+            let truth: Vec<String> = ground_truth_plan(&input.trajectory, constants)?
+                .steps()
+                .map(ToString::to_string)
+                .collect();
+            for done in [0, 2, 4] {
+                let done = &truth[..done.min(truth.len())];
+                let query = Query {
+                    supports: Some(&input.supports),
+                    ..Query::new(&input.scene, &input.description, goal)
+                        .seeing(&input.seen)
+                        .after(done)
+                };
+                let t = Instant::now();
+                let step = model.next_step(&query)?;
+                if round > 0 {
+                    plan.push(t.elapsed().as_secs_f64());
+                }
+                answers.push(step);
+            }
+        }
+    }
+    Ok(Timing {
+        saw: median(saw),
+        plan: median(plan),
+        answers,
+    })
+}

@@ -1,0 +1,295 @@
+//! f32 inference without a graph: the decoder's weights copied once into plain rows (q, k and v
+//! as one matrix, gate and up as another), a key/value cache that grows in place, and a pass over
+//! any number of new positions built from [`super::kernels`]. Candle's graph costs about twenty
+//! small operations per layer and token, each allocating, and its cache concatenates every
+//! earlier key and value at every token; for the 3.3M-parameter decoder that was most of a
+//! step's time (BENCHMARKS.md, "Evaluation at the controller's pace").
+//!
+//! Because each output element's arithmetic does not depend on how many rows go through at once,
+//! [`RowDecoder::forward`] on k new tokens gives the same values as k calls on one token each,
+//! and [`RowCache::truncate`] takes back positions a rejected draft fed.
+
+use super::kernels::{add_scaled, dot, matmul_t, rms_norm, rope, silu_mul, softmax};
+use super::llama::LlamaConfig;
+use crate::error::{PlannerError, Result};
+use pulp::Simd;
+
+/// One block's weights, each matrix row-major (out × in).
+pub(super) struct LayerRows {
+    pub attn_norm: Vec<f32>,
+    /// q, k and v stacked: ((heads + 2 · kv heads) · head width) × hidden.
+    pub qkv: Vec<f32>,
+    pub o: Vec<f32>,
+    pub ffn_norm: Vec<f32>,
+    /// gate and up stacked: (2 · FFN width) × hidden.
+    pub gate_up: Vec<f32>,
+    pub down: Vec<f32>,
+}
+
+/// A Llama decoder's weights as rows, for inference on the CPU.
+pub struct RowDecoder {
+    cfg: LlamaConfig,
+    embed: Vec<f32>,
+    layers: Vec<LayerRows>,
+    norm: Vec<f32>,
+    /// The output head (vocabulary × hidden); `None`: the embeddings (tied).
+    head: Option<Vec<f32>>,
+    /// cos and sin of position · θ^(−2i/d): max_position × head_dim / 2.
+    cos: Vec<f32>,
+    sin: Vec<f32>,
+}
+
+/// Keys and values of the positions fed so far, per layer, position-major
+/// (position × kv heads × head width), so appending is a copy to the end.
+#[derive(Clone, Debug, Default)]
+pub struct RowCache {
+    len: usize,
+    kv: Vec<(Vec<f32>, Vec<f32>)>,
+}
+
+impl RowCache {
+    /// Positions held.
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    /// Forget every position from `len` on (a rejected draft's).
+    pub fn truncate(&mut self, len: usize) {
+        if len >= self.len {
+            return;
+        }
+        for (k, v) in &mut self.kv {
+            let width = k.len() / self.len.max(1);
+            k.truncate(len * width);
+            v.truncate(len * width);
+        }
+        self.len = len;
+    }
+}
+
+/// Scratch rows of one pass.
+struct Pass {
+    normed: Vec<f32>,
+    qkv: Vec<f32>,
+    attn: Vec<f32>,
+    out: Vec<f32>,
+    gate_up: Vec<f32>,
+    act: Vec<f32>,
+    scores: Vec<f32>,
+}
+
+impl RowDecoder {
+    pub(super) fn from_parts(
+        cfg: LlamaConfig,
+        embed: Vec<f32>,
+        layers: Vec<LayerRows>,
+        norm: Vec<f32>,
+        head: Option<Vec<f32>>,
+        (cos, sin): (Vec<f32>, Vec<f32>),
+    ) -> RowDecoder {
+        RowDecoder {
+            cfg,
+            embed,
+            layers,
+            norm,
+            head,
+            cos,
+            sin,
+        }
+    }
+
+    pub fn config(&self) -> &LlamaConfig {
+        &self.cfg
+    }
+
+    /// The embeddings of `ids`, one row each.
+    pub fn embed(&self, ids: &[u32]) -> Result<Vec<f32>> {
+        let h = self.cfg.hidden_size;
+        let mut rows = Vec::with_capacity(ids.len() * h);
+        for &id in ids {
+            let at = id as usize * h;
+            let row = self.embed.get(at..at + h).ok_or_else(|| {
+                PlannerError::Invalid(format!(
+                    "token id {id} is outside the vocabulary of {}",
+                    self.cfg.vocab_size
+                ))
+            })?;
+            rows.extend_from_slice(row);
+        }
+        Ok(rows)
+    }
+
+    /// Rows `x` (t × hidden) at the positions after `cache`'s → their final hidden states
+    /// (after the last norm), t × hidden; their keys and values are appended to `cache`.
+    pub fn forward(&self, x: &[f32], cache: &mut RowCache) -> Result<Vec<f32>> {
+        let h = self.cfg.hidden_size;
+        if x.is_empty() || !x.len().is_multiple_of(h) {
+            return Err(PlannerError::Invalid(format!(
+                "{} input values are not whole rows of {h}",
+                x.len()
+            )));
+        }
+        let t = x.len() / h;
+        if cache.len + t > self.cfg.max_position {
+            return Err(PlannerError::Table {
+                path: "<prompt>".into(),
+                message: format!(
+                    "{} positions exceed the model's context of {}",
+                    cache.len + t,
+                    self.cfg.max_position
+                ),
+            });
+        }
+        Ok(pulp::Arch::new().dispatch(Forward {
+            decoder: self,
+            x,
+            t,
+            cache,
+        }))
+    }
+
+    #[inline(always)]
+    fn forward_body<S: Simd>(
+        &self,
+        simd: S,
+        x: &[f32],
+        t: usize,
+        cache: &mut RowCache,
+    ) -> Vec<f32> {
+        let c = &self.cfg;
+        let (h, hd, nh, nkv) = (c.hidden_size, c.head_dim(), c.num_heads, c.num_kv_heads);
+        let (ffn, eps) = (c.intermediate_size, c.rms_norm_eps as f32);
+        let (qw, kvw) = (nh * hd, nkv * hd);
+        let width = qw + 2 * kvw;
+        let n_rep = nh / nkv;
+        let scale = 1.0 / (hd as f32).sqrt();
+        let start = cache.len;
+        cache.kv.resize_with(self.layers.len(), Default::default);
+        let mut x = x.to_vec();
+        let mut p = Pass {
+            normed: vec![0.0; t * h],
+            qkv: vec![0.0; t * width],
+            attn: vec![0.0; t * qw],
+            out: vec![0.0; t * h],
+            gate_up: vec![0.0; t * 2 * ffn],
+            act: vec![0.0; t * ffn],
+            scores: vec![0.0; start + t],
+        };
+        let half = hd / 2;
+        for (layer, (keys, values)) in self.layers.iter().zip(cache.kv.iter_mut()) {
+            rms_norm(simd, &x, &layer.attn_norm, eps, &mut p.normed);
+            matmul_t(simd, &p.normed, &layer.qkv, h, &mut p.qkv);
+            for (r, row) in p.qkv.chunks_exact_mut(width).enumerate() {
+                let at = (start + r) * half;
+                let (cos, sin) = (&self.cos[at..at + half], &self.sin[at..at + half]);
+                for head in row[..qw + kvw].chunks_exact_mut(hd) {
+                    rope(head, cos, sin, c.rope_interleaved);
+                }
+                keys.extend_from_slice(&row[qw..qw + kvw]);
+                values.extend_from_slice(&row[qw + kvw..]);
+            }
+            p.attn.fill(0.0);
+            for r in 0..t {
+                let seen = start + r + 1;
+                for head in 0..nh {
+                    let g = head / n_rep;
+                    let q = &p.qkv[r * width + head * hd..r * width + (head + 1) * hd];
+                    let scores = &mut p.scores[..seen];
+                    for (pos, s) in scores.iter_mut().enumerate() {
+                        let k = &keys[pos * kvw + g * hd..pos * kvw + (g + 1) * hd];
+                        *s = dot(simd, q, k) * scale;
+                    }
+                    softmax(scores);
+                    let out = &mut p.attn[r * qw + head * hd..r * qw + (head + 1) * hd];
+                    for (pos, &s) in scores.iter().enumerate() {
+                        add_scaled(
+                            simd,
+                            out,
+                            s,
+                            &values[pos * kvw + g * hd..pos * kvw + (g + 1) * hd],
+                        );
+                    }
+                }
+            }
+            matmul_t(simd, &p.attn, &layer.o, qw, &mut p.out);
+            for (a, b) in x.iter_mut().zip(&p.out) {
+                *a += b;
+            }
+            rms_norm(simd, &x, &layer.ffn_norm, eps, &mut p.normed);
+            matmul_t(simd, &p.normed, &layer.gate_up, h, &mut p.gate_up);
+            for (gu, act) in p
+                .gate_up
+                .chunks_exact_mut(2 * ffn)
+                .zip(p.act.chunks_exact_mut(ffn))
+            {
+                let (gate, up) = gu.split_at_mut(ffn);
+                silu_mul(gate, up);
+                act.copy_from_slice(gate);
+            }
+            matmul_t(simd, &p.act, &layer.down, ffn, &mut p.out);
+            for (a, b) in x.iter_mut().zip(&p.out) {
+                *a += b;
+            }
+        }
+        cache.len = start + t;
+        rms_norm(simd, &x, &self.norm, eps, &mut p.normed);
+        p.normed
+    }
+
+    /// The logits (vocabulary) of the last row of a [`RowDecoder::forward`]'s output.
+    pub fn last_logits(&self, hidden: &[f32]) -> Vec<f32> {
+        pulp::Arch::new().dispatch(Head {
+            decoder: self,
+            hidden,
+        })
+    }
+
+    #[inline(always)]
+    fn logits_body<S: Simd>(&self, simd: S, hidden: &[f32]) -> Vec<f32> {
+        let head = self.head.as_deref().unwrap_or(&self.embed);
+        let h = self.cfg.hidden_size;
+        let Some(last) = hidden.len().checked_sub(h).map(|at| &hidden[at..]) else {
+            return Vec::new();
+        };
+        let mut out = vec![0.0; head.len() / h];
+        matmul_t(simd, last, head, h, &mut out);
+        out
+    }
+}
+
+/// [`RowDecoder::forward`]'s pass, compiled for each instruction set pulp dispatches to (the
+/// kernels are `#[inline(always)]`, so they are compiled into it).
+struct Forward<'a> {
+    decoder: &'a RowDecoder,
+    x: &'a [f32],
+    t: usize,
+    cache: &'a mut RowCache,
+}
+
+impl pulp::WithSimd for Forward<'_> {
+    type Output = Vec<f32>;
+
+    #[inline(always)]
+    fn with_simd<S: Simd>(self, simd: S) -> Vec<f32> {
+        self.decoder.forward_body(simd, self.x, self.t, self.cache)
+    }
+}
+
+/// [`RowDecoder::last_logits`]'s matmul, dispatched as [`Forward`].
+struct Head<'a> {
+    decoder: &'a RowDecoder,
+    hidden: &'a [f32],
+}
+
+impl pulp::WithSimd for Head<'_> {
+    type Output = Vec<f32>;
+
+    #[inline(always)]
+    fn with_simd<S: Simd>(self, simd: S) -> Vec<f32> {
+        self.decoder.logits_body(simd, self.hidden)
+    }
+}
