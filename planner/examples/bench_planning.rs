@@ -61,23 +61,25 @@ fn main() -> Res<()> {
         inputs.iter().map(|i| i.frames.len()).sum::<usize>(),
         inputs.len() * 3
     );
-    let mut times = Vec::new();
-    for (name, model) in [("candle graph", &graph), ("row decoder", &rows)] {
-        let t = time(model, &inputs, &constants, rounds)?;
+    let models = [("candle graph", &graph), ("row decoder", &rows)];
+    let times = time(&models, &inputs, &constants, rounds)?;
+    for ((name, _), t) in models.iter().zip(&times) {
         println!(
             "{name:>12}: \"I saw\" (describe) median {:.2} ms; planning query (next_step) median \
              {:.2} ms",
-            t.saw * 1e3,
-            t.plan * 1e3
+            median(t.saw.clone()) * 1e3,
+            median(t.plan.clone()) * 1e3
         );
-        times.push(t);
     }
     if let [g, r] = times.as_slice() {
+        // Each question was asked of both models back to back: the ratio of each pair's times
+        // cancels the machine's drift (the median of the ratios).
+        let ratio = |a: &[f64], b: &[f64]| median(a.iter().zip(b).map(|(x, y)| x / y).collect());
         println!(
-            "row decoder against the graph: \"I saw\" {:.2}x, planning query {:.2}x faster; \
-             answers {}",
-            g.saw / r.saw,
-            g.plan / r.plan,
+            "row decoder against the graph (median of per-question ratios): \"I saw\" {:.2}x, \
+             planning query {:.2}x faster; answers {}",
+            ratio(&g.saw, &r.saw),
+            ratio(&g.plan, &r.plan),
             if g.answers == r.answers {
                 "identical"
             } else {
@@ -88,32 +90,36 @@ fn main() -> Res<()> {
     Ok(())
 }
 
+#[derive(Default)]
 struct Timing {
-    saw: f64,
-    plan: f64,
+    saw: Vec<f64>,
+    plan: Vec<f64>,
     answers: Vec<String>,
 }
 
-/// Every round asks every question once; the first, untimed, warms the caches a long
-/// evaluation keeps warm (the goals' tokens, the step masks).
+/// Every round asks every question of each model in turn; the first, untimed, warms the caches
+/// a long evaluation keeps warm (the goals' tokens, the step masks, the lookahead's guesses).
 fn time(
-    model: &SceneLlm,
+    models: &[(&str, &SceneLlm)],
     inputs: &[EpisodeInput],
     constants: &Constants,
     rounds: usize,
-) -> Res<Timing> {
-    let (mut saw, mut plan) = (Vec::new(), Vec::new());
-    let mut answers = Vec::new();
+) -> Res<Vec<Timing>> {
+    let mut out: Vec<Timing> = models.iter().map(|_| Timing::default()).collect();
     for round in 0..=rounds {
-        answers.clear();
+        for t in &mut out {
+            t.answers.clear();
+        }
         for input in inputs {
             for (features, _) in &input.frames {
-                let t = Instant::now();
-                let text = model.describe(features)?;
-                if round > 0 {
-                    saw.push(t.elapsed().as_secs_f64());
+                for ((_, model), t) in models.iter().zip(&mut out) {
+                    let start = Instant::now();
+                    let text = model.describe(features)?;
+                    if round > 0 {
+                        t.saw.push(start.elapsed().as_secs_f64());
+                    }
+                    t.answers.push(text);
                 }
-                answers.push(text);
             }
             let goal = input
                 .trajectory
@@ -133,18 +139,16 @@ fn time(
                         .seeing(&input.seen)
                         .after(done)
                 };
-                let t = Instant::now();
-                let step = model.next_step(&query)?;
-                if round > 0 {
-                    plan.push(t.elapsed().as_secs_f64());
+                for ((_, model), t) in models.iter().zip(&mut out) {
+                    let start = Instant::now();
+                    let step = model.next_step(&query)?;
+                    if round > 0 {
+                        t.plan.push(start.elapsed().as_secs_f64());
+                    }
+                    t.answers.push(step);
                 }
-                answers.push(step);
             }
         }
     }
-    Ok(Timing {
-        saw: median(saw),
-        plan: median(plan),
-        answers,
-    })
+    Ok(out)
 }

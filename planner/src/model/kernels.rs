@@ -1,59 +1,55 @@
 //! The arithmetic of f32 inference on plain slices, for [`super::rows::RowDecoder`], written
 //! with `pulp`'s SIMD types so that each instruction set it dispatches to at run time (AVX2 and
-//! FMA where the CPU has them) gets vector code without unsafe code here.
-//!
-//! Every output element is computed by the same sequence of operations whatever the number of
-//! rows fed at once: a dot product runs over its length in four vector accumulators (fused
-//! multiply-add), adds them up in a fixed order, then the tail. So feeding draft tokens in one
-//! pass gives bit for bit the logits that feeding them one at a time would, which is what makes
-//! lookahead decoding exact.
+//! FMA where the CPU has them) gets vector code without unsafe code here. A dot product runs
+//! over its length in two vector accumulators (fused multiply-add) added in a fixed order, then
+//! the scalar tail.
 
 use pulp::Simd;
 
-/// `x · y` over the length of `x` (`y` at least as long).
+/// The end of every dot product: the two accumulators added, reduced across lanes, then the
+/// scalar tail in order.
 #[inline(always)]
-pub fn dot<S: Simd>(simd: S, x: &[f32], y: &[f32]) -> f32 {
-    let y = &y[..x.len()];
-    let (xv, xt) = S::as_simd_f32s(x);
-    let (yv, yt) = S::as_simd_f32s(y);
-    let zero = simd.splat_f32s(0.0);
-    let mut acc = [zero; 4];
-    let (x4, x1) = xv.split_at(xv.len() / 4 * 4);
-    let (y4, y1) = yv.split_at(x4.len());
-    for (a, b) in x4.chunks_exact(4).zip(y4.chunks_exact(4)) {
-        acc[0] = simd.mul_add_f32s(a[0], b[0], acc[0]);
-        acc[1] = simd.mul_add_f32s(a[1], b[1], acc[1]);
-        acc[2] = simd.mul_add_f32s(a[2], b[2], acc[2]);
-        acc[3] = simd.mul_add_f32s(a[3], b[3], acc[3]);
-    }
-    for (a, b) in x1.iter().zip(y1) {
-        acc[0] = simd.mul_add_f32s(*a, *b, acc[0]);
-    }
-    let sum = simd.add_f32s(simd.add_f32s(acc[0], acc[1]), simd.add_f32s(acc[2], acc[3]));
-    let mut total = simd.reduce_sum_f32s(sum);
-    for (a, b) in xt.iter().zip(yt) {
-        total = a.mul_add(*b, total);
+fn finish<S: Simd>(simd: S, a: S::f32s, b: S::f32s, xt: &[f32], wt: &[f32]) -> f32 {
+    let mut total = simd.reduce_sum_f32s(simd.add_f32s(a, b));
+    for (x, w) in xt.iter().zip(wt) {
+        total = x.mul_add(*w, total);
     }
     total
 }
 
+/// `x · y` over the length of `x` (`y` at least as long): two vector accumulators take
+/// alternate vectors (an odd last one goes to the first), then [`finish`].
+#[inline(always)]
+pub fn dot<S: Simd>(simd: S, x: &[f32], y: &[f32]) -> f32 {
+    let (xv, xt) = S::as_simd_f32s(x);
+    let (yv, yt) = S::as_simd_f32s(&y[..x.len()]);
+    let zero = simd.splat_f32s(0.0);
+    let (mut a, mut b) = (zero, zero);
+    for (xc, yc) in xv.chunks_exact(2).zip(yv.chunks_exact(2)) {
+        a = simd.mul_add_f32s(xc[0], yc[0], a);
+        b = simd.mul_add_f32s(xc[1], yc[1], b);
+    }
+    if xv.len() % 2 == 1 {
+        if let (Some(xl), Some(yl)) = (xv.last(), yv.last()) {
+            a = simd.mul_add_f32s(*xl, *yl, a);
+        }
+    }
+    finish(simd, a, b, xt, yt)
+}
+
 /// `out (m × n) = x (m × k) · wᵀ` for a row-major `w` (n × k): each output a [`dot`] of a row of
-/// `x` with a row of `w`. Weight rows go in blocks that stay in the first-level cache while every
-/// row of `x` passes them. `x.len()` and `w.len()` are multiples of `k`, and `out` holds m × n
-/// values (the callers' shapes).
+/// `x` with a row of `w`, one weight row after another (a pass's weights do not fit the caches,
+/// and one stream is prefetched best: four rows read side by side ran at a quarter of the
+/// speed). `x.len()` and `w.len()` are multiples of `k`, and `out` holds m × n values (the
+/// callers' shapes).
 #[inline(always)]
 pub fn matmul_t<S: Simd>(simd: S, x: &[f32], w: &[f32], k: usize, out: &mut [f32]) {
     debug_assert!(k > 0 && x.len() % k == 0 && w.len() % k == 0);
     let n = w.len() / k;
     debug_assert_eq!(out.len(), (x.len() / k) * n);
-    // About 16 KB of weights a block.
-    let block = (4096 / k).max(1);
-    for (b, rows) in w.chunks(block * k).enumerate() {
-        let j0 = b * block;
-        for (xi, oi) in x.chunks_exact(k).zip(out.chunks_exact_mut(n)) {
-            for (o, wj) in oi[j0..].iter_mut().zip(rows.chunks_exact(k)) {
-                *o = dot(simd, xi, wj);
-            }
+    for (xi, oi) in x.chunks_exact(k).zip(out.chunks_exact_mut(n)) {
+        for (o, wj) in oi.iter_mut().zip(w.chunks_exact(k)) {
+            *o = dot(simd, xi, wj);
         }
     }
 }

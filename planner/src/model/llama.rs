@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 use std::path::Path;
 
 use super::lora::{self, Adapter, LoraConfig, Proj};
-use super::rows::{LayerRows, RowCache, RowDecoder};
+use super::rows::{LayerRows, RowCache, RowDecoder, Weight};
 use crate::error::Result;
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -373,12 +373,9 @@ impl Llama {
         let rows = |t: &Tensor| -> Result<Vec<f32>> {
             Ok(t.to_dtype(DType::F32)?.flatten_all()?.to_vec1::<f32>()?)
         };
-        let stacked = |parts: &[&Proj]| -> Result<Vec<f32>> {
-            let mut out = Vec::new();
-            for p in parts {
-                out.extend(rows(p.base.weight())?);
-            }
-            Ok(out)
+        let stacked = |parts: &[&Proj]| -> Result<Weight> {
+            let w: Vec<&Tensor> = parts.iter().map(|p| p.base.weight()).collect();
+            Weight::new(&Tensor::cat(&w, 0)?)
         };
         let layers = self
             .blocks
@@ -387,10 +384,10 @@ impl Llama {
                 Ok(LayerRows {
                     attn_norm: rows(&b.attn_norm)?,
                     qkv: stacked(&[&b.q, &b.k, &b.v])?,
-                    o: rows(b.o.base.weight())?,
+                    o: Weight::new(b.o.base.weight())?,
                     ffn_norm: rows(&b.ffn_norm)?,
                     gate_up: stacked(&[&b.gate, &b.up])?,
-                    down: rows(b.down.base.weight())?,
+                    down: Weight::new(b.down.base.weight())?,
                 })
             })
             .collect::<Result<Vec<_>>>()?;

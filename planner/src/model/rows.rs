@@ -3,27 +3,59 @@
 //! any number of new positions built from [`super::kernels`]. Candle's graph costs about twenty
 //! small operations per layer and token, each allocating, and its cache concatenates every
 //! earlier key and value at every token; for the 3.3M-parameter decoder that was most of a
-//! step's time (BENCHMARKS.md, "Evaluation at the controller's pace").
-//!
-//! Because each output element's arithmetic does not depend on how many rows go through at once,
-//! [`RowDecoder::forward`] on k new tokens gives the same values as k calls on one token each,
-//! and [`RowCache::truncate`] takes back positions a rejected draft fed.
+//! step's time (BENCHMARKS.md, "Evaluation at the controller's pace"). A pass of one row (a
+//! decoded token) multiplies with the kernels' matrix-vector product; a pass of many (a prompt)
+//! with gemm through candle, which is faster there than anything written here.
+
+use candle_core::{DType, Device, Tensor};
+use pulp::Simd;
 
 use super::kernels::{add_scaled, dot, matmul_t, rms_norm, rope, silu_mul, softmax};
 use super::llama::LlamaConfig;
 use crate::error::{PlannerError, Result};
-use pulp::Simd;
 
-/// One block's weights, each matrix row-major (out × in).
+/// A weight matrix (out × in), as rows for one-row passes and as a tensor for gemm.
+pub(super) struct Weight {
+    rows: Vec<f32>,
+    graph: Tensor,
+}
+
+impl Weight {
+    pub(super) fn new(w: &Tensor) -> Result<Weight> {
+        let graph = w
+            .to_dtype(DType::F32)?
+            .to_device(&Device::Cpu)?
+            .contiguous()?;
+        Ok(Weight {
+            rows: graph.flatten_all()?.to_vec1::<f32>()?,
+            graph,
+        })
+    }
+
+    /// `out = x · Wᵀ` for rows `x` of width `k`.
+    #[inline(always)]
+    fn apply<S: Simd>(&self, simd: S, x: &[f32], k: usize, out: &mut [f32]) -> Result<()> {
+        let m = x.len() / k;
+        if m <= 1 {
+            matmul_t(simd, x, &self.rows, k, out);
+            return Ok(());
+        }
+        let y = Tensor::from_slice(x, (m, k), &Device::Cpu)?.matmul(&self.graph.t()?)?;
+        out.copy_from_slice(&y.flatten_all()?.to_vec1::<f32>()?);
+        Ok(())
+    }
+}
+
+/// One block's weights.
 pub(super) struct LayerRows {
     pub attn_norm: Vec<f32>,
     /// q, k and v stacked: ((heads + 2 · kv heads) · head width) × hidden.
-    pub qkv: Vec<f32>,
-    pub o: Vec<f32>,
+    pub qkv: Weight,
+    pub o: Weight,
     pub ffn_norm: Vec<f32>,
     /// gate and up stacked: (2 · FFN width) × hidden.
-    pub gate_up: Vec<f32>,
-    pub down: Vec<f32>,
+    pub gate_up: Weight,
+    pub down: Weight,
 }
 
 /// A Llama decoder's weights as rows, for inference on the CPU.
@@ -57,7 +89,7 @@ impl RowCache {
         self.len == 0
     }
 
-    /// Forget every position from `len` on (a rejected draft's).
+    /// Forget every position from `len` on.
     pub fn truncate(&mut self, len: usize) {
         if len >= self.len {
             return;
@@ -144,12 +176,12 @@ impl RowDecoder {
                 ),
             });
         }
-        Ok(pulp::Arch::new().dispatch(Forward {
+        pulp::Arch::new().dispatch(Forward {
             decoder: self,
             x,
             t,
             cache,
-        }))
+        })
     }
 
     #[inline(always)]
@@ -159,7 +191,7 @@ impl RowDecoder {
         x: &[f32],
         t: usize,
         cache: &mut RowCache,
-    ) -> Vec<f32> {
+    ) -> Result<Vec<f32>> {
         let c = &self.cfg;
         let (h, hd, nh, nkv) = (c.hidden_size, c.head_dim(), c.num_heads, c.num_kv_heads);
         let (ffn, eps) = (c.intermediate_size, c.rms_norm_eps as f32);
@@ -182,7 +214,7 @@ impl RowDecoder {
         let half = hd / 2;
         for (layer, (keys, values)) in self.layers.iter().zip(cache.kv.iter_mut()) {
             rms_norm(simd, &x, &layer.attn_norm, eps, &mut p.normed);
-            matmul_t(simd, &p.normed, &layer.qkv, h, &mut p.qkv);
+            layer.qkv.apply(simd, &p.normed, h, &mut p.qkv)?;
             for (r, row) in p.qkv.chunks_exact_mut(width).enumerate() {
                 let at = (start + r) * half;
                 let (cos, sin) = (&self.cos[at..at + half], &self.sin[at..at + half]);
@@ -215,12 +247,12 @@ impl RowDecoder {
                     }
                 }
             }
-            matmul_t(simd, &p.attn, &layer.o, qw, &mut p.out);
+            layer.o.apply(simd, &p.attn, qw, &mut p.out)?;
             for (a, b) in x.iter_mut().zip(&p.out) {
                 *a += b;
             }
             rms_norm(simd, &x, &layer.ffn_norm, eps, &mut p.normed);
-            matmul_t(simd, &p.normed, &layer.gate_up, h, &mut p.gate_up);
+            layer.gate_up.apply(simd, &p.normed, h, &mut p.gate_up)?;
             for (gu, act) in p
                 .gate_up
                 .chunks_exact_mut(2 * ffn)
@@ -230,18 +262,25 @@ impl RowDecoder {
                 silu_mul(gate, up);
                 act.copy_from_slice(gate);
             }
-            matmul_t(simd, &p.act, &layer.down, ffn, &mut p.out);
+            layer.down.apply(simd, &p.act, ffn, &mut p.out)?;
             for (a, b) in x.iter_mut().zip(&p.out) {
                 *a += b;
             }
         }
         cache.len = start + t;
         rms_norm(simd, &x, &self.norm, eps, &mut p.normed);
-        p.normed
+        Ok(p.normed)
     }
 
     /// The logits (vocabulary) of the last row of a [`RowDecoder::forward`]'s output.
     pub fn last_logits(&self, hidden: &[f32]) -> Vec<f32> {
+        let h = self.cfg.hidden_size;
+        let last = hidden.len().saturating_sub(h) / h * h;
+        self.logits(&hidden[last..])
+    }
+
+    /// The logits of every row of a [`RowDecoder::forward`]'s output, rows × vocabulary.
+    pub fn logits(&self, hidden: &[f32]) -> Vec<f32> {
         pulp::Arch::new().dispatch(Head {
             decoder: self,
             hidden,
@@ -252,11 +291,9 @@ impl RowDecoder {
     fn logits_body<S: Simd>(&self, simd: S, hidden: &[f32]) -> Vec<f32> {
         let head = self.head.as_deref().unwrap_or(&self.embed);
         let h = self.cfg.hidden_size;
-        let Some(last) = hidden.len().checked_sub(h).map(|at| &hidden[at..]) else {
-            return Vec::new();
-        };
-        let mut out = vec![0.0; head.len() / h];
-        matmul_t(simd, last, head, h, &mut out);
+        let rows = &hidden[..hidden.len() / h * h];
+        let mut out = vec![0.0; rows.len() / h * (head.len() / h)];
+        matmul_t(simd, rows, head, h, &mut out);
         out
     }
 }
@@ -271,10 +308,10 @@ struct Forward<'a> {
 }
 
 impl pulp::WithSimd for Forward<'_> {
-    type Output = Vec<f32>;
+    type Output = Result<Vec<f32>>;
 
     #[inline(always)]
-    fn with_simd<S: Simd>(self, simd: S) -> Vec<f32> {
+    fn with_simd<S: Simd>(self, simd: S) -> Result<Vec<f32>> {
         self.decoder.forward_body(simd, self.x, self.t, self.cache)
     }
 }

@@ -757,3 +757,89 @@ fn quantised_decoding_stays_close_and_respects_a_later_adapter() {
         .to_string();
     assert!(e.contains("merge the LoRA adapter"), "{e}");
 }
+
+/// Every variable set to noise of its own scale (the norms too, which load as ones).
+fn scramble(varmap: &VarMap) {
+    for v in varmap.all_vars() {
+        let noise = Tensor::randn(0f32, 0.3, v.shape(), &Device::Cpu).unwrap();
+        v.set(&(v.as_tensor() + noise).unwrap()).unwrap();
+    }
+}
+
+/// The row decoder is a second implementation of the same pass: against the graph's logits at
+/// every position, prompt then one token at a time, for both RoPE layouts and an untied head,
+/// and after taking positions back.
+#[test]
+fn the_row_decoder_gives_the_graphs_logits() {
+    let dev = Device::Cpu;
+    for (interleaved, tied) in [(false, true), (true, false)] {
+        let cfg = LlamaConfig {
+            rope_interleaved: interleaved,
+            tie_embeddings: tied,
+            ..config()
+        };
+        let varmap = VarMap::new();
+        let llama = Llama::load(VarBuilder::from_varmap(&varmap, DType::F32, &dev), &cfg).unwrap();
+        scramble(&varmap);
+        let ids = [1u32, 9, 4, 17, 3, 8, 2];
+        let x = llama
+            .embed_ids(&Tensor::new(&ids, &dev).unwrap().unsqueeze(0).unwrap())
+            .unwrap();
+        let full: Vec<Vec<f32>> = llama
+            .forward_embeds(&x, 0, None, Ops::Fused)
+            .unwrap()
+            .squeeze(0)
+            .unwrap()
+            .to_vec2()
+            .unwrap();
+        let rows = llama.row_decoder().unwrap();
+        let close = |a: &[f32], b: &[f32], what: &str| {
+            let diff = a
+                .iter()
+                .zip(b)
+                .map(|(x, y)| (x - y).abs())
+                .fold(0.0, f32::max);
+            assert!(
+                a.len() == b.len() && diff < 1e-4,
+                "{what}: max |Δlogit| {diff}"
+            );
+        };
+        let mut cache = super::RowCache::default();
+        let hidden = rows
+            .forward(&rows.embed(&ids[..4]).unwrap(), &mut cache)
+            .unwrap();
+        let all = rows.logits(&hidden);
+        for p in 0..4 {
+            close(
+                &all[p * 50..(p + 1) * 50],
+                &full[p],
+                &format!("prompt row {p}"),
+            );
+        }
+        for (p, id) in ids.iter().enumerate().skip(4) {
+            let hidden = rows
+                .forward(&rows.embed(&[*id]).unwrap(), &mut cache)
+                .unwrap();
+            close(
+                &rows.last_logits(&hidden),
+                &full[p],
+                &format!("token at {p}"),
+            );
+        }
+        assert_eq!(cache.len(), 7);
+        cache.truncate(3);
+        assert_eq!(cache.len(), 3);
+        let hidden = rows
+            .forward(&rows.embed(&ids[3..5]).unwrap(), &mut cache)
+            .unwrap();
+        close(
+            &rows.last_logits(&hidden),
+            &full[4],
+            "after taking positions back",
+        );
+        // A pass beyond the context, and rows of the wrong width, are errors.
+        assert!(rows.forward(&vec![0.0; 32 * 60], &mut cache).is_err());
+        assert!(rows.forward(&[0.0; 31], &mut cache).is_err());
+        assert!(rows.embed(&[50]).is_err());
+    }
+}

@@ -7,7 +7,7 @@ use super::goal::GoalEntry;
 use super::{Query, SceneLlm};
 use crate::decode::StepMask;
 use crate::error::{PlannerError, Result};
-use crate::model::{Cache, Ops, RowDecoder};
+use crate::model::{Cache, Ops, RowCache, RowDecoder};
 use crate::prompt::NEXT_STEP;
 use crate::vocab;
 
@@ -31,25 +31,56 @@ impl SceneLlm {
         self.model.inputs(&[], features, &text)
     }
 
-    /// The planning query: the goal's words, or `[goal] goal tokens [/goal]` before the rest.
-    pub(super) fn planning_prefix(
+    /// The planning query through the cache: the positions fed and the logits after them. The
+    /// prompt is the goal's words, or `[goal] goal tokens [/goal]` before the rest; the row
+    /// decoder starts from the goal block's keys and values, computed once per goal.
+    pub(super) fn planning_start(
         &self,
-        scene: &[f32],
-        description: &str,
-        goal: &str,
+        query: &Query<'_>,
         spoken: &[String],
-    ) -> Result<Tensor> {
-        let prompt = crate::prompt::planning_query(description, goal, spoken).after;
+        cache: &mut Cache,
+    ) -> Result<(usize, Vec<f32>)> {
+        let prompt = crate::prompt::planning_query(query.description, query.goal, spoken).after;
         let Some(encoder) = &self.goal_encoder else {
-            return self.prefix(scene, &prompt);
+            let prefix = self.prefix(query.scene, &prompt)?;
+            return Ok((prefix.dims()[0], self.next_logits(&prefix, 0, cache)?));
         };
-        let GoalEntry { states, read, .. } = self.goal_entry(encoder, goal)?;
-        let mut rest = crate::prompt::without_task(&prompt, goal);
+        let GoalEntry {
+            states,
+            read,
+            rows: goal_rows,
+            ..
+        } = self.goal_entry(encoder, query.goal)?;
+        let mut rest = crate::prompt::without_task(&prompt, query.goal);
         if let Some(r) = &read {
             rest = crate::prompt::with_goal_line(&rest, &r.parse.sentence());
         }
         let text = vocab::encode(self.model.tokenizer(), &rest)?;
-        self.model.inputs(&states, scene, &text)
+        match (&self.rows, goal_rows) {
+            (Some(rows), Some(goal_rows)) => {
+                cache.clear();
+                cache.rows = (*goal_rows).clone();
+                let at = cache.rows.len();
+                let x = self.model.inputs(&[], query.scene, &text)?;
+                let logits = rows_logits(rows, &x.flatten_all()?.to_vec1::<f32>()?, at, cache)?;
+                Ok((at + x.dims()[0], logits))
+            }
+            _ => {
+                let prefix = self.model.inputs(&states, query.scene, &text)?;
+                Ok((prefix.dims()[0], self.next_logits(&prefix, 0, cache)?))
+            }
+        }
+    }
+
+    /// The row decoder's cache after `[goal] goal tokens [/goal]` alone.
+    pub(super) fn goal_rows(&self, states: &[f32]) -> Result<Option<RowCache>> {
+        let Some(rows) = &self.rows else {
+            return Ok(None);
+        };
+        let block = self.model.goal_block(states)?;
+        let mut cache = RowCache::default();
+        rows.forward(&block.flatten_all()?.to_vec1::<f32>()?, &mut cache)?;
+        Ok(Some(cache))
     }
 
     pub(super) fn embed(&self, ids: &[u32]) -> Result<Tensor> {
@@ -95,14 +126,11 @@ impl SceneLlm {
         let mut logits = self.next_logits(&prefix, 0, &mut cache)?;
         let mut out = Vec::new();
         let cap = max_description_tokens(self.model.card().saw);
+        let eos = self.model.eos();
         let mut ended = false;
         for pos in prefix.dims()[0]..prefix.dims()[0] + cap {
-            let best = logits
-                .iter()
-                .enumerate()
-                .max_by(|a, b| a.1.total_cmp(b.1))
-                .map_or(self.model.eos(), |(i, _)| i as u32);
-            if best == self.model.eos() {
+            let best = argmax(&logits).unwrap_or(eos);
+            if best == eos {
                 ended = true;
                 break;
             }
@@ -135,15 +163,14 @@ impl SceneLlm {
         peek: &dyn Fn(&str) -> bool,
     ) -> Result<(String, Option<String>)> {
         let spoken: Vec<String> = query.done.iter().map(|s| self.words.speak(s)).collect();
-        let prefix = self.planning_prefix(query.scene, query.description, query.goal, &spoken)?;
         let mut cache = Cache::default();
-        let logits = self.next_logits(&prefix, 0, &mut cache)?;
-        let (step, tokens) = self.decode_step(logits, prefix.dims()[0], &mut cache, mask)?;
+        let (fed, logits) = self.planning_start(query, &spoken, &mut cache)?;
+        let (step, tokens) = self.decode_step(logits, fed, &mut cache, mask)?;
         if !peek(&step) {
             return Ok((step, None));
         }
         let between = self.between_steps()?;
-        let pos = prefix.dims()[0] + tokens;
+        let pos = fed + tokens;
         let logits = self.next_logits_ids(&between, pos, &mut cache)?;
         let (next, _) = self.decode_step(logits, pos + between.len(), &mut cache, mask)?;
         Ok((step, Some(next)))
@@ -195,6 +222,15 @@ fn rows_logits(rows: &RowDecoder, x: &[f32], pos: usize, cache: &mut Cache) -> R
     }
     let hidden = rows.forward(x, &mut cache.rows)?;
     Ok(rows.last_logits(&hidden))
+}
+
+/// The greedy choice: the highest logit, the last of equals (as `Iterator::max_by` keeps it).
+fn argmax(logits: &[f32]) -> Option<u32> {
+    logits
+        .iter()
+        .enumerate()
+        .max_by(|a, b| a.1.total_cmp(b.1))
+        .map(|(i, _)| i as u32)
 }
 
 /// The grammar asks for the first logits once only; a second ask is a bug, reported as data.

@@ -9,6 +9,7 @@ use crate::decode::StepMask;
 use crate::error::Result;
 use crate::goal_parse::ReadGoal;
 use crate::goal_steps::StepFilter;
+use crate::model::RowCache;
 use crate::text_encoder::TextEncoder;
 
 /// What one goal gives every query of its episode.
@@ -18,6 +19,9 @@ pub(super) struct GoalEntry {
     pub(super) read: Option<ReadGoal>,
     /// The reading's filter and the steps it allows, when the planner keeps to it.
     pub(super) kept: Option<(StepFilter, Arc<StepMask>)>,
+    /// The row decoder's keys and values of the goal block, which every planning prompt of
+    /// the goal starts with.
+    pub(super) rows: Option<Arc<RowCache>>,
 }
 
 impl SceneLlm {
@@ -41,7 +45,13 @@ impl SceneLlm {
             }
             _ => None,
         };
-        let entry = GoalEntry { states, read, kept };
+        let rows = self.goal_rows(&states)?.map(Arc::new);
+        let entry = GoalEntry {
+            states,
+            read,
+            kept,
+            rows,
+        };
         let mut cache = envs::sync::lock(&self.goal_cache);
         // A few workers' episodes at a time; a long run does not grow it.
         if cache.len() >= GOAL_CACHE {

@@ -114,10 +114,9 @@ impl SceneLlm {
     /// A static plan's start: the cache after the planning query, its length, the first
     /// step's token log-probabilities, and the tokens given between steps (`. Next-step:`).
     fn plan_start(&self, query: &Query<'_>) -> Result<(Cache, usize, Vec<f32>, Vec<u32>)> {
-        let prefix = self.planning_prefix(query.scene, query.description, query.goal, &[])?;
         let mut cache = Cache::default();
-        let log_probs = log_softmax(&self.next_logits(&prefix, 0, &mut cache)?);
-        Ok((cache, prefix.dims()[0], log_probs, self.between_steps()?))
+        let (fed, logits) = self.planning_start(query, &[], &mut cache)?;
+        Ok((cache, fed, log_softmax(&logits), self.between_steps()?))
     }
 
     /// The log-probability the model gives `plan` followed by `Stop` (the sum over every step's
