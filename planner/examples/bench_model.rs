@@ -1,7 +1,8 @@
 //! Model speed on this CPU: training tokens/s of the `tiny` backbone (stage 2, teacher forcing)
 //! and planning-query latency — prefill of 128 projected scene tokens plus a 40-token prompt,
 //! then 6 decoded tokens with the KV cache — for `tiny` and, given its GGUF, SmolLM2-135M; the
-//! query first as before `planner::model::pin_thread_count`, then with it, as `scene-llm` runs.
+//! query first as before `planner::model::pin_thread_count`, then with it, then for `tiny` on
+//! the row decoder, as `scene-llm` runs it.
 //!
 //! `cargo run --release -p planner --example bench_model -- [SmolLM2-135M-Instruct.Q4_1.gguf]`
 
@@ -85,6 +86,11 @@ fn planning_latency(name: &str, llama: &Llama, projector: &Projector) -> Res<()>
             (prefill, t.elapsed().as_secs_f64())
         })
         .collect();
+    report(name, &runs);
+    Ok(())
+}
+
+fn report(name: &str, runs: &[(f64, f64)]) {
     let prefill = median(runs.iter().map(|r| r.0).collect());
     let decode = median(runs.iter().map(|r| r.1).collect());
     println!(
@@ -95,6 +101,43 @@ fn planning_latency(name: &str, llama: &Llama, projector: &Projector) -> Res<()>
         DECODE_TOKENS as f64 / decode,
         (prefill + decode) * 1e3
     );
+}
+
+/// [`planning_latency`] on the row decoder (`planner::model::rows`), as `scene-llm` runs `tiny`.
+fn planning_latency_rows(name: &str, llama: &Llama, projector: &Projector) -> Res<()> {
+    let dev = Device::Cpu;
+    let rows = llama.row_decoder()?;
+    let vocab = llama.config().vocab_size as u32;
+    let mut runs = Vec::new();
+    for _ in 0..5 {
+        let features = Tensor::randn(0f32, 1.0, (SCENE_TOKENS, FEATURES), &dev)?;
+        let ids: Vec<u32> = (0..PROMPT_TOKENS as u32)
+            .map(|i| (i * 7919 + 11) % vocab)
+            .collect();
+        let t = Instant::now();
+        let mut x = projector
+            .scene_block(&features)?
+            .flatten_all()?
+            .to_vec1::<f32>()?;
+        x.extend(rows.embed(&ids)?);
+        let mut cache = planner::model::RowCache::default();
+        let logits = rows.last_logits(&rows.forward(&x, &mut cache)?);
+        let prefill = t.elapsed().as_secs_f64();
+        let argmax = |l: &[f32]| {
+            l.iter()
+                .enumerate()
+                .max_by(|a, b| a.1.total_cmp(b.1))
+                .map_or(0, |(i, _)| i as u32)
+        };
+        let mut next = argmax(&logits);
+        let t = Instant::now();
+        for _ in 0..DECODE_TOKENS {
+            let l = rows.last_logits(&rows.forward(&rows.embed(&[next])?, &mut cache)?);
+            next = argmax(&l);
+        }
+        runs.push((prefill, t.elapsed().as_secs_f64()));
+    }
+    report(name, &runs);
     Ok(())
 }
 
@@ -285,5 +328,6 @@ fn main() -> Res<()> {
     }
     planner::model::pin_thread_count();
     latency("thread count pinned")?;
+    planning_latency_rows("tiny, row decoder", &llama, &projector)?;
     Ok(())
 }

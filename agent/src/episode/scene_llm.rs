@@ -37,6 +37,9 @@ pub struct SceneLlmLoop<'m> {
     /// to the new place at once, as every training plan does.
     context: Vec<PlanStep>,
     search: Option<Search>,
+    /// The last frame tokens described and their "I saw": the same frame again (the start's
+    /// frame at the first step, a frame no failed action changed) is not described again.
+    last_saw: Option<(Vec<f32>, String)>,
 }
 
 impl<'m> SceneLlmLoop<'m> {
@@ -55,14 +58,21 @@ impl<'m> SceneLlmLoop<'m> {
             start: None,
             context: Vec::new(),
             search: None,
+            last_saw: None,
         })
     }
 
-    /// The egocentric query on `obs`.
+    /// The egocentric query on `obs` (greedy decoding: the same tokens give the same text).
     fn saw(&mut self, obs: &Observation) -> Result<String> {
-        Ok(self
-            .model
-            .describe(&self.tracker.tokens.frame_features(obs)?)?)
+        let features = self.tracker.tokens.frame_features(obs)?;
+        if let Some((last, text)) = &self.last_saw {
+            if *last == features {
+                return Ok(text.clone());
+            }
+        }
+        let text = self.model.describe(&features)?;
+        self.last_saw = Some((features, text.clone()));
+        Ok(text)
     }
 }
 
