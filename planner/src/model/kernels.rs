@@ -44,7 +44,7 @@ pub fn dot<S: Simd>(simd: S, x: &[f32], y: &[f32]) -> f32 {
 /// callers' shapes).
 #[inline(always)]
 pub fn matmul_t<S: Simd>(simd: S, x: &[f32], w: &[f32], k: usize, out: &mut [f32]) {
-    debug_assert!(k > 0 && x.len() % k == 0 && w.len() % k == 0);
+    debug_assert!(k > 0 && x.len().is_multiple_of(k) && w.len().is_multiple_of(k));
     let n = w.len() / k;
     debug_assert_eq!(out.len(), (x.len() / k) * n);
     for (xi, oi) in x.chunks_exact(k).zip(out.chunks_exact_mut(n)) {
