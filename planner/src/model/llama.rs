@@ -445,15 +445,7 @@ impl Llama {
         }
         let cos = self.cos.narrow(0, index_pos, t)?;
         let sin = self.sin.narrow(0, index_pos, t)?;
-        let mask = (t > 1).then(|| {
-            candle_transformers::utils::build_additive_causal_mask(
-                t,
-                index_pos,
-                None,
-                x.device(),
-                x.dtype(),
-            )
-        });
+        let mask = (t > 1).then(|| causal_mask(t, index_pos, x.device(), x.dtype()));
         let (nh, nkv, hd) = (
             self.cfg.num_heads,
             self.cfg.num_kv_heads,
@@ -540,6 +532,28 @@ impl Llama {
             (false, Ops::Differentiable) => r::rope_slow(x, cos, sin)?,
         })
     }
+}
+
+/// (1, 1, t, offset + t): 0 where row i (position offset + i) may attend to column j (j ≤
+/// offset + i), −∞ elsewhere.
+fn causal_mask(
+    t: usize,
+    offset: usize,
+    device: &Device,
+    dtype: DType,
+) -> candle_core::Result<Tensor> {
+    let mask: Vec<f32> = (0..t)
+        .flat_map(|i| {
+            (0..t + offset).map(move |j| {
+                if j <= i + offset {
+                    0.0
+                } else {
+                    f32::NEG_INFINITY
+                }
+            })
+        })
+        .collect();
+    Tensor::from_slice(&mask, (1, 1, t, t + offset), device)?.to_dtype(dtype)
 }
 
 fn rms_norm(x: &Tensor, weight: &Tensor, eps: f64, ops: Ops) -> Result<Tensor> {

@@ -9,13 +9,18 @@ use std::path::Path;
 
 use candle_core::{DType, Device, Tensor};
 use candle_nn::VarBuilder;
-use candle_transformers::models::bert::{BertModel, Config};
 use tokenizers::Tokenizer;
 
 use crate::error::{PlannerError, Result};
 
+mod bert;
+#[cfg(test)]
+mod tests;
+
+use bert::{Bert, Config};
+
 pub struct TextEncoder {
-    model: BertModel,
+    model: Bert,
     tokenizer: Tokenizer,
     device: Device,
     dim: usize,
@@ -47,7 +52,7 @@ impl TextEncoder {
             candle_core::safetensors::load(dir.join("model.safetensors"), &device)?
         };
         let vb = VarBuilder::from_tensors(tensors, DType::F32, &device);
-        let model = BertModel::load(vb, &config)?;
+        let model = Bert::load(vb, &config)?;
         let tokenizer_path = dir.join("tokenizer.json");
         let mut tokenizer =
             Tokenizer::from_file(&tokenizer_path).map_err(|e| PlannerError::Tokenizer {
@@ -111,10 +116,7 @@ impl TextEncoder {
     /// (T, H) last-layer states.
     fn states(&self, text: &str) -> Result<Tensor> {
         let ids = Tensor::new(self.encode(text)?.as_slice(), &self.device)?.unsqueeze(0)?;
-        let types = ids.zeros_like()?;
-        let mask = ids.ones_like()?;
-        let hidden = self.model.forward(&ids, &types, Some(&mask))?; // (1, T, H)
-        Ok(hidden.squeeze(0)?)
+        Ok(self.model.forward(&ids)?.squeeze(0)?) // (1, T, H) → (T, H)
     }
 }
 
