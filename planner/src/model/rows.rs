@@ -134,10 +134,6 @@ impl RowDecoder {
         }
     }
 
-    pub fn config(&self) -> &LlamaConfig {
-        &self.cfg
-    }
-
     /// The embeddings of `ids`, one row each.
     pub fn embed(&self, ids: &[u32]) -> Result<Vec<f32>> {
         let h = self.cfg.hidden_size;
@@ -316,7 +312,7 @@ impl pulp::WithSimd for Forward<'_> {
     }
 }
 
-/// [`RowDecoder::last_logits`]'s matmul, dispatched as [`Forward`].
+/// [`RowDecoder::logits`]'s matmul, dispatched as [`Forward`].
 struct Head<'a> {
     decoder: &'a RowDecoder,
     hidden: &'a [f32],

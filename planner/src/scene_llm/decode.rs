@@ -56,16 +56,16 @@ impl SceneLlm {
             rest = crate::prompt::with_goal_line(&rest, &r.parse.sentence());
         }
         let text = vocab::encode(self.model.tokenizer(), &rest)?;
-        match (&self.rows, goal_rows) {
-            (Some(rows), Some(goal_rows)) => {
+        // Only the row decoder keeps the goal block's keys and values (`goal_rows`).
+        match goal_rows {
+            Some(goal_rows) => {
                 cache.clear();
                 cache.rows = (*goal_rows).clone();
                 let at = cache.rows.len();
                 let x = self.model.inputs(&[], query.scene, &text)?;
-                let logits = rows_logits(rows, &x.flatten_all()?.to_vec1::<f32>()?, at, cache)?;
-                Ok((at + x.dims()[0], logits))
+                Ok((at + x.dims()[0], self.next_logits(&x, at, cache)?))
             }
-            _ => {
+            None => {
                 let prefix = self.model.inputs(&states, query.scene, &text)?;
                 Ok((prefix.dims()[0], self.next_logits(&prefix, 0, cache)?))
             }
