@@ -1,4 +1,4 @@
-//! Every parser of outside input, fed mutations of real files (`envs::fuzz`): none may panic
+//! Every parser of outside input, fed mutations of real files (`fuzzing`): none may panic
 //! or abort; each must answer an error instead. 2,000 inputs per parser here (a fixed seed);
 //! `scripts/fuzz_soak.sh` runs 1,000,000 each from a random one.
 
@@ -7,7 +7,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use envs::fuzz::run;
+use fuzzing::run;
 
 fn repo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")

@@ -9,7 +9,6 @@ pub mod classes;
 pub mod env;
 pub mod error;
 pub mod files;
-pub mod fuzz;
 pub mod geometry;
 pub mod object;
 pub mod observation;

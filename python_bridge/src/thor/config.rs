@@ -114,7 +114,7 @@ mod tests {
         let path = dir.path().join("thor.json");
         std::fs::write(&path, &seed).unwrap();
         ThorConfig::load(&path).unwrap();
-        envs::fuzz::run("thor.json", &[seed], |bytes| {
+        fuzzing::run("thor.json", &[seed], |bytes| {
             std::fs::write(&path, bytes).unwrap();
             let _ = ThorConfig::load(&path);
         });

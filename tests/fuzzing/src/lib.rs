@@ -1,6 +1,7 @@
 //! Byte mutations for the parsers' fuzz tests (every crate's): a real file, changed by a list
-//! of edits that `proptest` generates and shrinks. Kept here, at the bottom of the crate graph,
-//! so every crate's tests mutate inputs the same way.
+//! of edits that `proptest` generates and shrinks. A crate of its own that only tests depend
+//! on, so every crate's tests mutate inputs the same way and no build of the binary compiles
+//! proptest.
 
 /// One edit of an input: where (taken modulo the length) and what.
 #[derive(Clone, Debug)]
@@ -59,7 +60,6 @@ pub fn mutate(seed: &[u8], edits: &[Edit]) -> Vec<u8> {
 }
 
 /// The edits proptest draws: up to eight, biased to the bytes parsers care about.
-#[cfg(feature = "fuzz")]
 pub fn edits() -> impl proptest::strategy::Strategy<Value = Vec<Edit>> {
     use proptest::prelude::*;
     let byte = prop_oneof![
@@ -86,7 +86,6 @@ pub fn edits() -> impl proptest::strategy::Strategy<Value = Vec<Edit>> {
 /// run, or `SCENE_LLM_FUZZ_CASES` from a random one (the soak, `scripts/fuzz_soak.sh`).
 /// A panic fails with the smallest input proptest finds; errors are what parsers should give.
 /// Returns how many inputs ran.
-#[cfg(feature = "fuzz")]
 pub fn run(name: &str, seeds: &[Vec<u8>], parse: impl Fn(&[u8])) -> u32 {
     use proptest::test_runner::{Config, RngAlgorithm, TestRng, TestRunner};
     let soak = std::env::var("SCENE_LLM_FUZZ_CASES")
