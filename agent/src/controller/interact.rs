@@ -5,12 +5,13 @@
 use std::collections::HashSet;
 
 use envs::alfred::{PlanStep, StepAction};
-use envs::geometry::{Cell, Pose, HORIZON_MAX_DEG, HORIZON_MIN_DEG};
+use envs::geometry::{Cell, Pose, GRID_M, HORIZON_MAX_DEG, HORIZON_MIN_DEG};
 use envs::{Action, ActionFailure, Env, ObjectId, Observation};
 
 use super::path::shortest_path;
 use super::{mask, Acted, Body, FrameSink, StepFailure};
 use super::{CONTAINER_TRIES, NAV_BUDGET, POSE_TRIES, SEARCH_STATES, SURFACE_TRIES};
+use super::{STAND_MIN_M, SURVEY_HALF_ANGLE_DEG, SURVEY_POSES, SURVEY_REACH_M};
 
 /// What one way of doing a step came to: trying the objects in view, opening the other
 /// containers, walking to the other surfaces.
@@ -47,6 +48,13 @@ impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
         // Stays empty until some object of the class is acted on.
         let mut last = String::new();
         for attempt in 0..POSE_TRIES {
+            // Never seen at all: look around the receptacle the plan led to before walking
+            // anywhere else.
+            if attempt == 1 && step.is(StepAction::PickupObject) && !self.map.has_seen(class) {
+                if let Some(outcome) = self.survey(step, class, &mut last)?.outcome() {
+                    return Ok(outcome);
+                }
+            }
             if attempt > 0 {
                 avoid.insert(self.obs.pose.cell);
                 match self.navigate(class, &avoid)? {
@@ -110,7 +118,16 @@ impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
             let Some(action) = step.action.on(object.clone()) else {
                 return Ok(Attempt::Failed(StepFailure::Invalid(step.to_string())));
             };
-            match self.act(action)? {
+            let mut acted = self.act(action.clone())?;
+            // A put refused by a closed one of the class (the plan opened another): open this
+            // one and put again.
+            if let Acted::Failed(ActionFailure::ReceptacleClosed { .. }) = acted {
+                if let Acted::Ok = self.act(Action::Open(object.clone()))? {
+                    self.last_opened = Some(object.clone());
+                    acted = self.act(action)?;
+                }
+            }
+            match acted {
                 Acted::Ok => {
                     self.last_target = Some(object.clone());
                     match step.action {
@@ -207,6 +224,96 @@ impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
                 if !matches!(tried, Attempt::Untried) {
                     return Ok(tried);
                 }
+            }
+        }
+        Ok(Attempt::Untried)
+    }
+
+    /// The object to pick up was never seen, and the last Navigation reached a receptacle of
+    /// another class: walk around that receptacle, each time to the nearest pose that faces a
+    /// part of it no pose so far faced, and look there (tilting) until the object shows.
+    pub(super) fn survey(
+        &mut self,
+        step: &PlanStep,
+        class: &str,
+        last: &mut String,
+    ) -> anyhow::Result<Attempt> {
+        let Some((_, Some(reached))) = self
+            .last_nav
+            .clone()
+            .filter(|(k, _)| !k.eq_ignore_ascii_case(class))
+        else {
+            return Ok(Attempt::Untried);
+        };
+        let points = self.map.object_points(&reached);
+        let mut covered = vec![false; points.len()];
+        cover(
+            &mut covered,
+            &points,
+            self.obs.pose.cell,
+            self.obs.pose.heading,
+        );
+        for _ in 0..SURVEY_POSES {
+            let mut arrived = false;
+            for _ in 0..NAV_BUDGET {
+                if self.map.has_seen(class) {
+                    // Seen, perhaps from afar: act on it here if it is in view, else leave
+                    // the walk to it to the navigation.
+                    let cam = self.obs.camera.position;
+                    let near = self
+                        .map
+                        .class_points(class, &[])
+                        .iter()
+                        .any(|p| (p[0] - cam.x).hypot(p[2] - cam.z) <= SURVEY_REACH_M);
+                    if !near || !self.bring_into_view(class)? {
+                        return Ok(Attempt::Untried);
+                    }
+                    return self.try_objects(step, class, last);
+                }
+                let map = &self.map;
+                let path = shortest_path(
+                    &self.obs.pose,
+                    |c| map.traversable(c),
+                    |(c, h)| {
+                        map.traversable(c)
+                            && points
+                                .iter()
+                                .zip(&covered)
+                                .any(|(p, done)| !done && covers(c, h, p))
+                    },
+                    SEARCH_STATES,
+                );
+                match path {
+                    None => return Ok(Attempt::Untried),
+                    Some(p) if p.is_empty() => {
+                        arrived = true;
+                        break;
+                    }
+                    Some(p) => {
+                        if let Acted::OutOfBudget = self.act(p[0].clone())? {
+                            return Ok(Attempt::Failed(StepFailure::OutOfBudget));
+                        }
+                    }
+                }
+            }
+            if !arrived {
+                return Ok(Attempt::Untried);
+            }
+            let (cell, heading) = (self.obs.pose.cell, self.obs.pose.heading);
+            let facing: Vec<[f64; 3]> = points
+                .iter()
+                .zip(&covered)
+                .filter(|(p, done)| !**done && covers(cell, heading, p))
+                .map(|(p, _)| *p)
+                .collect();
+            cover(&mut covered, &points, cell, heading);
+            // Tilted onto the part faced (no sweep through every horizon: the next pose is
+            // cheaper than the sweep).
+            if mask::class_mask(&self.obs, class).is_empty() && !facing.is_empty() {
+                self.aim(&facing)?;
+            }
+            if !mask::class_mask(&self.obs, class).is_empty() {
+                return self.try_objects(step, class, last);
             }
         }
         Ok(Attempt::Untried)
@@ -334,10 +441,18 @@ impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
         }
         if step.is(StepAction::PutObject) {
             add_visible(&mut ranked);
-            if let Some((used, _)) = self.put_into.iter().rev().find(|(r, _)| ranked.contains(r)) {
-                let used = used.clone();
-                ranked.retain(|id| id != &used);
-                ranked.insert(0, used);
+            // The container just opened for this put (the plan opens one, then puts into its
+            // class), else the receptacle used before.
+            let opened = self.last_opened.as_ref().filter(|o| ranked.contains(o));
+            let used = self
+                .put_into
+                .iter()
+                .rev()
+                .map(|(r, _)| r)
+                .find(|r| ranked.contains(r));
+            if let Some(first) = opened.or(used).cloned() {
+                ranked.retain(|id| id != &first);
+                ranked.insert(0, first);
             }
         }
         ranked
@@ -440,6 +555,26 @@ impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
             }
         }
         Ok(false)
+    }
+}
+
+/// Whether standing in `cell` facing `heading` looks at `p`: within reach, and near the middle
+/// of the field of view (its edges cut objects off).
+fn covers(cell: Cell, heading: u8, p: &[f64; 3]) -> bool {
+    let (dx, dz) = (
+        p[0] - f64::from(cell.0) * GRID_M,
+        p[2] - f64::from(cell.1) * GRID_M,
+    );
+    let d = dx.hypot(dz);
+    let off =
+        (dx.atan2(dz).to_degrees() - f64::from(heading) * 90.0 + 540.0).rem_euclid(360.0) - 180.0;
+    (STAND_MIN_M..=SURVEY_REACH_M).contains(&d) && off.abs() <= SURVEY_HALF_ANGLE_DEG
+}
+
+/// Marks the points a pose looks at.
+fn cover(covered: &mut [bool], points: &[[f64; 3]], cell: Cell, heading: u8) {
+    for (done, p) in covered.iter_mut().zip(points) {
+        *done |= covers(cell, heading, p);
     }
 }
 

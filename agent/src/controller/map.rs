@@ -245,6 +245,21 @@ impl KnownMap {
         v
     }
 
+    /// Where an object was seen, cell by cell: the mean point per cell, sorted by cell.
+    pub fn object_points(&self, id: &ObjectId) -> Vec<[f64; 3]> {
+        let Some(cells) = self.seen.values().find_map(|objects| objects.get(id)) else {
+            return Vec::new();
+        };
+        let mut v: Vec<(Cell, Seen)> = cells.iter().map(|(c, s)| (*c, *s)).collect();
+        v.sort_by_key(|(c, _)| *c);
+        v.into_iter()
+            .map(|(_, s)| {
+                let n = f64::from(s.points);
+                [s.sum[0] / n, s.sum[1] / n, s.sum[2] / n]
+            })
+            .collect()
+    }
+
     /// Where an object was last seen: the mean of its sampled points.
     pub fn object_position(&self, id: &ObjectId) -> Option<[f64; 3]> {
         let cells = self.seen.values().find_map(|objects| objects.get(id))?;

@@ -38,6 +38,14 @@ const POSE_TRIES: usize = 3;
 const CONTAINER_TRIES: usize = 4;
 /// How many other objects of the navigated class a pickup looks on.
 const SURFACE_TRIES: usize = 3;
+/// Poses around the navigated receptacle a pickup looks from before anything else, when its
+/// object was never seen (it may lie where no look so far pointed: 90° turns and a 60° field
+/// of view leave a wedge unseen on every diagonal).
+const SURVEY_POSES: usize = 4;
+/// A survey pose covers the parts of the receptacle within this horizontal distance and this
+/// angle off its heading.
+const SURVEY_REACH_M: f64 = 1.5;
+const SURVEY_HALF_ANGLE_DEG: f64 = 25.0;
 /// Look-arounds while exploring are more than this many cells apart.
 const LOOK_SPACING: i32 = 3;
 /// Breadth-first search bound (a room has a few hundred cells × 4 headings).
