@@ -309,3 +309,59 @@ fn a_pickup_after_a_put_takes_the_receptacle_put_into() {
     assert!(put.0.starts_with("Pot|"), "{put:?}");
     assert_eq!(picked, put);
 }
+
+#[test]
+#[allow(clippy::unwrap_used)]
+fn a_pickup_never_seen_surveys_the_receptacle_the_plan_led_to() {
+    // The egg lies on the dining table at a diagonal from where the Navigation ends (48° off
+    // one heading, 41° off the next): no 90° turn there shows it.
+    let (mut sim, _) = start("pick_cool_then_place_in_recep-Egg-None-Microwave-24");
+    let mut body = Body::new(&mut sim, (), Limits::default()).unwrap();
+    let step = |a: &str, o: &str| PlanStep::parse(&format!("{a} {o}")).unwrap();
+    assert_eq!(
+        body.execute(&step("Navigation", "diningtable")).unwrap(),
+        Ok(())
+    );
+    assert!(!body.map.has_seen("egg"), "no frame so far shows the egg");
+    let survey_start = body.log.len();
+    assert_eq!(
+        body.execute(&step("PickupObject", "egg")).unwrap(),
+        Ok(())
+    );
+    let state = body.env().world_state().unwrap();
+    assert_eq!(state.inventory[0].object_type(), "Egg");
+    // It walked (the survey), not only tilted where it stood.
+    assert!(body.log[survey_start..]
+        .iter()
+        .any(|l| l.action == envs::Action::MoveAhead && l.failure.is_none()));
+}
+
+#[test]
+#[allow(clippy::unwrap_used)]
+fn a_put_refused_by_a_closed_receptacle_opens_it_and_puts() {
+    let (_, result, log) = oracle("pick_clean_then_place_in_recep-ButterKnife-None-Drawer-2");
+    let put = log
+        .iter()
+        .find(|r| r.step == "PutObject butterknife drawer")
+        .unwrap();
+    // The drawer the plan's OpenObject opened is not the one in view for the put: the put is
+    // refused as closed, that drawer is opened, and the put goes into it.
+    let actions = &put.actions;
+    let refused = actions
+        .iter()
+        .position(|a| {
+            matches!(
+                a.failure,
+                Some(envs::ActionFailure::ReceptacleClosed { .. })
+            )
+        })
+        .unwrap();
+    let envs::Action::Put(drawer) = &actions[refused].action else {
+        panic!("{:?}", actions[refused]);
+    };
+    assert_eq!(actions[refused + 1].action, envs::Action::Open(drawer.clone()));
+    assert_eq!(actions[refused + 2].action, envs::Action::Put(drawer.clone()));
+    assert_eq!(actions[refused + 2].failure, None);
+    assert_eq!(put.failure, None);
+    assert!(result.success, "{}", result.ended_because);
+}
