@@ -324,10 +324,7 @@ fn a_pickup_never_seen_surveys_the_receptacle_the_plan_led_to() {
     );
     assert!(!body.map.has_seen("egg"), "no frame so far shows the egg");
     let survey_start = body.log.len();
-    assert_eq!(
-        body.execute(&step("PickupObject", "egg")).unwrap(),
-        Ok(())
-    );
+    assert_eq!(body.execute(&step("PickupObject", "egg")).unwrap(), Ok(()));
     let state = body.env().world_state().unwrap();
     assert_eq!(state.inventory[0].object_type(), "Egg");
     // It walked (the survey), not only tilted where it stood.
@@ -359,8 +356,14 @@ fn a_put_refused_by_a_closed_receptacle_opens_it_and_puts() {
     let envs::Action::Put(drawer) = &actions[refused].action else {
         panic!("{:?}", actions[refused]);
     };
-    assert_eq!(actions[refused + 1].action, envs::Action::Open(drawer.clone()));
-    assert_eq!(actions[refused + 2].action, envs::Action::Put(drawer.clone()));
+    assert_eq!(
+        actions[refused + 1].action,
+        envs::Action::Open(drawer.clone())
+    );
+    assert_eq!(
+        actions[refused + 2].action,
+        envs::Action::Put(drawer.clone())
+    );
     assert_eq!(actions[refused + 2].failure, None);
     assert_eq!(put.failure, None);
     assert!(result.success, "{}", result.ended_because);

@@ -1,6 +1,6 @@
 //! Interacting: the step's object found by class in the segmentation and resolved by IoU,
-//! the candidates tried from other standing poses, containers opened and surfaces walked to
-//! when it is nowhere in view, and the camera tilted until it shows.
+//! the candidates tried from other standing poses, the receptacle surveyed, containers opened
+//! and surfaces walked to when it is nowhere in view, and the camera tilted until it shows.
 
 use std::collections::HashSet;
 
