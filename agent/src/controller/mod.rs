@@ -48,8 +48,11 @@ const SURVEY_POSES: usize = 4;
 /// angle off its heading.
 const SURVEY_REACH_M: f64 = 1.5;
 const SURVEY_HALF_ANGLE_DEG: f64 = 25.0;
-/// Look-arounds while exploring are more than this many cells apart.
+/// Look-arounds while exploring are more than this many cells apart; once no cell that far
+/// from every look-around can be reached, more than the dense spacing (a small room's
+/// diagonals, which 90° turns with a 60° field of view leave unseen, get seen from nearby).
 const LOOK_SPACING: i32 = 3;
+const DENSE_LOOK_SPACING: i32 = 1;
 /// Breadth-first search bound (a room has a few hundred cells × 4 headings).
 const SEARCH_STATES: usize = 40_000;
 
@@ -116,8 +119,10 @@ pub struct Body<'e, E: Env + ?Sized, S: FrameSink> {
     pub budget: Budget,
     limits: Limits,
     pub log: Vec<LowLevelRecord>,
-    /// Cells already looked around from while exploring.
+    /// Cells already looked around from while exploring, and how far apart look-arounds are
+    /// now.
     looked: HashSet<Cell>,
+    look_spacing: i32,
     /// Objects this agent has put down, and the last one since the last navigation: a pickup
     /// right after a put (cooling, heating, rinsing) takes that object back, any other pickup
     /// leaves placed objects alone (the second object of a pair).
@@ -163,6 +168,7 @@ impl<'e, E: Env + ?Sized, S: FrameSink> Body<'e, E, S> {
             limits,
             log: Vec::new(),
             looked: HashSet::new(),
+            look_spacing: LOOK_SPACING,
             placed: Vec::new(),
             recent_put: None,
             held: None,

@@ -9,7 +9,7 @@ use envs::{Action, Env, ObjectId};
 
 use super::path::{heading_towards, shortest_path};
 use super::{mask, Acted, Body, FrameSink, StepFailure};
-use super::{LOOK_SPACING, NAV_BUDGET, SEARCH_STATES, STAND_MAX_M, STAND_MIN_M};
+use super::{DENSE_LOOK_SPACING, NAV_BUDGET, SEARCH_STATES, STAND_MAX_M, STAND_MIN_M};
 
 impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
     /// The heading from which `cell` is a standing cell for the nearest target point under
@@ -131,10 +131,11 @@ impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
     /// the nearest frontier not yet looked around from; `None` when nothing is left.
     pub(super) fn explore_action(&mut self) -> anyhow::Result<Option<Action>> {
         let here = self.obs.pose.cell;
+        let spacing = self.look_spacing;
         let near_looked = self
             .looked
             .iter()
-            .any(|l| (l.0 - here.0).abs().max((l.1 - here.1).abs()) <= LOOK_SPACING);
+            .any(|l| (l.0 - here.0).abs().max((l.1 - here.1).abs()) <= spacing);
         if !near_looked {
             // Level the camera first so walls and tables come into view, then turn.
             if self.obs.pose.horizon_deg > 15 {
@@ -148,42 +149,52 @@ impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
             }
             return Ok(Some(Action::RotateRight));
         }
-        // Frontiers away from where we already looked around; failing those, any known cell
-        // away from them (a look-around there may still see new things).
+        // Away from where we already looked around; none of those reachable, closer.
+        let mut spacing = spacing;
+        loop {
+            let goals = self.exploring_goals(spacing);
+            let map = &self.map;
+            let path = shortest_path(
+                &self.obs.pose,
+                |c| map.traversable(c),
+                |(c, _)| goals.contains(&c),
+                SEARCH_STATES,
+            );
+            match path {
+                Some(p) if !p.is_empty() => return Ok(Some(p[0].clone())),
+                // At a goal already (it was looked from): nothing to walk to.
+                Some(_) => return Ok(None),
+                None if spacing > DENSE_LOOK_SPACING => {
+                    spacing = DENSE_LOOK_SPACING;
+                    self.look_spacing = spacing;
+                }
+                None => return Ok(None),
+            }
+        }
+    }
+
+    /// Frontiers more than `spacing` cells from every look-around; failing those, any known
+    /// cell that far from them (a look-around there may still see new things).
+    fn exploring_goals(&self, spacing: i32) -> HashSet<Cell> {
         let far = |c: &Cell| {
             self.looked
                 .iter()
-                .all(|l| (l.0 - c.0).abs().max((l.1 - c.1).abs()) > LOOK_SPACING)
+                .all(|l| (l.0 - c.0).abs().max((l.1 - c.1).abs()) > spacing)
         };
-        let mut frontiers: HashSet<Cell> = self
+        let frontiers: HashSet<Cell> = self
             .map
             .frontiers()
             .into_iter()
             .filter(|c| far(c))
             .collect();
-        if frontiers.is_empty() {
-            frontiers = self
-                .map
-                .known_traversable()
-                .into_iter()
-                .filter(|c| far(c))
-                .collect();
+        if !frontiers.is_empty() {
+            return frontiers;
         }
-        if frontiers.is_empty() {
-            return Ok(None);
-        }
-        let map = &self.map;
-        let path = shortest_path(
-            &self.obs.pose,
-            |c| map.traversable(c),
-            |(c, _)| frontiers.contains(&c),
-            SEARCH_STATES,
-        );
-        Ok(match path {
-            Some(p) if !p.is_empty() => Some(p[0].clone()),
-            // At a frontier already (it was looked from) or none reachable.
-            _ => None,
-        })
+        self.map
+            .known_traversable()
+            .into_iter()
+            .filter(|c| far(c))
+            .collect()
     }
 
     /// Tilt the camera towards the nearest target point.
