@@ -8,7 +8,7 @@ use envs::alfred::{PlanStep, StepAction};
 use envs::geometry::{Cell, Pose, GRID_M, HORIZON_MAX_DEG, HORIZON_MIN_DEG};
 use envs::{Action, ActionFailure, Env, ObjectId, Observation};
 
-use super::path::shortest_path;
+use super::path::{off_heading_deg, shortest_path};
 use super::{mask, Acted, Body, FrameSink, StepFailure};
 use super::{CONTAINER_TRIES, NAV_BUDGET, POSE_TRIES, SEARCH_STATES, SURFACE_TRIES};
 use super::{STAND_MIN_M, SURVEY_HALF_ANGLE_DEG, SURVEY_POSES, SURVEY_REACH_M};
@@ -231,18 +231,14 @@ impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
 
     /// The object to pick up was never seen, and the last Navigation reached a receptacle of
     /// another class: walk around that receptacle, each time to the nearest pose that faces a
-    /// part of it no pose so far faced, and look there (tilting) until the object shows.
+    /// part of it no pose so far faced, tilted onto that part, until the object shows.
     pub(super) fn survey(
         &mut self,
         step: &PlanStep,
         class: &str,
         last: &mut String,
     ) -> anyhow::Result<Attempt> {
-        let Some((_, Some(reached))) = self
-            .last_nav
-            .clone()
-            .filter(|(k, _)| !k.eq_ignore_ascii_case(class))
-        else {
+        let Some((_, Some(reached))) = self.last_nav_elsewhere(class) else {
             return Ok(Attempt::Untried);
         };
         let points = self.map.object_points(&reached);
@@ -327,11 +323,7 @@ impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
         class: &str,
         last: &mut String,
     ) -> anyhow::Result<Attempt> {
-        let Some((kind, reached)) = self
-            .last_nav
-            .clone()
-            .filter(|(k, _)| !k.eq_ignore_ascii_case(class))
-        else {
+        let Some((kind, reached)) = self.last_nav_elsewhere(class) else {
             return Ok(Attempt::Untried);
         };
         let known = self.map.objects_of(&kind);
@@ -362,6 +354,14 @@ impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
             }
         }
         Ok(Attempt::Untried)
+    }
+
+    /// The last Navigation's class and the object of it reached, when that class is not
+    /// `class` (the step's object was looked for on something else).
+    fn last_nav_elsewhere(&self, class: &str) -> Option<(String, Option<ObjectId>)> {
+        self.last_nav
+            .clone()
+            .filter(|(k, _)| !k.eq_ignore_ascii_case(class))
     }
 
     /// `ids` with a known position, nearest to the camera first.
@@ -565,10 +565,8 @@ fn covers(cell: Cell, heading: u8, p: &[f64; 3]) -> bool {
         p[0] - f64::from(cell.0) * GRID_M,
         p[2] - f64::from(cell.1) * GRID_M,
     );
-    let d = dx.hypot(dz);
-    let off =
-        (dx.atan2(dz).to_degrees() - f64::from(heading) * 90.0 + 540.0).rem_euclid(360.0) - 180.0;
-    (STAND_MIN_M..=SURVEY_REACH_M).contains(&d) && off.abs() <= SURVEY_HALF_ANGLE_DEG
+    (STAND_MIN_M..=SURVEY_REACH_M).contains(&dx.hypot(dz))
+        && off_heading_deg(dx, dz, heading).abs() <= SURVEY_HALF_ANGLE_DEG
 }
 
 /// Marks the points a pose looks at.

@@ -33,6 +33,13 @@ struct Seen {
     points: u32,
 }
 
+impl Seen {
+    fn mean(&self) -> [f64; 3] {
+        let n = f64::from(self.points);
+        [self.sum[0] / n, self.sum[1] / n, self.sum[2] / n]
+    }
+}
+
 #[derive(Clone, Debug, Default)]
 pub struct KnownMap {
     floor_y: Option<f64>,
@@ -226,12 +233,7 @@ impl KnownMap {
             .flat_map(|(_, cells)| cells.iter().map(|(c, s)| (*c, *s)))
             .collect();
         v.sort_by(|a, b| b.1.points.cmp(&a.1.points).then(a.0.cmp(&b.0)));
-        v.into_iter()
-            .map(|(_, s)| {
-                let n = f64::from(s.points);
-                [s.sum[0] / n, s.sum[1] / n, s.sum[2] / n]
-            })
-            .collect()
+        v.into_iter().map(|(_, s)| s.mean()).collect()
     }
 
     /// The objects of `class` (any case) seen so far, sorted.
@@ -252,12 +254,7 @@ impl KnownMap {
         };
         let mut v: Vec<(Cell, Seen)> = cells.iter().map(|(c, s)| (*c, *s)).collect();
         v.sort_by_key(|(c, _)| *c);
-        v.into_iter()
-            .map(|(_, s)| {
-                let n = f64::from(s.points);
-                [s.sum[0] / n, s.sum[1] / n, s.sum[2] / n]
-            })
-            .collect()
+        v.into_iter().map(|(_, s)| s.mean()).collect()
     }
 
     /// Where an object was last seen: the mean of its sampled points.

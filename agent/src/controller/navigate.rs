@@ -7,7 +7,7 @@ use std::collections::HashSet;
 use envs::geometry::{Cell, GRID_M, HORIZON_MAX_DEG, HORIZON_MIN_DEG};
 use envs::{Action, Env, ObjectId};
 
-use super::path::{heading_towards, shortest_path};
+use super::path::{heading_towards, off_heading_deg, shortest_path};
 use super::{mask, Acted, Body, FrameSink, StepFailure};
 use super::{DENSE_LOOK_SPACING, NAV_BUDGET, SEARCH_STATES, STAND_MAX_M, STAND_MIN_M};
 
@@ -23,9 +23,7 @@ impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
         let (dx, dz) = (p[0] - x, p[2] - z);
         let d = dx.hypot(dz);
         let h = heading_towards(dx, dz);
-        // Angle between the heading and the target direction.
-        let off =
-            (dx.atan2(dz).to_degrees() - f64::from(h) * 90.0 + 540.0).rem_euclid(360.0) - 180.0;
+        let off = off_heading_deg(dx, dz, h);
         let (max_d, max_off) = if tier == 0 {
             (1.0, 30.0)
         } else {

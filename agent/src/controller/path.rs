@@ -64,6 +64,11 @@ pub fn shortest_path(
     None
 }
 
+/// The signed angle in degrees (−180 to 180) between `heading` and the direction `(dx, dz)`.
+pub fn off_heading_deg(dx: f64, dz: f64, heading: u8) -> f64 {
+    (dx.atan2(dz).to_degrees() - f64::from(heading) * 90.0 + 540.0).rem_euclid(360.0) - 180.0
+}
+
 /// The heading that best faces `(dx, dz)`.
 pub fn heading_towards(dx: f64, dz: f64) -> u8 {
     // atan2(x, z): 0° faces +z, 90° faces +x.
