@@ -7,7 +7,7 @@ use clap::{Parser, Subcommand};
 
 mod commands;
 
-use commands::{demo, describe, eval, paths, plan, render, replay_cmd, tasks, train, view};
+use commands::{demo, describe, eval, paths, plan, render, replay_cmd, serve, tasks, train, view};
 
 #[derive(Parser)]
 #[command(
@@ -54,6 +54,10 @@ enum Command {
     /// A step-by-step planning demo of one episode: "I saw", the next step, its low-level
     /// actions and the goal conditions met so far.
     Demo(demo::DemoArgs),
+    /// A live planning demo in the browser: choose a task, type an instruction, and watch
+    /// each high-level step (frames, map, "I saw", Next-step, actions) as it happens; Run,
+    /// Step, Pause, Reset, two planners side by side.
+    Serve(serve::ServeArgs),
     /// Merge the results files of shards of one evaluation and print the summary.
     Merge(eval::MergeArgs),
     /// Write PNGs (RGB, depth, instance segmentation) of what the agent sees at a step of a
@@ -129,6 +133,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Describe(args) => args.run(data_dir),
         Command::Eval(args) => args.run(data_dir),
         Command::Demo(args) => args.run(data_dir),
+        Command::Serve(args) => args.run(data_dir),
         Command::Merge(args) => args.run(),
         Command::Render(args) => args.run(data_dir),
     }

@@ -40,6 +40,20 @@ fn write_png(
     Ok(())
 }
 
+/// RGB8 pixels as PNG bytes (fast compression: pictures streamed to a page).
+pub fn png_bytes(width: usize, height: usize, rgb: &[u8]) -> Result<Vec<u8>> {
+    let mut out = Vec::new();
+    let mut encoder = png::Encoder::new(&mut out, width as u32, height as u32);
+    encoder.set_color(png::ColorType::Rgb);
+    encoder.set_depth(png::BitDepth::Eight);
+    encoder.set_compression(png::Compression::Fast);
+    encoder
+        .write_header()
+        .and_then(|mut w| w.write_image_data(rgb))
+        .context("encoding a PNG")?;
+    Ok(out)
+}
+
 /// Depth as grey levels: near is light, 5 m (AI2-THOR's far limit) and beyond is black.
 pub fn depth_rgb(frame: &Frame) -> Vec<u8> {
     frame
@@ -300,6 +314,68 @@ fn with_legend(
     }
     (nw, nh, out)
 }
+
+/// The controller's map from above: cells it may cross light, cells it may not dark brown, the
+/// scene memory's footprint as blue dots, the path so far red, the agent blue with a white
+/// tick towards its heading; cells nothing has shown stay near-black. +z is up.
+pub fn controller_map(
+    map: &crate::controller::map::KnownMap,
+    memory: &[envs::geometry::Cell],
+    path: &[envs::geometry::Cell],
+    agent: envs::Pose,
+) -> (usize, usize, Vec<u8>) {
+    const PX: i32 = 10;
+    let known = map.known_cells();
+    let cells = known
+        .iter()
+        .map(|(c, _)| *c)
+        .chain(memory.iter().copied())
+        .chain(path.iter().copied())
+        .chain([agent.cell]);
+    let (x0, x1, z0, z1) = cells.fold((i32::MAX, i32::MIN, i32::MAX, i32::MIN), |a, c| {
+        (a.0.min(c.0), a.1.max(c.0), a.2.min(c.1), a.3.max(c.1))
+    });
+    // A margin of one cell all round.
+    let (x0, x1, z0, z1) = (x0 - 1, x1 + 1, z0 - 1, z1 + 1);
+    let (w, h) = (((x1 - x0 + 1) * PX) as usize, ((z1 - z0 + 1) * PX) as usize);
+    let mut rgb = vec![28u8; w * h * 3];
+    let mut fill = |c: envs::geometry::Cell, inset: i32, color: [u8; 3]| {
+        let (cx, cy) = ((c.0 - x0) * PX, (z1 - c.1) * PX);
+        for y in cy + inset..cy + PX - inset {
+            for x in cx + inset..cx + PX - inset {
+                let i = (y as usize * w + x as usize) * 3;
+                rgb[i..i + 3].copy_from_slice(&color);
+            }
+        }
+    };
+    for &(c, free) in &known {
+        fill(c, 0, if free { MAP_FREE } else { MAP_BLOCKED });
+    }
+    for &c in memory {
+        fill(c, 3, MAP_MEMORY);
+    }
+    for &c in path {
+        fill(c, 3, PATH);
+    }
+    fill(agent.cell, 1, END);
+    // The heading: 0 = +z (up), 1 = +x (right), 2 = −z, 3 = −x.
+    let (dx, dy) = [(0, -1), (1, 0), (0, 1), (-1, 0)][usize::from(agent.heading % 4)];
+    let (cx, cy) = (
+        (agent.cell.0 - x0) * PX + PX / 2,
+        (z1 - agent.cell.1) * PX + PX / 2,
+    );
+    for t in 0..PX / 2 {
+        let (x, y) = ((cx + dx * t) as usize, (cy + dy * t) as usize);
+        if x < w && y < h {
+            rgb[(y * w + x) * 3..(y * w + x) * 3 + 3].copy_from_slice(&[255, 255, 255]);
+        }
+    }
+    (w, h, rgb)
+}
+
+const MAP_FREE: [u8; 3] = [205, 205, 200];
+const MAP_BLOCKED: [u8; 3] = [110, 80, 60];
+const MAP_MEMORY: [u8; 3] = [70, 130, 230];
 
 #[cfg(test)]
 mod tests {

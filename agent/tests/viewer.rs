@@ -4,6 +4,9 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
+mod common;
+use common::chromium;
+
 fn scene_llm() -> Command {
     Command::new(env!("CARGO_BIN_EXE_scene-llm"))
 }
@@ -227,26 +230,6 @@ fn covered(path: &Path) -> Vec<bool> {
         .chunks(4)
         .map(|c| c[3] > 0)
         .collect()
-}
-
-/// Debian's Chromium, if installed. CI installs it and sets SCENE_LLM_REQUIRE_CHROMIUM, so that
-/// there its absence fails the test.
-fn chromium() -> Option<PathBuf> {
-    let found = ["chromium", "chromium-browser"].iter().find_map(|name| {
-        std::env::var_os("PATH").and_then(|paths| {
-            std::env::split_paths(&paths)
-                .map(|d| d.join(name))
-                .find(|p| p.is_file())
-        })
-    });
-    if found.is_none() {
-        assert!(
-            std::env::var_os("SCENE_LLM_REQUIRE_CHROMIUM").is_none(),
-            "SCENE_LLM_REQUIRE_CHROMIUM is set but no chromium is on PATH (apt-get install chromium)"
-        );
-        eprintln!("no chromium on PATH: the browser test is skipped (apt-get install chromium)");
-    }
-    found
 }
 
 fn browse(chromium: &Path, profile: &Path, url: &str, what: &[&str]) -> Output {

@@ -84,12 +84,11 @@ fn demo(statics: &StaticData, data: &Path, args: &DemoArgs) -> Result<()> {
     let mut n = 0;
     let hooks = agent::episode::Hooks {
         goal: Some(goal),
-        on_step: Some(Box::new(
-            |r: &agent::episode::HighLevelRecord, p: envs::alfred::GoalProgress| {
-                n += 1;
-                print_step(n, r, p);
-            },
-        )),
+        on_step: Some(Box::new(|v: &agent::episode::StepView<'_>| {
+            n += 1;
+            print_step(n, v.record, v.progress);
+        })),
+        ..Default::default()
     };
     let mut sim = envs::Simulator::new(statics.layouts.clone(), statics.constants.clone());
     let (result, records) = agent::episode::run_episode_with(
@@ -172,21 +171,11 @@ fn write_view(
         PlannerArg::Oracle => "oracle",
     };
     agent::episode_log::write_log(&log, &data, name, records, result)?;
-    let table_path = envs::bundled::SEMANTIC.require()?;
-    let table = planner::SemanticTable::load(&table_path)
-        .with_context(|| format!("loading {}", table_path.display()))?;
-    let view = agent::viewer::write_episode(
-        &log,
+    let view = agent::viewer::write_single(
         dir,
         statics.layouts.clone(),
         statics.constants.clone(),
-        &table,
-        false,
-    )?;
-    agent::viewer::write_shell(
-        dir,
         &format!("demo of {}", episode.trajectory.task),
-        &[agent::viewer::IndexRow::of(&view.result, true)],
     )?;
     println!(
         "viewer: {}#episode={}",

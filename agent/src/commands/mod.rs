@@ -10,6 +10,7 @@ pub mod paths;
 pub mod plan;
 pub mod render;
 pub mod replay_cmd;
+pub mod serve;
 pub mod tasks;
 pub mod train;
 pub mod view;

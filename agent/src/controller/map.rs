@@ -207,6 +207,24 @@ impl KnownMap {
         }
     }
 
+    /// Every cell the map knows, and whether a path may cross it (for pictures).
+    pub fn known_cells(&self) -> Vec<(Cell, bool)> {
+        let mut cells: Vec<Cell> = self
+            .free
+            .iter()
+            .chain(&self.visited)
+            .chain(self.obstacle.keys())
+            .chain(&self.bumped)
+            .copied()
+            .collect();
+        cells.sort_unstable();
+        cells.dedup();
+        cells
+            .into_iter()
+            .map(|c| (c, self.traversable(c)))
+            .collect()
+    }
+
     /// Every known traversable cell.
     pub fn known_traversable(&self) -> Vec<Cell> {
         let mut out: Vec<Cell> = self

@@ -14,6 +14,7 @@ mod result;
 mod scene_llm;
 mod search;
 
+use std::ops::ControlFlow;
 use std::time::Instant;
 
 use anyhow::Result;
@@ -23,7 +24,8 @@ use envs::alfred::{
 use envs::{Env, Observation};
 use serde::{Deserialize, Serialize};
 
-use crate::controller::{Body, FrameSink, StepFailure};
+use crate::controller::map::KnownMap;
+use crate::controller::{Body, FrameSink, LowLevelRecord, StepFailure};
 use crate::planning::SceneLlm;
 pub use oracle::OracleLoop;
 pub use result::{Ended, EpisodeResult, HighLevelRecord};
@@ -64,6 +66,10 @@ pub trait LoopPlanner: FrameSink {
     fn look_elsewhere(&mut self, _step: &PlanStep, _class: &str) -> bool {
         false
     }
+    /// The scene memory the planner reads, for pictures (none: it keeps none).
+    fn memory(&self) -> Option<&planner::SceneMemory> {
+        None
+    }
 }
 
 /// The paper's ablation switches.
@@ -96,14 +102,35 @@ impl Default for LoopOptions {
     }
 }
 
-/// What a demo adds to an episode: its own instruction, and a look at every step.
+/// What a demo adds to an episode: its own instruction, a look at every step, and a say in
+/// whether the next one runs.
 #[derive(Default)]
+#[allow(clippy::type_complexity)]
 pub struct Hooks<'h> {
     /// Replaces the annotation's goal instruction (the goal conditions stay the task's).
     pub goal: Option<String>,
-    /// Called after each high-level step with the goal conditions met so far.
-    #[allow(clippy::type_complexity)]
-    pub on_step: Option<Box<dyn FnMut(&HighLevelRecord, GoalProgress) + 'h>>,
+    /// Called before each high-level step (it may wait there: a paused demo); `Break` ends
+    /// the episode as [`Ended::Stopped`].
+    pub gate: Option<Box<dyn FnMut() -> ControlFlow<()> + 'h>>,
+    /// Called once a step is chosen, before the body executes it: its "I saw" and the step.
+    pub on_plan: Option<Box<dyn FnMut(&str, &PlanStep) + 'h>>,
+    /// Called after each high-level step.
+    pub on_step: Option<Box<dyn FnMut(&StepView<'_>) + 'h>>,
+}
+
+/// What a hook sees after a high-level step.
+pub struct StepView<'a> {
+    pub record: &'a HighLevelRecord,
+    /// The goal conditions met so far.
+    pub progress: GoalProgress,
+    /// The body's view now.
+    pub obs: &'a Observation,
+    /// The controller's map of what it has observed.
+    pub map: &'a KnownMap,
+    /// Every low-level action so far (each with the pose it started from).
+    pub actions: &'a [LowLevelRecord],
+    /// The planner's scene memory, if it keeps one.
+    pub memory: Option<&'a planner::SceneMemory>,
 }
 
 /// At most this many high-level steps (planned or failed) per episode.
@@ -192,11 +219,20 @@ pub fn drive<E: Env + ?Sized, P: LoopPlanner>(
             ended = Ended::OutOfBudget;
             break;
         }
+        if let Some(gate) = hooks.gate.as_mut() {
+            if gate().is_break() {
+                ended = Ended::Stopped;
+                break;
+            }
+        }
         let saw = body.sink.describe(&body.obs)?;
         let Some(step) = body.sink.next_step(&saw, &at.done)? else {
             ended = Ended::Stop;
             break;
         };
+        if let Some(f) = hooks.on_plan.as_mut() {
+            f(&saw, &step);
+        }
         let first_action = body.log.len();
         let outcome = body.execute(&step)?;
         log.push(HighLevelRecord {
@@ -206,7 +242,14 @@ pub fn drive<E: Env + ?Sized, P: LoopPlanner>(
             actions: body.log[first_action..].to_vec(),
         });
         if let (Some(f), Some(last)) = (hooks.on_step.as_mut(), log.last()) {
-            f(last, goal.progress(&body.env().world_state()?));
+            f(&StepView {
+                record: last,
+                progress: goal.progress(&body.env().world_state()?),
+                obs: &body.obs,
+                map: &body.map,
+                actions: &body.log,
+                memory: body.sink.memory(),
+            });
         }
         if let Some(stop) = at.after(&mut *body.sink, step, outcome) {
             ended = stop;

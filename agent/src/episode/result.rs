@@ -66,11 +66,15 @@ pub enum Ended {
         times: usize,
         why: String,
     },
+    /// The demo's user stopped it before its end.
+    Stopped,
     /// The run could not run the episode (its scene, its simulator): `--resume` runs it again.
     Error(String),
     /// A reason written by another version, kept as it was.
     Other(String),
 }
+
+const STOPPED: &str = "stopped by the user";
 
 impl std::fmt::Display for Ended {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -79,6 +83,7 @@ impl std::fmt::Display for Ended {
             Ended::OutOfBudget => write!(f, "{}", StepFailure::OutOfBudget),
             Ended::StepCap(n) => write!(f, "{n} high-level steps were planned"),
             Ended::Failed { step, times, why } => write!(f, "{step} failed {times} times: {why}"),
+            Ended::Stopped => f.write_str(STOPPED),
             Ended::Error(reason) => write!(f, "error: {reason}"),
             Ended::Other(text) => f.write_str(text),
         }
@@ -95,6 +100,9 @@ impl From<String> for Ended {
     fn from(text: String) -> Ended {
         if text == "stop" {
             return Ended::Stop;
+        }
+        if text == STOPPED {
+            return Ended::Stopped;
         }
         if text == StepFailure::OutOfBudget.to_string() {
             return Ended::OutOfBudget;

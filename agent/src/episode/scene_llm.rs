@@ -88,6 +88,10 @@ impl LoopPlanner for SceneLlmLoop<'_> {
         true
     }
 
+    fn memory(&self) -> Option<&planner::SceneMemory> {
+        Some(&self.tracker.memory)
+    }
+
     fn start(&mut self, obs: &Observation) -> Result<()> {
         self.start = Some(Start {
             saw: self.saw(obs)?,

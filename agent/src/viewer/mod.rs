@@ -19,6 +19,7 @@ use serde::Serialize;
 use crate::episode::EpisodeResult;
 pub use episode::{write_episode, EpisodeView};
 pub use serve::serve;
+pub(crate) use serve::{resolve, serve_file, Resolved};
 
 const INDEX_HTML: &str = include_str!("index.html");
 const VIEWER_JS: &str = include_str!("viewer.js");
@@ -103,6 +104,29 @@ pub fn write_shell(out: &Path, title: &str, rows: &[IndexRow]) -> Result<()> {
         },
     )?;
     crate::files::write_atomic(&out.join("index.js"), index.as_bytes())
+}
+
+/// One episode's log, `dir/log.jsonl`, made into a viewer of its own in `dir` (a demo's, a
+/// live episode's).
+pub fn write_single(
+    dir: &Path,
+    layouts: std::sync::Arc<envs::alfred::Layouts>,
+    constants: std::sync::Arc<envs::alfred::Constants>,
+    title: &str,
+) -> Result<EpisodeView> {
+    let table_path = envs::bundled::SEMANTIC.require()?;
+    let table = planner::SemanticTable::load(&table_path)
+        .with_context(|| format!("loading {}", table_path.display()))?;
+    let view = write_episode(
+        &dir.join("log.jsonl"),
+        dir,
+        layouts,
+        constants,
+        &table,
+        false,
+    )?;
+    write_shell(dir, title, &[IndexRow::of(&view.result, true)])?;
+    Ok(view)
 }
 
 fn html_escape(s: &str) -> String {

@@ -6,11 +6,9 @@ use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
-use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::{TcpListener, TcpStream};
 
-/// Longest request head read (a browser's is under 2 kB).
-const MAX_HEAD: usize = 16 * 1024;
+use crate::http::{percent_decode, read_request, respond, respond_with, BadRequest};
 
 /// Serve `root` on `addr` until the process ends; `ready` gets the bound address (port 0
 /// picks a free one).
@@ -43,28 +41,26 @@ pub fn serve(root: &Path, addr: &str, ready: impl FnOnce(SocketAddr)) -> Result<
 }
 
 async fn answer(mut stream: TcpStream, root: &Path) -> std::io::Result<()> {
-    let mut head = Vec::new();
-    let mut buf = [0u8; 2048];
-    while !head.windows(4).any(|w| w == b"\r\n\r\n") {
-        let n = stream.read(&mut buf).await?;
-        if n == 0 || head.len() + n > MAX_HEAD {
-            return respond(&mut stream, 400, "text/plain", b"bad request\n", true).await;
-        }
-        head.extend_from_slice(&buf[..n]);
-    }
-    let line = head.split(|&b| b == b'\r').next().unwrap_or_default();
-    let line = String::from_utf8_lossy(line);
-    let mut parts = line.split(' ');
-    let (method, target) = (parts.next().unwrap_or(""), parts.next().unwrap_or(""));
+    let request = match read_request(&mut stream, 0).await {
+        Ok(r) => r,
+        Err(BadRequest::Io(e)) => return Err(e),
+        Err(_) => return respond(&mut stream, 400, "text/plain", b"bad request\n", true).await,
+    };
+    let method = request.method.as_str();
     let with_body = method != "HEAD";
     if method != "GET" && method != "HEAD" {
-        return respond(&mut stream, 405, "text/plain", b"only GET and HEAD\n", true).await;
+        return respond_with(
+            &mut stream,
+            405,
+            "text/plain",
+            "Allow: GET, HEAD\r\n",
+            b"only GET and HEAD\n",
+            true,
+        )
+        .await;
     }
-    match resolve(root, target) {
-        Resolved::File(path) => match tokio::fs::read(&path).await {
-            Ok(bytes) => respond(&mut stream, 200, content_type(&path), &bytes, with_body).await,
-            Err(_) => respond(&mut stream, 404, "text/plain", b"not found\n", with_body).await,
-        },
+    match resolve(root, &request.path) {
+        Resolved::File(path) => serve_file(&mut stream, &path, with_body).await,
         Resolved::Outside => {
             respond(
                 &mut stream,
@@ -81,15 +77,27 @@ async fn answer(mut stream: TcpStream, root: &Path) -> std::io::Result<()> {
     }
 }
 
+/// A file found by [`resolve`], or 404 if it cannot be read.
+pub(crate) async fn serve_file(
+    stream: &mut TcpStream,
+    path: &Path,
+    with_body: bool,
+) -> std::io::Result<()> {
+    match tokio::fs::read(path).await {
+        Ok(bytes) => respond(stream, 200, content_type(path), &bytes, with_body).await,
+        Err(_) => respond(stream, 404, "text/plain", b"not found\n", with_body).await,
+    }
+}
+
 #[derive(Debug, PartialEq)]
-enum Resolved {
+pub(crate) enum Resolved {
     File(PathBuf),
     Outside,
     Missing,
 }
 
 /// The file a request target names inside `root` (canonical).
-fn resolve(root: &Path, target: &str) -> Resolved {
+pub(crate) fn resolve(root: &Path, target: &str) -> Resolved {
     let path = target.split(['?', '#']).next().unwrap_or("");
     let Some(rest) = path.strip_prefix('/') else {
         return Resolved::Outside;
@@ -116,24 +124,7 @@ fn resolve(root: &Path, target: &str) -> Resolved {
     }
 }
 
-fn percent_decode(s: &str) -> Option<String> {
-    let bytes = s.as_bytes();
-    let mut out = Vec::with_capacity(bytes.len());
-    let mut i = 0;
-    while i < bytes.len() {
-        if bytes[i] == b'%' {
-            let hex = std::str::from_utf8(bytes.get(i + 1..i + 3)?).ok()?;
-            out.push(u8::from_str_radix(hex, 16).ok()?);
-            i += 3;
-        } else {
-            out.push(bytes[i]);
-            i += 1;
-        }
-    }
-    String::from_utf8(out).ok()
-}
-
-fn content_type(path: &Path) -> &'static str {
+pub(crate) fn content_type(path: &Path) -> &'static str {
     match path.extension().and_then(|e| e.to_str()) {
         Some("html") => "text/html; charset=utf-8",
         Some("js") => "text/javascript; charset=utf-8",
@@ -143,37 +134,6 @@ fn content_type(path: &Path) -> &'static str {
         Some("json") => "application/json",
         _ => "application/octet-stream",
     }
-}
-
-async fn respond(
-    stream: &mut TcpStream,
-    status: u16,
-    kind: &str,
-    body: &[u8],
-    with_body: bool,
-) -> std::io::Result<()> {
-    let reason = match status {
-        200 => "OK",
-        400 => "Bad Request",
-        403 => "Forbidden",
-        404 => "Not Found",
-        _ => "Method Not Allowed",
-    };
-    let allow = if status == 405 {
-        "Allow: GET, HEAD\r\n"
-    } else {
-        ""
-    };
-    let head = format!(
-        "HTTP/1.1 {status} {reason}\r\nContent-Type: {kind}\r\nContent-Length: {}\r\n{allow}\
-         Cache-Control: no-cache\r\nConnection: close\r\n\r\n",
-        body.len()
-    );
-    stream.write_all(head.as_bytes()).await?;
-    if with_body {
-        stream.write_all(body).await?;
-    }
-    stream.shutdown().await
 }
 
 #[cfg(test)]

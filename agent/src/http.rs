@@ -1,0 +1,218 @@
+//! The little HTTP/1.1 that both loopback servers speak (`view --serve`, `serve`): one request
+//! per connection, a head of at most [`MAX_HEAD`] bytes, a body of at most what the caller
+//! allows, sent with `Content-Length`.
+
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+use tokio::net::TcpStream;
+
+/// Longest request head read (a browser's is under 2 kB).
+pub const MAX_HEAD: usize = 16 * 1024;
+
+/// One request: its method, its target's path (still percent-encoded) and query, and its body.
+#[derive(Debug)]
+pub struct Request {
+    pub method: String,
+    pub path: String,
+    pub query: String,
+    pub body: Vec<u8>,
+}
+
+/// Why a request could not be read; each becomes a response of its own (none for `Io`).
+#[derive(Debug)]
+pub enum BadRequest {
+    /// 400 with this text.
+    Malformed(String),
+    /// 413: the body announced is larger than the limit.
+    TooLarge { announced: usize, limit: usize },
+    /// 411: a body without `Content-Length` (chunked).
+    NoLength,
+    /// The client went away or the socket failed.
+    Io(std::io::Error),
+}
+
+impl From<std::io::Error> for BadRequest {
+    fn from(e: std::io::Error) -> BadRequest {
+        BadRequest::Io(e)
+    }
+}
+
+/// Reads one request from `stream`, refusing a body over `max_body` bytes before reading it.
+pub async fn read_request(stream: &mut TcpStream, max_body: usize) -> Result<Request, BadRequest> {
+    let mut data = Vec::new();
+    let mut buf = [0u8; 4096];
+    let end = loop {
+        if let Some(i) = data.windows(4).position(|w| w == b"\r\n\r\n") {
+            break i;
+        }
+        if data.len() > MAX_HEAD {
+            return Err(BadRequest::Malformed(format!(
+                "the request head is over {MAX_HEAD} bytes"
+            )));
+        }
+        let n = stream.read(&mut buf).await?;
+        if n == 0 {
+            return Err(BadRequest::Malformed(
+                "the request ended inside its head".into(),
+            ));
+        }
+        data.extend_from_slice(&buf[..n]);
+    };
+    let head = String::from_utf8_lossy(&data[..end]).into_owned();
+    let mut lines = head.split("\r\n");
+    let line = lines.next().unwrap_or_default();
+    let mut parts = line.split(' ');
+    let (method, target) = match (parts.next(), parts.next(), parts.next()) {
+        (Some(m), Some(t), Some(v)) if !m.is_empty() && v.starts_with("HTTP/1.") => (m, t),
+        _ => {
+            return Err(BadRequest::Malformed(format!(
+                "not an HTTP/1 request line: {line:?}"
+            )))
+        }
+    };
+    let mut length = 0usize;
+    for header in lines {
+        let Some((name, value)) = header.split_once(':') else {
+            return Err(BadRequest::Malformed(format!(
+                "a header without ':': {header:?}"
+            )));
+        };
+        let value = value.trim();
+        if name.eq_ignore_ascii_case("content-length") {
+            length = value.parse().map_err(|_| {
+                BadRequest::Malformed(format!("Content-Length {value:?} is not a number"))
+            })?;
+        } else if name.eq_ignore_ascii_case("transfer-encoding") {
+            return Err(BadRequest::NoLength);
+        }
+    }
+    if length > max_body {
+        return Err(BadRequest::TooLarge {
+            announced: length,
+            limit: max_body,
+        });
+    }
+    let mut body = data[end + 4..].to_vec();
+    while body.len() < length {
+        let n = stream.read(&mut buf).await?;
+        if n == 0 {
+            return Err(BadRequest::Malformed(format!(
+                "the body ended after {} of its {length} bytes",
+                body.len()
+            )));
+        }
+        body.extend_from_slice(&buf[..n]);
+    }
+    body.truncate(length);
+    let (path, query) = target.split_once('?').unwrap_or((target, ""));
+    Ok(Request {
+        method: method.to_string(),
+        path: path.to_string(),
+        query: query.split('#').next().unwrap_or("").to_string(),
+        body,
+    })
+}
+
+/// The value of `key` in a query string (`+` is a space), percent-decoded.
+pub fn query_param(query: &str, key: &str) -> Option<String> {
+    query.split('&').find_map(|pair| {
+        let (k, v) = pair.split_once('=').unwrap_or((pair, ""));
+        (percent_decode(&k.replace('+', " "))? == key)
+            .then(|| percent_decode(&v.replace('+', " ")))
+            .flatten()
+    })
+}
+
+/// `%XX` escapes decoded; `None` for a broken escape or bytes that are not UTF-8.
+pub fn percent_decode(s: &str) -> Option<String> {
+    let bytes = s.as_bytes();
+    let mut out = Vec::with_capacity(bytes.len());
+    let mut i = 0;
+    while i < bytes.len() {
+        if bytes[i] == b'%' {
+            let hex = std::str::from_utf8(bytes.get(i + 1..i + 3)?).ok()?;
+            out.push(u8::from_str_radix(hex, 16).ok()?);
+            i += 3;
+        } else {
+            out.push(bytes[i]);
+            i += 1;
+        }
+    }
+    String::from_utf8(out).ok()
+}
+
+fn reason(status: u16) -> &'static str {
+    match status {
+        200 => "OK",
+        302 => "Found",
+        400 => "Bad Request",
+        403 => "Forbidden",
+        404 => "Not Found",
+        405 => "Method Not Allowed",
+        408 => "Request Timeout",
+        411 => "Length Required",
+        413 => "Content Too Large",
+        503 => "Service Unavailable",
+        _ => "Internal Server Error",
+    }
+}
+
+/// A whole response; `extra` holds further header lines, each ending in `\r\n`. The
+/// connection closes after it.
+pub async fn respond_with(
+    stream: &mut TcpStream,
+    status: u16,
+    kind: &str,
+    extra: &str,
+    body: &[u8],
+    with_body: bool,
+) -> std::io::Result<()> {
+    let head = format!(
+        "HTTP/1.1 {status} {}\r\nContent-Type: {kind}\r\nContent-Length: {}\r\n{extra}\
+         Cache-Control: no-cache\r\nConnection: close\r\n\r\n",
+        reason(status),
+        body.len()
+    );
+    stream.write_all(head.as_bytes()).await?;
+    if with_body {
+        stream.write_all(body).await?;
+    }
+    stream.shutdown().await
+}
+
+/// [`respond_with`] without further headers.
+pub async fn respond(
+    stream: &mut TcpStream,
+    status: u16,
+    kind: &str,
+    body: &[u8],
+    with_body: bool,
+) -> std::io::Result<()> {
+    respond_with(stream, status, kind, "", body, with_body).await
+}
+
+/// The head of a server-sent event stream; events follow until the connection closes.
+pub async fn start_event_stream(stream: &mut TcpStream) -> std::io::Result<()> {
+    stream
+        .write_all(
+            b"HTTP/1.1 200 OK\r\nContent-Type: text/event-stream\r\nCache-Control: no-cache\r\n\
+              Connection: close\r\n\r\n",
+        )
+        .await
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn query_values_are_decoded() {
+        let q = "task=pick%2Fa+b&repeat=1&empty=&flag";
+        assert_eq!(query_param(q, "task").as_deref(), Some("pick/a b"));
+        assert_eq!(query_param(q, "repeat").as_deref(), Some("1"));
+        assert_eq!(query_param(q, "empty").as_deref(), Some(""));
+        assert_eq!(query_param(q, "flag").as_deref(), Some(""));
+        assert_eq!(query_param(q, "missing"), None);
+        assert_eq!(query_param("x=%zz", "x"), None);
+        assert_eq!(percent_decode("%41%7e"), Some("A~".into()));
+    }
+}

@@ -1,0 +1,553 @@
+//! `scene-llm serve`: a live planning demo in the browser. The page lists the bundled tasks,
+//! shows a scene's first frame and its annotated goals, takes an instruction, and streams each
+//! high-level step as it happens (server-sent events): the RGB, depth and instance frames, the
+//! controller's map with the path and the scene memory, the "I saw", the Next-step, its
+//! low-level actions and the goal conditions met. Run, Step, Pause and Stop act at the gate
+//! between steps. A finished episode's log opens in `scene-llm view`'s viewer.
+//!
+//! - [`session`]: the running episodes, their gates and the server's limit.
+//! - [`run`]: one episode on a thread of its own.
+//! - [`events`]: what the page hears.
+//! - [`tasks`]: the tasks offered, searched by name and goal words.
+//!
+//! Nothing a client sends names a path: tasks are names in the list, episodes and their folders
+//! are the server's own ids.
+
+mod events;
+mod run;
+pub mod session;
+mod tasks;
+
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use serde::{Deserialize, Serialize};
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+use tokio::net::{TcpListener, TcpStream};
+use tokio::sync::mpsc;
+
+use crate::data::StaticData;
+use crate::http::{
+    query_param, read_request, respond, respond_with, start_event_stream, BadRequest,
+};
+use crate::planning::SceneLlm;
+use crate::viewer::{resolve, serve_file, Resolved};
+pub use session::{Command, Control, Registry};
+pub use tasks::Catalogue;
+
+/// The longest instruction a client may type, in characters (ALFRED's longest goal is under
+/// 300).
+pub const MAX_INSTRUCTION_CHARS: usize = 500;
+/// The largest request body read.
+pub const MAX_BODY: usize = 8 * 1024;
+/// A request must arrive whole within this.
+const READ_TIMEOUT: Duration = Duration::from_secs(10);
+/// An episode whose client does not open its event stream within this is stopped.
+const ATTACH_TIMEOUT: Duration = Duration::from_secs(20);
+/// A comment line this often keeps an idle stream open (and finds a client gone).
+const PING: Duration = Duration::from_secs(2);
+/// Events an episode may be ahead of its client (each a few hundred kB of pictures).
+const EVENT_BUFFER: usize = 4;
+/// The most tasks one search returns.
+const MAX_LISTED: usize = 200;
+
+const PAGE_HTML: &str = include_str!("page/index.html");
+const PAGE_JS: &str = include_str!("page/live.js");
+const PAGE_CSS: &str = include_str!("page/live.css");
+
+/// A planner the page may choose: Scene-LLM from a checkpoint, or the ground-truth plan.
+pub struct NamedPlanner {
+    pub name: String,
+    pub model: Option<Arc<SceneLlm>>,
+}
+
+/// What every request and episode of the server reads.
+pub struct Shared {
+    pub statics: StaticData,
+    /// The episodes file the tasks come from (canonical: episode logs name it).
+    pub data: PathBuf,
+    pub catalogue: Catalogue,
+    pub planners: Vec<NamedPlanner>,
+    pub registry: Registry,
+    /// Where each episode's folder (log and viewer) goes (canonical).
+    pub out: PathBuf,
+    /// One viewer written at a time.
+    view_lock: Mutex<()>,
+}
+
+impl Shared {
+    pub fn new(
+        statics: StaticData,
+        data: &Path,
+        planners: Vec<NamedPlanner>,
+        out: &Path,
+        max_episodes: usize,
+    ) -> Result<Shared> {
+        anyhow::ensure!(max_episodes > 0, "--max-episodes must be at least 1");
+        anyhow::ensure!(!planners.is_empty(), "no planner to offer");
+        std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+        Ok(Shared {
+            statics,
+            data: std::fs::canonicalize(data)
+                .with_context(|| format!("reading {}", data.display()))?,
+            catalogue: Catalogue::load(data)?,
+            planners,
+            registry: Registry::new(max_episodes),
+            out: std::fs::canonicalize(out)
+                .with_context(|| format!("reading {}", out.display()))?,
+            view_lock: Mutex::new(()),
+        })
+    }
+}
+
+/// Serve on `addr` until the process ends; `ready` gets the bound address (port 0 picks one).
+pub fn serve(shared: Shared, addr: &str, ready: impl FnOnce(SocketAddr)) -> Result<()> {
+    let shared = Arc::new(shared);
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_io()
+        .enable_time()
+        .build()
+        .context("starting the HTTP server's runtime")?;
+    runtime.block_on(async move {
+        let listener = TcpListener::bind(addr)
+            .await
+            .with_context(|| format!("serve {addr}: cannot listen there"))?;
+        ready(listener.local_addr()?);
+        loop {
+            let (stream, _) = listener.accept().await?;
+            let shared = shared.clone();
+            tokio::spawn(async move {
+                // A client that hangs up mid-request is its own business.
+                let _ = answer(stream, shared).await;
+            });
+        }
+    })
+}
+
+#[derive(Serialize)]
+struct ErrorBody<'a> {
+    error: &'a str,
+}
+
+async fn error(stream: &mut TcpStream, status: u16, message: &str) -> std::io::Result<()> {
+    let body = serde_json::to_vec(&ErrorBody { error: message }).unwrap_or_default();
+    respond(stream, status, "application/json", &body, true).await
+}
+
+async fn json(stream: &mut TcpStream, value: &impl Serialize) -> std::io::Result<()> {
+    match serde_json::to_vec(value) {
+        Ok(body) => respond(stream, 200, "application/json", &body, true).await,
+        Err(e) => error(stream, 500, &e.to_string()).await,
+    }
+}
+
+async fn answer(mut stream: TcpStream, shared: Arc<Shared>) -> std::io::Result<()> {
+    let request = match tokio::time::timeout(READ_TIMEOUT, read_request(&mut stream, MAX_BODY))
+        .await
+    {
+        Err(_) => {
+            let m = format!(
+                "the request did not arrive within {} s",
+                READ_TIMEOUT.as_secs()
+            );
+            return error(&mut stream, 408, &m).await;
+        }
+        Ok(Err(BadRequest::Io(e))) => return Err(e),
+        Ok(Err(BadRequest::Malformed(m))) => return error(&mut stream, 400, &m).await,
+        Ok(Err(BadRequest::TooLarge { announced, limit })) => {
+            let m =
+                format!("the request body is {announced} bytes; this server reads at most {limit}");
+            return error(&mut stream, 413, &m).await;
+        }
+        Ok(Err(BadRequest::NoLength)) => {
+            return error(&mut stream, 411, "send the body with a Content-Length").await
+        }
+        Ok(Ok(r)) => r,
+    };
+    let (method, path) = (request.method.as_str(), request.path.as_str());
+    let get = method == "GET";
+    match path {
+        "/" | "/index.html" if get => {
+            respond(
+                &mut stream,
+                200,
+                "text/html; charset=utf-8",
+                PAGE_HTML.as_bytes(),
+                true,
+            )
+            .await
+        }
+        "/live.js" if get => {
+            let kind = "text/javascript; charset=utf-8";
+            respond(&mut stream, 200, kind, PAGE_JS.as_bytes(), true).await
+        }
+        "/live.css" if get => {
+            respond(
+                &mut stream,
+                200,
+                "text/css; charset=utf-8",
+                PAGE_CSS.as_bytes(),
+                true,
+            )
+            .await
+        }
+        "/api/config" if get => json(&mut stream, &config(&shared)).await,
+        "/api/status" if get => json(&mut stream, &status(&shared)).await,
+        "/api/tasks" if get => {
+            let q = query_param(&request.query, "q").unwrap_or_default();
+            let (matched, tasks) = shared.catalogue.search(&q, MAX_LISTED);
+            json(&mut stream, &TaskList { matched, tasks }).await
+        }
+        "/api/start.png" if get => start_frame(&mut stream, &shared, &request.query).await,
+        "/api/episodes" if method == "POST" => match create(&shared, &request.body) {
+            Ok(created) => json(&mut stream, &created).await,
+            Err((status, m)) => error(&mut stream, status, &m).await,
+        },
+        p if p.starts_with("/api/episodes/") => {
+            let rest = &p["/api/episodes/".len()..];
+            match (method, rest.split_once('/')) {
+                ("GET", Some((id, "events"))) => stream_events(stream, &shared, id).await,
+                ("POST", Some((id, "control"))) => {
+                    control(&mut stream, &shared, id, &request.body).await
+                }
+                (_, Some((_, "events" | "control"))) => {
+                    let m = "events are read with GET, control is sent with POST";
+                    error(&mut stream, 405, m).await
+                }
+                _ => error(&mut stream, 404, &format!("no such resource: {p}")).await,
+            }
+        }
+        p if p.starts_with("/view/") && get => view(&mut stream, &shared, p).await,
+        "/" | "/index.html" | "/live.js" | "/live.css" | "/api/config" | "/api/status"
+        | "/api/tasks" | "/api/start.png" | "/api/episodes" => {
+            respond_with(
+                &mut stream,
+                405,
+                "application/json",
+                "Allow: GET, POST\r\n",
+                br#"{"error":"this method does not apply here"}"#,
+                true,
+            )
+            .await
+        }
+        p => error(&mut stream, 404, &format!("no such resource: {p}")).await,
+    }
+}
+
+#[derive(Serialize)]
+struct Config {
+    planners: Vec<String>,
+    max_instruction_chars: usize,
+    max_episodes: usize,
+    tasks: usize,
+}
+
+fn config(shared: &Shared) -> Config {
+    Config {
+        planners: shared.planners.iter().map(|p| p.name.clone()).collect(),
+        max_instruction_chars: MAX_INSTRUCTION_CHARS,
+        max_episodes: shared.registry.capacity,
+        tasks: shared.catalogue.len(),
+    }
+}
+
+#[derive(Serialize)]
+struct Status {
+    running: usize,
+    max_episodes: usize,
+    finished: usize,
+}
+
+fn status(shared: &Shared) -> Status {
+    Status {
+        running: shared.registry.running_count(),
+        max_episodes: shared.registry.capacity,
+        finished: shared.registry.finished_count(),
+    }
+}
+
+#[derive(Serialize)]
+struct TaskList {
+    matched: usize,
+    tasks: Vec<tasks::TaskRow>,
+}
+
+/// `task=NAME&repeat=R`, checked against the catalogue.
+fn episode_of(
+    shared: &Shared,
+    task: &str,
+    repeat: usize,
+) -> Result<envs::alfred::Episode, (u16, String)> {
+    let Some(t) = shared.catalogue.get(task) else {
+        return Err((404, shared.catalogue.unknown(task)));
+    };
+    let n = t.turk_annotations.anns.len();
+    if repeat >= n.max(1) {
+        return Err((
+            400,
+            format!(
+                "repeat {repeat}, but {task} has {n} annotations (0 to {})",
+                n.saturating_sub(1)
+            ),
+        ));
+    }
+    Ok(envs::alfred::Episode {
+        trajectory: t.clone(),
+        repeat_idx: repeat,
+    })
+}
+
+/// The scene's first frame as the agent sees it at the start, as a PNG.
+async fn start_frame(
+    stream: &mut TcpStream,
+    shared: &Arc<Shared>,
+    query: &str,
+) -> std::io::Result<()> {
+    let task = query_param(query, "task").unwrap_or_default();
+    let repeat = match query_param(query, "repeat").map(|r| r.parse::<usize>()) {
+        None => 0,
+        Some(Ok(r)) => r,
+        Some(Err(_)) => return error(stream, 400, "repeat is not a number").await,
+    };
+    let episode = match episode_of(shared, &task, repeat) {
+        Ok(e) => e,
+        Err((status, m)) => return error(stream, status, &m).await,
+    };
+    let s = shared.clone();
+    let png = tokio::task::spawn_blocking(move || -> Result<Vec<u8>> {
+        use envs::Env;
+        let mut sim = envs::Simulator::new(s.statics.layouts.clone(), s.statics.constants.clone());
+        sim.reset(&episode)?;
+        let f = sim.observe()?.frame;
+        crate::pictures::png_bytes(f.width, f.height, &f.rgb)
+    })
+    .await;
+    match png {
+        Ok(Ok(png)) => respond(stream, 200, "image/png", &png, true).await,
+        Ok(Err(e)) => error(stream, 500, &format!("{e:#}")).await,
+        Err(e) => error(stream, 500, &e.to_string()).await,
+    }
+}
+
+/// What a client sends to start an episode.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct NewEpisode {
+    task: String,
+    #[serde(default)]
+    repeat: usize,
+    /// The user's own instruction; none: the annotation's.
+    #[serde(default)]
+    goal: Option<String>,
+    planner: String,
+    /// Start running at once (else it waits for Run or Step).
+    #[serde(default)]
+    run: bool,
+}
+
+#[derive(Serialize)]
+struct Created {
+    id: String,
+    events: String,
+}
+
+fn create(shared: &Arc<Shared>, body: &[u8]) -> Result<Created, (u16, String)> {
+    let req: NewEpisode = serde_json::from_slice(body).map_err(|e| {
+        (
+            400,
+            format!("the request body is not an episode request: {e}"),
+        )
+    })?;
+    let episode = episode_of(shared, &req.task, req.repeat)?;
+    let goal = match req.goal.as_deref().map(str::trim) {
+        None => None,
+        Some("") => return Err((400, "the instruction is empty".to_string())),
+        Some(g) if g.chars().count() > MAX_INSTRUCTION_CHARS => {
+            return Err((
+                400,
+                format!(
+                    "the instruction is {} characters long; at most {MAX_INSTRUCTION_CHARS}",
+                    g.chars().count()
+                ),
+            ))
+        }
+        Some(g) => Some(g.to_string()),
+    };
+    let Some(planner) = shared.planners.iter().position(|p| p.name == req.planner) else {
+        let names: Vec<&str> = shared.planners.iter().map(|p| p.name.as_str()).collect();
+        let shown: String = req.planner.chars().take(60).collect();
+        return Err((
+            400,
+            format!(
+                "no planner named {shown:?}; this server has {}",
+                names.join(", ")
+            ),
+        ));
+    };
+    let (tx, rx) = mpsc::channel(EVENT_BUFFER);
+    let control = Arc::new(Control::new(req.run));
+    let (id, session) = shared
+        .registry
+        .open(|| session::Session {
+            control: control.clone(),
+            events: Mutex::new(Some(rx)),
+        })
+        .map_err(|session::Full(n)| {
+            (
+                503,
+                format!("this server runs at most {n} episodes at once, and {n} are running; try again when one ends"),
+            )
+        })?;
+    let job = run::Job {
+        id: id.clone(),
+        episode,
+        planner,
+        goal,
+    };
+    let s = shared.clone();
+    if let Err(e) = std::thread::Builder::new()
+        .name(format!("episode {id}"))
+        .spawn(move || run::run(s, control, job, tx))
+    {
+        shared.registry.close(&id, None);
+        return Err((503, format!("cannot start the episode's thread: {e}")));
+    }
+    // A client that never opens the stream does not hold its place.
+    tokio::spawn(async move {
+        tokio::time::sleep(ATTACH_TIMEOUT).await;
+        let unread = session.events.lock().map(|mut e| e.take()).ok().flatten();
+        if unread.is_some() {
+            session.control.stop();
+        }
+    });
+    Ok(Created {
+        events: format!("/api/episodes/{id}/events"),
+        id,
+    })
+}
+
+async fn stream_events(mut stream: TcpStream, shared: &Shared, id: &str) -> std::io::Result<()> {
+    let Some(session) = shared.registry.get(id) else {
+        let m = format!("no running episode {id} (it has ended, or never was)");
+        return error(&mut stream, 404, &m).await;
+    };
+    let rx = session.events.lock().map(|mut e| e.take()).ok().flatten();
+    let Some(mut rx) = rx else {
+        let m = format!("episode {id} is streamed to its client already");
+        return error(&mut stream, 409, &m).await;
+    };
+    start_event_stream(&mut stream).await?;
+    let (mut reader, mut writer) = stream.into_split();
+    // The client sends nothing more: its end closing means it has gone, and its episode stops.
+    let control = session.control.clone();
+    let watcher = tokio::spawn(async move {
+        let mut buf = [0u8; 256];
+        while let Ok(n) = reader.read(&mut buf).await {
+            if n == 0 {
+                break;
+            }
+        }
+        control.stop();
+    });
+    let sent: std::io::Result<()> = async {
+        loop {
+            match tokio::time::timeout(PING, rx.recv()).await {
+                Ok(Some(event)) => {
+                    let text = event.to_sse().unwrap_or_else(|e| {
+                        format!(
+                            "event: error\ndata: {{\"kind\":\"error\",\"message\":{:?}}}\n\n",
+                            e.to_string()
+                        )
+                    });
+                    writer.write_all(text.as_bytes()).await?;
+                    if event.is_last() {
+                        return Ok(());
+                    }
+                }
+                Ok(None) => return Ok(()),
+                Err(_) => writer.write_all(b": ping\n\n").await?,
+            }
+        }
+    }
+    .await;
+    watcher.abort();
+    if sent.is_err() {
+        session.control.stop();
+    }
+    // Dropping the receiver fails the episode's next send, which stops it too.
+    drop(rx);
+    let _ = writer.shutdown().await;
+    sent
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ControlRequest {
+    command: Command,
+}
+
+async fn control(
+    stream: &mut TcpStream,
+    shared: &Shared,
+    id: &str,
+    body: &[u8],
+) -> std::io::Result<()> {
+    let req: ControlRequest = match serde_json::from_slice(body) {
+        Ok(r) => r,
+        Err(e) => {
+            let m = format!("the request body is not a command (run, step, pause or stop): {e}");
+            return error(stream, 400, &m).await;
+        }
+    };
+    let Some(session) = shared.registry.get(id) else {
+        let m = format!("no running episode {id} (it has ended, or never was)");
+        return error(stream, 404, &m).await;
+    };
+    session.control.command(req.command);
+    json(stream, &serde_json::json!({ "ok": true })).await
+}
+
+/// `/view/ID/…`: a finished episode in `scene-llm view`'s viewer, written the first time it
+/// is asked for.
+async fn view(stream: &mut TcpStream, shared: &Arc<Shared>, path: &str) -> std::io::Result<()> {
+    let rest = &path["/view/".len()..];
+    let Some((id, file)) = rest.split_once('/') else {
+        let location = format!("Location: /view/{rest}/\r\n");
+        return respond_with(stream, 302, "text/plain", &location, b"", true).await;
+    };
+    let Some(dir) = shared.registry.finished_dir(id) else {
+        let m = format!("no finished episode {id} on this server");
+        return error(stream, 404, &m).await;
+    };
+    if !dir.join("index.html").is_file() {
+        let s = shared.clone();
+        let d = dir.clone();
+        let title = format!("live episode {id}");
+        let written = tokio::task::spawn_blocking(move || -> Result<()> {
+            let _one = s.view_lock.lock().unwrap_or_else(|p| p.into_inner());
+            if !d.join("index.html").is_file() {
+                crate::viewer::write_single(
+                    &d,
+                    s.statics.layouts.clone(),
+                    s.statics.constants.clone(),
+                    &title,
+                )?;
+            }
+            Ok(())
+        })
+        .await;
+        match written {
+            Ok(Ok(())) => {}
+            Ok(Err(e)) => return error(stream, 500, &format!("{e:#}")).await,
+            Err(e) => return error(stream, 500, &e.to_string()).await,
+        }
+    }
+    match resolve(&dir, &format!("/{file}")) {
+        Resolved::File(p) => serve_file(stream, &p, true).await,
+        Resolved::Outside => error(stream, 403, "outside the episode's viewer").await,
+        Resolved::Missing => error(stream, 404, &format!("no {file} in the viewer of {id}")).await,
+    }
+}
