@@ -668,6 +668,22 @@ impl Browser {
         self.call("Input.insertText", json!({ "text": text }));
     }
 
+    /// The page as it shows now (`whole`: all of it, from the top), saved at `path` (a PNG);
+    /// its bytes.
+    fn screenshot(&mut self, path: &Path, whole: bool) -> Vec<u8> {
+        if whole {
+            self.eval("window.scrollTo(0, 0)");
+        }
+        let shot = self.call(
+            "Page.captureScreenshot",
+            json!({ "format": "png", "captureBeyondViewport": whole }),
+        );
+        let png = base64::decode(shot["data"].as_str().unwrap()).unwrap();
+        std::fs::write(path, &png).unwrap();
+        eprintln!("screenshot: {}", path.display());
+        png
+    }
+
     fn count(&mut self, selector: &str) -> u64 {
         self.eval(&format!(
             "document.querySelectorAll({}).length",
@@ -709,25 +725,8 @@ fn the_page_runs_readme_s_demo_task_step_by_step_in_chromium() {
         return;
     };
     let goal = "warm an apple and leave it on the table";
-    // What the CLI demo makes of the same task and words.
-    let demo = Command::new(env!("CARGO_BIN_EXE_scene-llm"))
-        .args(["demo", "--task", DEMO_TASK, "--repeat", "1", "--goal", goal])
-        .output()
-        .unwrap();
-    assert!(demo.status.success());
-    let demo = String::from_utf8(demo.stdout).unwrap();
-    let demo_steps = demo.matches("Next-step:").count();
-    let verdict = demo
-        .lines()
-        .find(|l| l.starts_with("SUCCESS:") || l.starts_with("FAILURE:"))
-        .unwrap()
-        .to_string();
-    // "SUCCESS: 3/3 goal conditions, 52 steps, 1 failed actions (stop)"
-    let (head, rest) = verdict.split_once(": ").unwrap();
-    let conditions = rest.split(' ').next().unwrap();
-    let actions = rest.split(", ").nth(1).unwrap().trim_end_matches(" steps");
-    let ended = rest.rsplit_once('(').unwrap().1.trim_end_matches(')');
-
+    let scene_llm = demo_of("scene-llm", goal);
+    let oracle = demo_of("oracle", goal);
     let dir = tempfile::tempdir().unwrap();
     let server = Server::start(&dir.path().join("out"), &[]);
     let url = format!("http://{}/", server.addr);
@@ -777,11 +776,7 @@ fn the_page_runs_readme_s_demo_task_step_by_step_in_chromium() {
     std::thread::sleep(Duration::from_secs(2));
     assert_eq!(b.count(".steps li"), 1);
     let first = b.eval("document.querySelector('.steps li .next b').textContent");
-    let first_demo = demo
-        .lines()
-        .find_map(|l| l.trim().strip_prefix("Next-step: "))
-        .unwrap();
-    assert_eq!(first, first_demo);
+    assert_eq!(first, scene_llm.first_step.as_str());
     b.wait_for(
         "the step's four pictures",
         "[...document.querySelectorAll('.frames img')].every((i) => i.complete && i.naturalWidth > 0)",
@@ -791,14 +786,9 @@ fn the_page_runs_readme_s_demo_task_step_by_step_in_chromium() {
         "[...document.querySelectorAll('.frames img')].map((i) => { const r = i.getBoundingClientRect(); \
          return [r.x, r.y, r.width, r.height]; })",
     );
-    let shot = b.call("Page.captureScreenshot", json!({ "format": "png" }));
-    let png = base64::decode(shot["data"].as_str().unwrap()).unwrap();
-    let keep = std::env::var_os("SCENE_LLM_SCREENSHOTS").map(std::path::PathBuf::from);
-    let shot_path = keep
-        .unwrap_or_else(|| dir.path().to_path_buf())
-        .join("serve-step.png");
-    std::fs::write(&shot_path, &png).unwrap();
-    eprintln!("screenshot at the first step: {}", shot_path.display());
+    let shots = std::env::var_os("SCENE_LLM_SCREENSHOTS")
+        .map_or_else(|| dir.path().to_path_buf(), std::path::PathBuf::from);
+    let png = b.screenshot(&shots.join("serve-step.png"), false);
     // The built-in simulator shades flat: a blank picture is one colour, a frame a few dozen.
     for (rect, least) in rects.as_array().unwrap().iter().zip([10, 10, 5, 4]) {
         let n = colours_in(&png, rect);
@@ -811,19 +801,9 @@ fn the_page_runs_readme_s_demo_task_step_by_step_in_chromium() {
         long,
     );
     let result = b.eval("document.querySelector('.result').textContent");
-    let result = result.as_str().unwrap();
-    assert!(
-        result.starts_with(&format!(
-            "{head}: {conditions} goal conditions, {demo_steps} steps, {actions} actions"
-        )),
-        "{result} against {verdict}"
-    );
-    assert!(result.contains(&format!("({ended})")), "{result}");
-    assert!(
-        result.contains("judged on the scene's own task"),
-        "{result}"
-    );
-    assert_eq!(b.count(".steps li") as usize, demo_steps);
+    scene_llm.check(result.as_str().unwrap());
+    assert_eq!(b.count(".steps li") as usize, scene_llm.steps);
+    b.screenshot(&shots.join("serve-end.png"), true);
     // The link opens the episode in the viewer.
     let href = b.eval("document.querySelector('.result a.view').getAttribute('href')");
     let view = href
@@ -836,4 +816,92 @@ fn the_page_runs_readme_s_demo_task_step_by_step_in_chromium() {
     let (status, html) = http(&server.addr, "GET", &view, b"");
     assert_eq!(status, 200);
     assert!(String::from_utf8_lossy(&html).contains("scene-llm viewer"));
+    // Reset, then the two planners side by side on the same words.
+    b.click("#reset");
+    assert_eq!(b.count(".column"), 0);
+    b.click("#compare");
+    b.eval("document.getElementById('planner2').value = 'oracle'");
+    b.click("#run");
+    b.wait_for(
+        "both ends",
+        "[...document.querySelectorAll('.result')].filter((r) => r.textContent.length > 0).length === 2",
+        long,
+    );
+    let columns = b.eval(
+        "[...document.querySelectorAll('.column')].map((c) => [c.querySelector('h2').firstChild.textContent, \
+         c.querySelector('.result').textContent, c.querySelectorAll('.steps li').length])",
+    );
+    let columns = columns.as_array().unwrap();
+    assert_eq!(columns.len(), 2);
+    for (column, want) in columns.iter().zip([&scene_llm, &oracle]) {
+        assert_eq!(column[0], want.planner.as_str());
+        want.check(column[1].as_str().unwrap());
+        assert_eq!(column[2], want.steps);
+    }
+}
+
+/// What `scene-llm demo` prints for README's demo task (repeat 1) in `goal`'s words.
+struct Demo {
+    planner: String,
+    first_step: String,
+    steps: usize,
+    /// "SUCCESS: 3/3 goal conditions, 52 steps, 1 failed actions (stop)"
+    verdict: String,
+}
+
+fn demo_of(planner: &str, goal: &str) -> Demo {
+    let out = Command::new(env!("CARGO_BIN_EXE_scene-llm"))
+        .args([
+            "demo",
+            "--task",
+            DEMO_TASK,
+            "--repeat",
+            "1",
+            "--goal",
+            goal,
+            "--planner",
+            planner,
+        ])
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let text = String::from_utf8(out.stdout).unwrap();
+    Demo {
+        planner: planner.to_string(),
+        first_step: text
+            .lines()
+            .find_map(|l| l.trim().strip_prefix("Next-step: "))
+            .unwrap()
+            .to_string(),
+        steps: text.matches("Next-step:").count(),
+        verdict: text
+            .lines()
+            .find(|l| l.starts_with("SUCCESS:") || l.starts_with("FAILURE:"))
+            .unwrap()
+            .to_string(),
+    }
+}
+
+impl Demo {
+    /// The page's result line says what the demo's verdict says.
+    fn check(&self, result: &str) {
+        let (head, rest) = self.verdict.split_once(": ").unwrap();
+        let conditions = rest.split(' ').next().unwrap();
+        let actions = rest.split(", ").nth(1).unwrap().trim_end_matches(" steps");
+        let ended = rest.rsplit_once('(').unwrap().1.trim_end_matches(')');
+        let want = format!(
+            "{head}: {conditions} goal conditions, {} steps, {actions} actions",
+            self.steps
+        );
+        assert!(
+            result.starts_with(&want),
+            "{result} against {}",
+            self.verdict
+        );
+        assert!(result.contains(&format!("({ended})")), "{result}");
+        assert!(
+            result.contains("judged on the scene's own task"),
+            "{result}"
+        );
+    }
 }

@@ -412,7 +412,7 @@ fn create(shared: &Arc<Shared>, body: &[u8]) -> Result<Created, (u16, String)> {
         .name(format!("episode {id}"))
         .spawn(move || run::run(s, control, job, tx))
     {
-        shared.registry.close(&id, None);
+        shared.registry.close(&id);
         return Err((503, format!("cannot start the episode's thread: {e}")));
     }
     // A client that never opens the stream does not hold its place.

@@ -2,7 +2,6 @@
 //! the client and wait at the client's gate, then the episode log saved for the viewer.
 
 use std::cell::{Cell, RefCell};
-use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -29,24 +28,15 @@ pub struct Job {
 /// of running episodes whatever happens.
 pub fn run(shared: Arc<Shared>, control: Arc<Control>, job: Job, tx: mpsc::Sender<Event>) {
     let id = job.id.clone();
-    let dir = match run_inner(&shared, &control, job, &tx) {
-        Ok(dir) => Some(dir),
-        Err(e) => {
-            let _ = tx.blocking_send(Event::Error {
-                message: format!("{e:#}"),
-            });
-            None
-        }
-    };
-    shared.registry.close(&id, dir);
+    if let Err(e) = run_inner(&shared, &control, job, &tx) {
+        let _ = tx.blocking_send(Event::Error {
+            message: format!("{e:#}"),
+        });
+    }
+    shared.registry.close(&id);
 }
 
-fn run_inner(
-    shared: &Shared,
-    control: &Control,
-    job: Job,
-    tx: &mpsc::Sender<Event>,
-) -> Result<PathBuf> {
+fn run_inner(shared: &Shared, control: &Control, job: Job, tx: &mpsc::Sender<Event>) -> Result<()> {
     let started = Instant::now();
     let named = &shared.planners[job.planner];
     let planner = named
@@ -123,11 +113,13 @@ fn run_inner(
         &records,
         &result,
     )?;
+    // Before the end is told: the page's link to the viewer works at once.
+    shared.registry.finished_in(&job.id, dir);
     send(Event::End(end_info(
         &result,
         records.len(),
         format!("/view/{}/", job.id),
         crate::viewer::episode_id(&t.task, episode.repeat_idx),
     )));
-    Ok(dir)
+    Ok(())
 }

@@ -178,16 +178,18 @@ impl Registry {
         self.running().get(id).cloned()
     }
 
-    /// The episode's thread has ended; `dir` holds its log if it finished.
-    pub fn close(&self, id: &str, dir: Option<PathBuf>) {
-        self.running().remove(id);
-        if let Some(dir) = dir {
-            let mut f = self.finished();
-            f.push_back((id.to_string(), dir));
-            while f.len() > FINISHED_KEPT {
-                f.pop_front();
-            }
+    /// The episode's log is in `dir`: its viewer may be asked for from now on.
+    pub fn finished_in(&self, id: &str, dir: PathBuf) {
+        let mut f = self.finished();
+        f.push_back((id.to_string(), dir));
+        while f.len() > FINISHED_KEPT {
+            f.pop_front();
         }
+    }
+
+    /// The episode's thread has ended.
+    pub fn close(&self, id: &str) {
+        self.running().remove(id);
     }
 
     /// The folder of a finished episode.
@@ -267,7 +269,8 @@ mod tests {
         let (b, _) = r.open(session).unwrap();
         assert_ne!(a, b);
         assert_eq!(r.open(session).err(), Some(Full(2)));
-        r.close(&a, Some(PathBuf::from("/tmp/a")));
+        r.finished_in(&a, PathBuf::from("/tmp/a"));
+        r.close(&a);
         assert!(r.get(&a).is_none() && r.get(&b).is_some());
         assert_eq!(r.finished_dir(&a), Some(PathBuf::from("/tmp/a")));
         assert!(r.open(session).is_ok());
