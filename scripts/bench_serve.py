@@ -27,7 +27,8 @@ def request(addr, method, path, body=b""):
     host, port = addr.split(":")
     with socket.create_connection((host, int(port))) as s:
         s.sendall(
-            f"{method} {path} HTTP/1.1\r\nHost: {addr}\r\nContent-Length: {len(body)}\r\n\r\n".encode()
+            f"{method} {path} HTTP/1.1\r\nHost: {addr}\r\nContent-Type: application/json\r\n"
+            f"Content-Length: {len(body)}\r\n\r\n".encode()
             + body
         )
         data = b""

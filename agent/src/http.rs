@@ -3,17 +3,20 @@
 //! allows, sent with `Content-Length`.
 
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
-use tokio::net::TcpStream;
+use tokio::net::{TcpListener, TcpStream};
 
 /// Longest request head read (a browser's is under 2 kB).
 pub const MAX_HEAD: usize = 16 * 1024;
 
-/// One request: its method, its target's path (still percent-encoded) and query, and its body.
+/// One request: its method, its target's path (still percent-encoded) and query, the headers
+/// the servers read, and its body.
 #[derive(Debug)]
 pub struct Request {
     pub method: String,
     pub path: String,
     pub query: String,
+    pub host: Option<String>,
+    pub content_type: Option<String>,
     pub body: Vec<u8>,
 }
 
@@ -22,8 +25,11 @@ pub struct Request {
 pub enum BadRequest {
     /// 400 with this text.
     Malformed(String),
-    /// 413: the body announced is larger than the limit.
-    TooLarge { announced: usize, limit: usize },
+    /// 413: the body announced is larger than the limit (`None`: than any number).
+    TooLarge {
+        announced: Option<u64>,
+        limit: usize,
+    },
     /// 411: a body without `Content-Length` (chunked).
     NoLength,
     /// The client went away or the socket failed.
@@ -33,6 +39,20 @@ pub enum BadRequest {
 impl From<std::io::Error> for BadRequest {
     fn from(e: std::io::Error) -> BadRequest {
         BadRequest::Io(e)
+    }
+}
+
+/// The next connection. A failed accept (no file descriptors left, a connection aborted before
+/// it was taken) waits a moment and tries again: the server goes on serving the others.
+pub async fn accept(listener: &TcpListener) -> TcpStream {
+    loop {
+        match listener.accept().await {
+            Ok((stream, _)) => return stream,
+            Err(e) => {
+                eprintln!("accepting a connection: {e}; trying again");
+                tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+            }
+        }
     }
 }
 
@@ -60,6 +80,12 @@ pub async fn read_request(stream: &mut TcpStream, max_body: usize) -> Result<Req
     let head = String::from_utf8_lossy(&data[..end]).into_owned();
     let mut lines = head.split("\r\n");
     let line = lines.next().unwrap_or_default();
+    // A bare CR or LF, or any other control character, would reach the headers written back.
+    if line.chars().any(char::is_control) {
+        return Err(BadRequest::Malformed(
+            "a control character in the request line".into(),
+        ));
+    }
     let mut parts = line.split(' ');
     let (method, target) = match (parts.next(), parts.next(), parts.next()) {
         (Some(m), Some(t), Some(v)) if !m.is_empty() && v.starts_with("HTTP/1.") => (m, t),
@@ -69,28 +95,53 @@ pub async fn read_request(stream: &mut TcpStream, max_body: usize) -> Result<Req
             )))
         }
     };
-    let mut length = 0usize;
+    let mut length: Option<u64> = None;
+    let (mut host, mut content_type) = (None, None);
     for header in lines {
         let Some((name, value)) = header.split_once(':') else {
             return Err(BadRequest::Malformed(format!(
                 "a header without ':': {header:?}"
             )));
         };
+        if name.is_empty() || name.contains(char::is_whitespace) {
+            return Err(BadRequest::Malformed(format!(
+                "a malformed header name: {name:?}"
+            )));
+        }
         let value = value.trim();
         if name.eq_ignore_ascii_case("content-length") {
-            length = value.parse().map_err(|_| {
-                BadRequest::Malformed(format!("Content-Length {value:?} is not a number"))
+            if value.is_empty() || !value.bytes().all(|b| b.is_ascii_digit()) {
+                return Err(BadRequest::Malformed(format!(
+                    "Content-Length {value:?} is not a number"
+                )));
+            }
+            let n = value.parse::<u64>().map_err(|_| BadRequest::TooLarge {
+                announced: None,
+                limit: max_body,
             })?;
+            if length.is_some_and(|l| l != n) {
+                return Err(BadRequest::Malformed(
+                    "two different Content-Lengths".into(),
+                ));
+            }
+            length = Some(n);
         } else if name.eq_ignore_ascii_case("transfer-encoding") {
             return Err(BadRequest::NoLength);
+        } else if name.eq_ignore_ascii_case("host") {
+            host = Some(value.to_string());
+        } else if name.eq_ignore_ascii_case("content-type") {
+            content_type = Some(value.to_string());
         }
     }
-    if length > max_body {
+    let length = length.unwrap_or(0);
+    if length > max_body as u64 {
         return Err(BadRequest::TooLarge {
-            announced: length,
+            announced: Some(length),
             limit: max_body,
         });
     }
+    // At most `max_body`, which is a usize.
+    let length = length as usize;
     let mut body = data[end + 4..].to_vec();
     while body.len() < length {
         let n = stream.read(&mut buf).await?;
@@ -108,8 +159,25 @@ pub async fn read_request(stream: &mut TcpStream, max_body: usize) -> Result<Req
         method: method.to_string(),
         path: path.to_string(),
         query: query.split('#').next().unwrap_or("").to_string(),
+        host,
+        content_type,
         body,
     })
+}
+
+/// After answering a request whose body was not read: read and drop what the client still
+/// sends (up to 1 MB, for up to 2 s), so that closing does not reset the connection before the
+/// client has read the answer.
+pub async fn drain(stream: &mut TcpStream) {
+    let mut buf = [0u8; 8192];
+    let mut left: usize = 1 << 20;
+    let deadline = tokio::time::Instant::now() + std::time::Duration::from_secs(2);
+    while left > 0 {
+        match tokio::time::timeout_at(deadline, stream.read(&mut buf)).await {
+            Ok(Ok(n)) if n > 0 => left = left.saturating_sub(n),
+            _ => break,
+        }
+    }
 }
 
 /// The value of `key` in a query string (`+` is a space), percent-decoded.
@@ -149,8 +217,10 @@ fn reason(status: u16) -> &'static str {
         404 => "Not Found",
         405 => "Method Not Allowed",
         408 => "Request Timeout",
+        409 => "Conflict",
         411 => "Length Required",
         413 => "Content Too Large",
+        415 => "Unsupported Media Type",
         503 => "Service Unavailable",
         _ => "Internal Server Error",
     }

@@ -123,6 +123,43 @@ impl Events {
         Events { reader }
     }
 
+    /// The names of the events that arrive within `d` (pings skipped).
+    fn names_within(&mut self, d: Duration) -> Vec<String> {
+        let deadline = Instant::now() + d;
+        let mut names = Vec::new();
+        let mut line = String::new();
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                break;
+            }
+            self.reader.get_ref().set_read_timeout(Some(left)).unwrap();
+            line.clear();
+            match self.reader.read_line(&mut line) {
+                Ok(0) => break,
+                Ok(_) => {
+                    if let Some(n) = line.trim_end().strip_prefix("event: ") {
+                        names.push(n.to_string());
+                    }
+                }
+                Err(e)
+                    if matches!(
+                        e.kind(),
+                        std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                    ) =>
+                {
+                    break
+                }
+                Err(e) => panic!("{e}"),
+            }
+        }
+        self.reader
+            .get_ref()
+            .set_read_timeout(Some(Duration::from_secs(300)))
+            .unwrap();
+        names
+    }
+
     /// The next event (pings skipped): its name and data; `None` when the stream ends.
     fn next(&mut self) -> Option<(String, Value)> {
         let (mut name, mut line) = (String::new(), String::new());
@@ -269,8 +306,9 @@ fn twenty_clients_at_once_each_get_their_own_episode_and_those_who_leave_free_th
             .collect();
         let logged = &lines.last().unwrap()["result"];
         if leaves(i) {
-            // It hung up after its one step: its episode stopped there.
-            assert_eq!(steps.len(), 1);
+            // It hung up after its one step: its episode stopped there, one step done.
+            let done = lines.iter().filter(|l| l["kind"] == "high_level").count();
+            assert_eq!(done, 1, "client {i}");
             assert_eq!(logged["ended_because"], "stopped by the user", "client {i}");
             continue;
         }
@@ -312,17 +350,22 @@ fn twenty_clients_at_once_each_get_their_own_episode_and_those_who_leave_free_th
         assert_eq!(logged["success"], want.success);
     }
     assert_eq!(get_json(&addr, "/api/status")["finished"], 20);
-    // A second round leaves the server no bigger than the first did (each episode's memory
-    // is freed), and the peak stays far below the machine's.
+    // Two more rounds add less than the first did (each episode's memory is freed: an
+    // episode's scene memory and map left behind would add about as much again per round),
+    // and the peak stays far below the machine's.
     round("second round");
-    let (rss_second, peak) = memory_kb(server.pid());
-    eprintln!("server memory: idle {rss_idle} kB, after a round {rss_first} kB, after two {rss_second} kB, peak {peak} kB");
+    round("third round");
+    let (rss_third, peak) = memory_kb(server.pid());
+    eprintln!(
+        "server memory: idle {rss_idle} kB, after a round {rss_first} kB, after three \
+         {rss_third} kB, peak {peak} kB"
+    );
     assert!(
-        rss_second < rss_first + rss_first / 4,
-        "memory grew from {rss_first} kB to {rss_second} kB over a second round"
+        rss_third - rss_first < rss_first - rss_idle,
+        "memory grew from {rss_first} kB to {rss_third} kB over two more rounds"
     );
     assert!(peak < 4 * 1024 * 1024, "peak {peak} kB");
-    assert_eq!(get_json(&addr, "/api/status")["finished"], 40);
+    assert_eq!(get_json(&addr, "/api/status")["finished"], 60);
 }
 
 #[test]
@@ -412,13 +455,49 @@ fn hostile_requests_get_their_message_and_the_server_keeps_serving() {
     );
     assert!(m.contains("unknown field `path`"), "{m}");
     alive();
-    // A body over the limit is refused from its length, before it is read.
+    // Not JSON, or a page of another site reaching this server by a name that resolves here.
     let mut s = TcpStream::connect(addr).unwrap();
     write!(
         s,
-        "POST /api/episodes HTTP/1.1\r\nContent-Length: 100000\r\n\r\n"
+        "POST /api/episodes HTTP/1.1\r\nContent-Type: text/plain\r\nContent-Length: 2\r\n\r\n{{}}"
     )
     .unwrap();
+    let mut reply = String::new();
+    s.read_to_string(&mut reply).unwrap();
+    assert!(
+        reply.starts_with("HTTP/1.1 415") && reply.contains("application/json"),
+        "{reply}"
+    );
+    let mut s = TcpStream::connect(addr).unwrap();
+    write!(
+        s,
+        "GET /api/status HTTP/1.1\r\nHost: evil.example:8080\r\n\r\n"
+    )
+    .unwrap();
+    let mut reply = String::new();
+    s.read_to_string(&mut reply).unwrap();
+    assert!(
+        reply.starts_with("HTTP/1.1 403") && reply.contains("localhost only"),
+        "{reply}"
+    );
+    let long_name = "x".repeat(5000);
+    let m = refused(
+        addr,
+        "POST",
+        "/api/episodes",
+        &episode(json!({ "task": long_name })),
+        404,
+    );
+    assert!(m.contains("longer than any task"), "{m}");
+    // A body over the limit is refused from its length, before it is read; the client that
+    // sends it whole still reads the answer.
+    let mut s = TcpStream::connect(addr).unwrap();
+    write!(
+        s,
+        "POST /api/episodes HTTP/1.1\r\nContent-Type: application/json\r\nContent-Length: 100000\r\n\r\n"
+    )
+    .unwrap();
+    s.write_all(&vec![b' '; 100_000]).unwrap();
     let mut reply = String::new();
     s.read_to_string(&mut reply).unwrap();
     assert!(reply.starts_with("HTTP/1.1 413"), "{reply}");
@@ -502,6 +581,7 @@ fn hostile_requests_get_their_message_and_the_server_keeps_serving() {
         get_json(addr, "/api/status")["running"] == 1
     });
     let third = open(0);
+    let mut e = Events::open(addr, &third);
     // A client that disconnects mid-episode: its paused episode ends and frees its place.
     drop(streams);
     wait_until(
@@ -509,7 +589,17 @@ fn hostile_requests_get_their_message_and_the_server_keeps_serving() {
         Duration::from_secs(30),
         || get_json(addr, "/api/status")["running"] == 1,
     );
-    let mut e = Events::open(addr, &third);
+    // Step takes exactly one high-level step, then nothing comes while it waits.
+    assert_eq!(e.next().unwrap().0, "start");
+    let (s, _) = post(
+        addr,
+        &format!("/api/episodes/{third}/control"),
+        &json!({"command": "step"}),
+    );
+    assert_eq!(s, 200);
+    assert_eq!(e.next().unwrap().0, "plan");
+    assert_eq!(e.next().unwrap().0, "step");
+    assert_eq!(e.names_within(Duration::from_secs(3)), Vec::<String>::new());
     let (s, _) = post(
         addr,
         &format!("/api/episodes/{third}/control"),
@@ -756,6 +846,11 @@ fn the_page_runs_readme_s_demo_task_step_by_step_in_chromium() {
         long,
     );
     assert_eq!(b.count("#goals li"), 3);
+    // The annotation's own words: nothing to warn about.
+    assert_eq!(
+        b.eval("document.getElementById('notice').hidden"),
+        json!(true)
+    );
     b.type_into("#instruction", goal);
     // Its own words: the page says what success is judged on.
     let notice = b.eval("document.getElementById('notice').hidden ? '' : document.getElementById('notice').textContent");

@@ -31,7 +31,7 @@ use tokio::sync::mpsc;
 
 use crate::data::StaticData;
 use crate::http::{
-    query_param, read_request, respond, respond_with, start_event_stream, BadRequest,
+    accept, drain, query_param, read_request, respond, respond_with, start_event_stream, BadRequest,
 };
 use crate::planning::SceneLlm;
 use crate::viewer::{resolve, serve_file, Resolved};
@@ -53,6 +53,10 @@ const PING: Duration = Duration::from_secs(2);
 const EVENT_BUFFER: usize = 4;
 /// The most tasks one search returns.
 const MAX_LISTED: usize = 200;
+/// A write to a client that takes longer than this means the client has stopped reading.
+const WRITE_TIMEOUT: Duration = Duration::from_secs(30);
+/// Pictures rendered at once for requests (start frames, viewers); more wait their turn.
+const RENDERS_AT_ONCE: usize = 2;
 
 const PAGE_HTML: &str = include_str!("page/index.html");
 const PAGE_JS: &str = include_str!("page/live.js");
@@ -76,6 +80,10 @@ pub struct Shared {
     pub out: PathBuf,
     /// One viewer written at a time.
     view_lock: Mutex<()>,
+    renders: tokio::sync::Semaphore,
+    /// Bound to a loopback address: requests must name a loopback host (no other site's page,
+    /// through a name that resolves here, drives it).
+    loopback: bool,
 }
 
 impl Shared {
@@ -99,13 +107,14 @@ impl Shared {
             out: std::fs::canonicalize(out)
                 .with_context(|| format!("reading {}", out.display()))?,
             view_lock: Mutex::new(()),
+            renders: tokio::sync::Semaphore::new(RENDERS_AT_ONCE),
+            loopback: true,
         })
     }
 }
 
 /// Serve on `addr` until the process ends; `ready` gets the bound address (port 0 picks one).
-pub fn serve(shared: Shared, addr: &str, ready: impl FnOnce(SocketAddr)) -> Result<()> {
-    let shared = Arc::new(shared);
+pub fn serve(mut shared: Shared, addr: &str, ready: impl FnOnce(SocketAddr)) -> Result<()> {
     let runtime = tokio::runtime::Builder::new_current_thread()
         .enable_io()
         .enable_time()
@@ -115,9 +124,12 @@ pub fn serve(shared: Shared, addr: &str, ready: impl FnOnce(SocketAddr)) -> Resu
         let listener = TcpListener::bind(addr)
             .await
             .with_context(|| format!("serve {addr}: cannot listen there"))?;
-        ready(listener.local_addr()?);
+        let at = listener.local_addr()?;
+        shared.loopback = at.ip().is_loopback();
+        let shared = Arc::new(shared);
+        ready(at);
         loop {
-            let (stream, _) = listener.accept().await?;
+            let stream = accept(&listener).await;
             let shared = shared.clone();
             tokio::spawn(async move {
                 // A client that hangs up mid-request is its own business.
@@ -156,17 +168,37 @@ async fn answer(mut stream: TcpStream, shared: Arc<Shared>) -> std::io::Result<(
             return error(&mut stream, 408, &m).await;
         }
         Ok(Err(BadRequest::Io(e))) => return Err(e),
-        Ok(Err(BadRequest::Malformed(m))) => return error(&mut stream, 400, &m).await,
-        Ok(Err(BadRequest::TooLarge { announced, limit })) => {
-            let m =
-                format!("the request body is {announced} bytes; this server reads at most {limit}");
-            return error(&mut stream, 413, &m).await;
-        }
-        Ok(Err(BadRequest::NoLength)) => {
-            return error(&mut stream, 411, "send the body with a Content-Length").await
+        Ok(Err(bad)) => {
+            let (status, m) = match bad {
+                BadRequest::TooLarge { announced, limit } => (
+                    413,
+                    format!(
+                        "the request body is {} bytes; this server reads at most {limit}",
+                        announced.map_or_else(|| "too many".to_string(), |n| n.to_string())
+                    ),
+                ),
+                BadRequest::NoLength => (411, "send the body with a Content-Length".to_string()),
+                BadRequest::Malformed(m) => (400, m),
+                BadRequest::Io(e) => return Err(e),
+            };
+            error(&mut stream, status, &m).await?;
+            // The body was not read: let the client read the answer before the close.
+            drain(&mut stream).await;
+            return Ok(());
         }
         Ok(Ok(r)) => r,
     };
+    if let Some(m) = refuse_origin(&shared, &request) {
+        return error(&mut stream, 403, &m).await;
+    }
+    if request.method == "POST"
+        && !request
+            .content_type
+            .as_deref()
+            .is_some_and(|t| t.starts_with("application/json"))
+    {
+        return error(&mut stream, 415, "send the body as application/json").await;
+    }
     let (method, path) = (request.method.as_str(), request.path.as_str());
     let get = method == "GET";
     match path {
@@ -235,6 +267,23 @@ async fn answer(mut stream: TcpStream, shared: Arc<Shared>) -> std::io::Result<(
         }
         p => error(&mut stream, 404, &format!("no such resource: {p}")).await,
     }
+}
+
+/// A loopback server refuses a request that names another host: a page elsewhere that reached
+/// it through a name resolving here (a browser always sends the host it asked for).
+fn refuse_origin(shared: &Shared, request: &crate::http::Request) -> Option<String> {
+    if !shared.loopback {
+        return None;
+    }
+    let host = request.host.as_deref()?;
+    let name = match host.rsplit_once(':') {
+        Some((name, port)) if port.bytes().all(|b| b.is_ascii_digit()) => name,
+        _ => host,
+    };
+    let local =
+        name.eq_ignore_ascii_case("localhost") || name == "[::1]" || name.starts_with("127.");
+    let shown: String = host.chars().take(80).collect();
+    (!local).then(|| format!("this server answers requests for localhost only, not for {shown:?}"))
 }
 
 #[derive(Serialize)]
@@ -315,6 +364,9 @@ async fn start_frame(
     let episode = match episode_of(shared, &task, repeat) {
         Ok(e) => e,
         Err((status, m)) => return error(stream, status, &m).await,
+    };
+    let Ok(_turn) = shared.renders.acquire().await else {
+        return error(stream, 503, "the server is shutting down").await;
     };
     let s = shared.clone();
     let png = tokio::task::spawn_blocking(move || -> Result<Vec<u8>> {
@@ -416,12 +468,14 @@ fn create(shared: &Arc<Shared>, body: &[u8]) -> Result<Created, (u16, String)> {
         return Err((503, format!("cannot start the episode's thread: {e}")));
     }
     // A client that never opens the stream does not hold its place.
+    let (s, key) = (shared.clone(), id.clone());
     tokio::spawn(async move {
         tokio::time::sleep(ATTACH_TIMEOUT).await;
         let unread = session.events.lock().map(|mut e| e.take()).ok().flatten();
         if unread.is_some() {
             session.control.stop();
         }
+        s.registry.attached(&key);
     });
     Ok(Created {
         events: format!("/api/episodes/{id}/events"),
@@ -435,14 +489,30 @@ async fn stream_events(mut stream: TcpStream, shared: &Shared, id: &str) -> std:
         return error(&mut stream, 404, &m).await;
     };
     let rx = session.events.lock().map(|mut e| e.take()).ok().flatten();
+    shared.registry.attached(id);
     let Some(mut rx) = rx else {
-        let m = format!("episode {id} is streamed to its client already");
+        let m = format!("episode {id} is streamed to its client already (or was given up)");
         return error(&mut stream, 409, &m).await;
     };
+    let control = session.control.clone();
+    let sent = send_events(stream, &mut rx, &control).await;
+    // However the stream ended, an episode not over yet has lost its client: it stops, and
+    // dropping the receiver fails its next send.
+    control.stop();
+    drop(rx);
+    sent
+}
+
+/// The events of one episode to its client until the last, or until the client goes.
+async fn send_events(
+    mut stream: TcpStream,
+    rx: &mut mpsc::Receiver<events::Event>,
+    control: &Arc<Control>,
+) -> std::io::Result<()> {
     start_event_stream(&mut stream).await?;
     let (mut reader, mut writer) = stream.into_split();
     // The client sends nothing more: its end closing means it has gone, and its episode stops.
-    let control = session.control.clone();
+    let watch = control.clone();
     let watcher = tokio::spawn(async move {
         let mut buf = [0u8; 256];
         while let Ok(n) = reader.read(&mut buf).await {
@@ -450,35 +520,42 @@ async fn stream_events(mut stream: TcpStream, shared: &Shared, id: &str) -> std:
                 break;
             }
         }
-        control.stop();
+        watch.stop();
     });
     let sent: std::io::Result<()> = async {
         loop {
-            match tokio::time::timeout(PING, rx.recv()).await {
+            let text = match tokio::time::timeout(PING, rx.recv()).await {
                 Ok(Some(event)) => {
+                    let last = event.is_last();
                     let text = event.to_sse().unwrap_or_else(|e| {
-                        format!(
-                            "event: error\ndata: {{\"kind\":\"error\",\"message\":{:?}}}\n\n",
-                            e.to_string()
-                        )
+                        let data = serde_json::json!({ "kind": "error", "message": e.to_string() });
+                        format!("event: error\ndata: {data}\n\n")
                     });
-                    writer.write_all(text.as_bytes()).await?;
-                    if event.is_last() {
-                        return Ok(());
-                    }
+                    (text, last)
                 }
                 Ok(None) => return Ok(()),
-                Err(_) => writer.write_all(b": ping\n\n").await?,
+                // Nothing new: the client gone (the watcher stopped the episode) ends the
+                // stream; else a comment keeps it open.
+                Err(_) if control.is_stopped() && rx.is_empty() => return Ok(()),
+                Err(_) => (": ping\n\n".to_string(), false),
+            };
+            match tokio::time::timeout(WRITE_TIMEOUT, writer.write_all(text.0.as_bytes())).await {
+                Ok(Ok(())) => {}
+                Ok(Err(e)) => return Err(e),
+                Err(_) => {
+                    return Err(std::io::Error::new(
+                        std::io::ErrorKind::TimedOut,
+                        "the client stopped reading",
+                    ))
+                }
+            }
+            if text.1 {
+                return Ok(());
             }
         }
     }
     .await;
     watcher.abort();
-    if sent.is_err() {
-        session.control.stop();
-    }
-    // Dropping the receiver fails the episode's next send, which stops it too.
-    drop(rx);
     let _ = writer.shutdown().await;
     sent
 }
@@ -510,6 +587,9 @@ async fn control(
     json(stream, &serde_json::json!({ "ok": true })).await
 }
 
+/// Marks an episode's folder whose viewer is written whole.
+const VIEW_WRITTEN: &str = ".viewer-written";
+
 /// `/view/ID/…`: a finished episode in `scene-llm view`'s viewer, written the first time it
 /// is asked for.
 async fn view(stream: &mut TcpStream, shared: &Arc<Shared>, path: &str) -> std::io::Result<()> {
@@ -522,19 +602,29 @@ async fn view(stream: &mut TcpStream, shared: &Arc<Shared>, path: &str) -> std::
         let m = format!("no finished episode {id} on this server");
         return error(stream, 404, &m).await;
     };
-    if !dir.join("index.html").is_file() {
+    if file == "log.jsonl" {
+        // The log names paths on this machine; the viewer does not need it.
+        return error(stream, 404, &format!("no {file} in the viewer of {id}")).await;
+    }
+    if !dir.join(VIEW_WRITTEN).is_file() {
+        let Ok(_turn) = shared.renders.acquire().await else {
+            return error(stream, 503, "the server is shutting down").await;
+        };
         let s = shared.clone();
         let d = dir.clone();
         let title = format!("live episode {id}");
         let written = tokio::task::spawn_blocking(move || -> Result<()> {
             let _one = s.view_lock.lock().unwrap_or_else(|p| p.into_inner());
-            if !d.join("index.html").is_file() {
+            if !d.join(VIEW_WRITTEN).is_file() {
                 crate::viewer::write_single(
                     &d,
                     s.statics.layouts.clone(),
                     s.statics.constants.clone(),
                     &title,
                 )?;
+                // Written last: a viewer half written (a failure, a request in between) is
+                // written again.
+                crate::files::write_atomic(&d.join(VIEW_WRITTEN), b"")?;
             }
             Ok(())
         })

@@ -3,7 +3,7 @@
 
 use std::cell::{Cell, RefCell};
 use std::sync::Arc;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use envs::alfred::{Episode, Goal};
@@ -24,16 +24,61 @@ pub struct Job {
     pub goal: Option<String>,
 }
 
-/// Runs `job` to its end (or until stopped), streams it on `tx`, and leaves the server's list
-/// of running episodes whatever happens.
-pub fn run(shared: Arc<Shared>, control: Arc<Control>, job: Job, tx: mpsc::Sender<Event>) {
-    let id = job.id.clone();
-    if let Err(e) = run_inner(&shared, &control, job, &tx) {
-        let _ = tx.blocking_send(Event::Error {
-            message: format!("{e:#}"),
-        });
+/// Gives the episode's place back however its thread ends, a panic included.
+struct Place<'a> {
+    shared: &'a Shared,
+    id: String,
+}
+
+impl Drop for Place<'_> {
+    fn drop(&mut self) {
+        self.shared.registry.close(&self.id);
     }
-    shared.registry.close(&id);
+}
+
+/// How long an episode waits for a client that reads nothing before it stops.
+const SEND_PATIENCE: Duration = Duration::from_secs(60);
+
+/// Hands `event` to the client's stream; false (and the episode stopped) when the client is
+/// gone, has stopped the episode, or has read nothing for [`SEND_PATIENCE`].
+fn send(tx: &mpsc::Sender<Event>, control: &Control, event: Event) -> bool {
+    let start = Instant::now();
+    let mut event = event;
+    loop {
+        match tx.try_send(event) {
+            Ok(()) => return true,
+            Err(mpsc::error::TrySendError::Full(e))
+                if !control.is_stopped() && start.elapsed() < SEND_PATIENCE =>
+            {
+                event = e;
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            Err(_) => {
+                control.stop();
+                return false;
+            }
+        }
+    }
+}
+
+/// Runs `job` to its end (or until stopped), streams it on `tx`, and gives its place back
+/// whatever happens.
+pub fn run(shared: Arc<Shared>, control: Arc<Control>, job: Job, tx: mpsc::Sender<Event>) {
+    let _place = Place {
+        shared: &shared,
+        id: job.id.clone(),
+    };
+    let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        run_inner(&shared, &control, job, &tx)
+    }));
+    let message = match outcome {
+        Ok(Ok(())) => return,
+        Ok(Err(e)) => format!("{e:#}"),
+        Err(_) => "the episode stopped on an internal error (a panic); see the server's log".into(),
+    };
+    shared.registry.close(&_place.id);
+    // Its place is free already; the client still hears why.
+    send(&tx, &control, Event::Error { message });
 }
 
 fn run_inner(shared: &Shared, control: &Control, job: Job, tx: &mpsc::Sender<Event>) -> Result<()> {
@@ -48,12 +93,10 @@ fn run_inner(shared: &Shared, control: &Control, job: Job, tx: &mpsc::Sender<Eve
     let annotation = episode.goal_instruction().to_string();
     let goal = job.goal.clone().unwrap_or_else(|| annotation.clone());
     // A client gone away stops its episode at the next step.
-    let send = |e: Event| {
-        if tx.blocking_send(e).is_err() {
-            control.stop();
-        }
+    let tell = |e: Event| {
+        send(tx, control, e);
     };
-    send(Event::Start(StartInfo {
+    tell(Event::Start(StartInfo {
         id: job.id.clone(),
         task: t.task.clone(),
         repeat: episode.repeat_idx,
@@ -71,7 +114,7 @@ fn run_inner(shared: &Shared, control: &Control, job: Job, tx: &mpsc::Sender<Eve
         goal: Some(goal),
         gate: Some(Box::new(|| control.pass())),
         on_plan: Some(Box::new(|saw: &str, step: &envs::alfred::PlanStep| {
-            send(Event::Plan {
+            tell(Event::Plan {
                 n: steps.get() + 1,
                 saw: saw.to_string(),
                 step: step.to_string(),
@@ -80,7 +123,7 @@ fn run_inner(shared: &Shared, control: &Control, job: Job, tx: &mpsc::Sender<Eve
         on_step: Some(Box::new(|v: &StepView<'_>| {
             steps.set(steps.get() + 1);
             match step_info(steps.get(), v, started.elapsed().as_secs_f64()) {
-                Ok(info) => send(Event::Step(Box::new(info))),
+                Ok(info) => tell(Event::Step(Box::new(info))),
                 Err(e) => {
                     *failed.borrow_mut() = Some(e);
                     control.stop();
@@ -113,9 +156,11 @@ fn run_inner(shared: &Shared, control: &Control, job: Job, tx: &mpsc::Sender<Eve
         &records,
         &result,
     )?;
-    // Before the end is told: the page's link to the viewer works at once.
+    // Before the end is told: the page's link to the viewer works at once, and a client that
+    // starts another episode on hearing it finds the place free.
     shared.registry.finished_in(&job.id, dir);
-    send(Event::End(end_info(
+    shared.registry.close(&job.id);
+    tell(Event::End(end_info(
         &result,
         records.len(),
         format!("/view/{}/", job.id),

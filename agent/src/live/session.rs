@@ -66,11 +66,13 @@ impl Control {
         let mut g = self.lock();
         g.touched = Some(Instant::now());
         match c {
-            Command::Run => g.running = true,
-            Command::Step => {
-                g.running = false;
-                g.permits += 1;
+            Command::Run => {
+                g.running = true;
+                g.permits = 0;
             }
+            // While running, the step under way is the one: stop after it.
+            Command::Step if g.running => g.running = false,
+            Command::Step => g.permits += 1,
             Command::Pause => {
                 g.running = false;
                 g.permits = 0;
@@ -123,9 +125,13 @@ pub struct Session {
     pub events: Mutex<Option<mpsc::Receiver<super::events::Event>>>,
 }
 
-/// The episodes running now, and the folders of those finished (for their viewer links).
+/// The episodes running now, those ended before their client came for their events, and the
+/// folders of those finished (for their viewer links).
 pub struct Registry {
     running: Mutex<HashMap<String, Arc<Session>>>,
+    /// Ended, their events still unread: found by id until the client attaches or the attach
+    /// time is up; they hold no place.
+    unattached: Mutex<HashMap<String, Arc<Session>>>,
     finished: Mutex<VecDeque<(String, PathBuf)>>,
     pub capacity: usize,
     next: Mutex<u64>,
@@ -142,6 +148,7 @@ impl Registry {
     pub fn new(capacity: usize) -> Registry {
         Registry {
             running: Mutex::new(HashMap::new()),
+            unattached: Mutex::new(HashMap::new()),
             finished: Mutex::new(VecDeque::new()),
             capacity,
             next: Mutex::new(0),
@@ -174,8 +181,19 @@ impl Registry {
         Ok((id, s))
     }
 
+    fn unattached(&self) -> MutexGuard<'_, HashMap<String, Arc<Session>>> {
+        self.unattached.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// A running episode, or one ended whose events nobody has read yet.
     pub fn get(&self, id: &str) -> Option<Arc<Session>> {
-        self.running().get(id).cloned()
+        let running = self.running().get(id).cloned();
+        running.or_else(|| self.unattached().get(id).cloned())
+    }
+
+    /// Its events are taken (or given up): an ended episode need not be found any more.
+    pub fn attached(&self, id: &str) {
+        self.unattached().remove(id);
     }
 
     /// The episode's log is in `dir`: its viewer may be asked for from now on.
@@ -187,9 +205,16 @@ impl Registry {
         }
     }
 
-    /// The episode's thread has ended.
+    /// The episode holds no place any more (its thread is ending); if its events were never
+    /// taken, it can still be found until they are.
     pub fn close(&self, id: &str) {
-        self.running().remove(id);
+        let Some(s) = self.running().remove(id) else {
+            return;
+        };
+        let unread = s.events.lock().map(|e| e.is_some()).unwrap_or(false);
+        if unread {
+            self.unattached().insert(id.to_string(), s);
+        }
     }
 
     /// The folder of a finished episode.
@@ -265,15 +290,46 @@ mod tests {
             control: Arc::new(Control::new(true)),
             events: Mutex::new(None),
         };
-        let (a, _) = r.open(session).unwrap();
+        let (a, sa) = r.open(session).unwrap();
         let (b, _) = r.open(session).unwrap();
+        // `a`'s client takes its events.
+        sa.events.lock().unwrap().take();
         assert_ne!(a, b);
         assert_eq!(r.open(session).err(), Some(Full(2)));
         r.finished_in(&a, PathBuf::from("/tmp/a"));
         r.close(&a);
         assert!(r.get(&a).is_none() && r.get(&b).is_some());
         assert_eq!(r.finished_dir(&a), Some(PathBuf::from("/tmp/a")));
-        assert!(r.open(session).is_ok());
+        let (c, _) = r
+            .open(|| Session {
+                control: Arc::new(Control::new(true)),
+                events: Mutex::new(Some(mpsc::channel(1).1)),
+            })
+            .unwrap();
         assert_eq!((r.running_count(), r.finished_count()), (2, 1));
+        // `c` ends before its client came: no place held, still found until attached.
+        r.close(&c);
+        assert_eq!(r.running_count(), 1);
+        assert!(r.get(&c).is_some());
+        r.attached(&c);
+        assert!(r.get(&c).is_none());
+    }
+
+    #[test]
+    fn step_while_running_stops_after_the_step_under_way() {
+        let c = Control::new(true);
+        c.command(Command::Step);
+        let waiter = {
+            let c = Arc::new(c);
+            let w = c.clone();
+            (std::thread::spawn(move || w.pass()), c)
+        };
+        std::thread::sleep(Duration::from_millis(100));
+        assert!(
+            !waiter.0.is_finished(),
+            "a Step while running took a second step"
+        );
+        waiter.1.command(Command::Step);
+        assert_eq!(waiter.0.join().unwrap(), ControlFlow::Continue(()));
     }
 }

@@ -10,7 +10,13 @@ use serde::Serialize;
 
 pub struct Catalogue {
     trajectories: Vec<Arc<Trajectory>>,
+    /// Each task's row, and its name and goals in lower case (what a search reads).
+    rows: Vec<(TaskRow, String)>,
 }
+
+/// A search reads at most this many characters and words of its query.
+const MAX_QUERY_CHARS: usize = 200;
+const MAX_QUERY_WORDS: usize = 12;
 
 /// One task as the page lists it.
 #[derive(Clone, Debug, Serialize)]
@@ -36,7 +42,15 @@ impl Catalogue {
             "{} holds no trajectories",
             path.display()
         );
-        Ok(Catalogue { trajectories })
+        let rows = trajectories
+            .iter()
+            .map(|t| {
+                let r = row(t);
+                let text = format!("{} {}", r.task, r.goals.join(" ")).to_lowercase();
+                (r, text)
+            })
+            .collect();
+        Ok(Catalogue { trajectories, rows })
     }
 
     pub fn len(&self) -> usize {
@@ -53,8 +67,19 @@ impl Catalogue {
 
     /// An unknown task's message, with the nearest names.
     pub fn unknown(&self, task: &str) -> String {
-        let names: Vec<String> = self.trajectories.iter().map(|t| t.task.clone()).collect();
         let shown: String = task.chars().take(120).collect();
+        // Edit distances to every name cost the square of the length: no suggestion for a
+        // name longer than any task's.
+        let longest = self
+            .trajectories
+            .iter()
+            .map(|t| t.task.len())
+            .max()
+            .unwrap_or(0);
+        if task.len() > longest + 20 {
+            return format!("no task named {shown:?} here (longer than any task's name)");
+        }
+        let names: Vec<String> = self.trajectories.iter().map(|t| t.task.clone()).collect();
         format!(
             "no task named {shown:?} here{}",
             crate::data::suggestions(task, &names)
@@ -64,16 +89,21 @@ impl Catalogue {
     /// The tasks whose name or goals hold every word of `query` (any case), first `limit`,
     /// and how many matched.
     pub fn search(&self, query: &str, limit: usize) -> (usize, Vec<TaskRow>) {
-        let words: Vec<String> = query.split_whitespace().map(str::to_lowercase).collect();
+        let query: String = query.chars().take(MAX_QUERY_CHARS).collect();
+        let mut words: Vec<String> = query
+            .split_whitespace()
+            .take(MAX_QUERY_WORDS)
+            .map(str::to_lowercase)
+            .collect();
+        words.sort();
+        words.dedup();
         let mut matched = 0;
         let mut rows = Vec::new();
-        for t in &self.trajectories {
-            let row = row(t);
-            let text = format!("{} {}", row.task, row.goals.join(" ")).to_lowercase();
+        for (row, text) in &self.rows {
             if words.iter().all(|w| text.contains(w.as_str())) {
                 matched += 1;
                 if rows.len() < limit {
-                    rows.push(row);
+                    rows.push(row.clone());
                 }
             }
         }

@@ -22,6 +22,7 @@ pub fn serve(root: &Path, addr: &str, ready: impl FnOnce(SocketAddr)) -> Result<
     );
     let runtime = tokio::runtime::Builder::new_current_thread()
         .enable_io()
+        .enable_time()
         .build()
         .context("starting the HTTP server's runtime")?;
     runtime.block_on(async move {
@@ -30,7 +31,7 @@ pub fn serve(root: &Path, addr: &str, ready: impl FnOnce(SocketAddr)) -> Result<
             .with_context(|| format!("--serve {addr}: cannot listen there"))?;
         ready(listener.local_addr()?);
         loop {
-            let (stream, _) = listener.accept().await?;
+            let stream = crate::http::accept(&listener).await;
             let root = root.clone();
             tokio::spawn(async move {
                 // A client that hangs up mid-request is its own business.

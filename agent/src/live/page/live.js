@@ -12,7 +12,7 @@
     for (const k of kids) e.append(k instanceof Node ? k : document.createTextNode(String(k)));
     return e;
   };
-  const state = { config: null, task: null, episodes: [] };
+  const state = { config: null, task: null, episodes: [], busy: false, searches: 0 };
 
   function say(message) {
     $("message").textContent = message || "";
@@ -32,8 +32,11 @@
   let searchTimer = null;
   async function search() {
     const q = $("search").value;
+    const mine = ++state.searches;
     try {
       const list = await api("/api/tasks?q=" + encodeURIComponent(q));
+      if (mine !== state.searches) return; // a later search has answered or will
+
       $("matched").textContent = list.matched + " tasks" + (list.matched > list.tasks.length ? ", first " + list.tasks.length + " shown" : "");
       $("tasks").replaceChildren(...list.tasks.map((t) => {
         const li = el("li", { "data-task": t.task, title: t.goals.join("\n") },
@@ -71,7 +74,8 @@
   function instructionChanged() {
     const text = $("instruction").value;
     const max = state.config ? state.config.max_instruction_chars : 500;
-    $("count").textContent = text.length + " / " + max;
+    // As the server counts: characters of the trimmed text.
+    $("count").textContent = [...text.trim()].length + " / " + max;
     const own = state.task && text.trim() !== annotation().trim();
     $("notice").hidden = !own;
     if (own) {
@@ -86,6 +90,10 @@
   }
 
   function setButtons() {
+    if (state.busy) {
+      for (const b of ["run", "step", "pause", "reset"]) $(b).disabled = true;
+      return;
+    }
     const live = running();
     const any = state.episodes.length > 0;
     $("run").disabled = !state.task || live.some((e) => e.mode === "run");
@@ -200,6 +208,14 @@
     try { await api("/api/episodes/" + ep.id + "/control", { command: c }); } catch (e) { say(e.message); }
   }
 
+  // One press at a time: a double click starts no second episode.
+  async function busy(work) {
+    if (state.busy) return;
+    state.busy = true;
+    setButtons();
+    try { await work(); } finally { state.busy = false; setButtons(); }
+  }
+
   async function press(mode) {
     say("");
     try {
@@ -223,7 +239,8 @@
     for (const ep of running()) {
       ep.mode = "pause";
       await command(ep, "pause");
-      ep.col.querySelector(".state").textContent = "paused";
+      // The step under way finishes first; its step event then says "paused after".
+      ep.col.querySelector(".state").textContent = "pausing after the step under way…";
     }
     setButtons();
   }
@@ -251,10 +268,10 @@
     $("repeat").addEventListener("change", pickRepeat);
     $("instruction").addEventListener("input", instructionChanged);
     $("compare").addEventListener("change", () => { $("planner2").disabled = !$("compare").checked; });
-    $("run").addEventListener("click", () => press("run"));
-    $("step").addEventListener("click", () => press("step"));
-    $("pause").addEventListener("click", pause);
-    $("reset").addEventListener("click", reset);
+    $("run").addEventListener("click", () => busy(() => press("run")));
+    $("step").addEventListener("click", () => busy(() => press("step")));
+    $("pause").addEventListener("click", () => busy(pause));
+    $("reset").addEventListener("click", () => busy(reset));
     await search();
   }
   init();
