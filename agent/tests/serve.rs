@@ -89,6 +89,15 @@ fn post(addr: &str, path: &str, body: &Value) -> (u16, Value) {
     (status, serde_json::from_slice(&body).unwrap())
 }
 
+/// The bytes sent as they are; the whole reply.
+fn raw(addr: &str, bytes: &[u8]) -> String {
+    let mut s = TcpStream::connect(addr).unwrap();
+    s.write_all(bytes).unwrap();
+    let mut reply = String::new();
+    s.read_to_string(&mut reply).unwrap();
+    reply
+}
+
 /// The server's error message for a request that must fail with `status`.
 fn refused(addr: &str, method: &str, path: &str, body: &[u8], status: u16) -> String {
     let (got, body) = http(addr, method, path, body);
@@ -456,26 +465,18 @@ fn hostile_requests_get_their_message_and_the_server_keeps_serving() {
     assert!(m.contains("unknown field `path`"), "{m}");
     alive();
     // Not JSON, or a page of another site reaching this server by a name that resolves here.
-    let mut s = TcpStream::connect(addr).unwrap();
-    write!(
-        s,
-        "POST /api/episodes HTTP/1.1\r\nContent-Type: text/plain\r\nContent-Length: 2\r\n\r\n{{}}"
-    )
-    .unwrap();
-    let mut reply = String::new();
-    s.read_to_string(&mut reply).unwrap();
+    let reply = raw(
+        addr,
+        b"POST /api/episodes HTTP/1.1\r\nContent-Type: text/plain\r\nContent-Length: 2\r\n\r\n{}",
+    );
     assert!(
         reply.starts_with("HTTP/1.1 415") && reply.contains("application/json"),
         "{reply}"
     );
-    let mut s = TcpStream::connect(addr).unwrap();
-    write!(
-        s,
-        "GET /api/status HTTP/1.1\r\nHost: evil.example:8080\r\n\r\n"
-    )
-    .unwrap();
-    let mut reply = String::new();
-    s.read_to_string(&mut reply).unwrap();
+    let reply = raw(
+        addr,
+        b"GET /api/status HTTP/1.1\r\nHost: evil.example:8080\r\n\r\n",
+    );
     assert!(
         reply.starts_with("HTTP/1.1 403") && reply.contains("localhost only"),
         "{reply}"
@@ -491,24 +492,15 @@ fn hostile_requests_get_their_message_and_the_server_keeps_serving() {
     assert!(m.contains("longer than any task"), "{m}");
     // A body over the limit is refused from its length, before it is read; the client that
     // sends it whole still reads the answer.
-    let mut s = TcpStream::connect(addr).unwrap();
-    write!(
-        s,
-        "POST /api/episodes HTTP/1.1\r\nContent-Type: application/json\r\nContent-Length: 100000\r\n\r\n"
-    )
-    .unwrap();
-    s.write_all(&vec![b' '; 100_000]).unwrap();
-    let mut reply = String::new();
-    s.read_to_string(&mut reply).unwrap();
+    let mut big = b"POST /api/episodes HTTP/1.1\r\nContent-Type: application/json\r\nContent-Length: 100000\r\n\r\n".to_vec();
+    big.extend(vec![b' '; 100_000]);
+    let reply = raw(addr, &big);
     assert!(reply.starts_with("HTTP/1.1 413"), "{reply}");
     assert!(
         reply.contains("100000 bytes") && reply.contains("at most 8192"),
         "{reply}"
     );
-    let mut s = TcpStream::connect(addr).unwrap();
-    s.write_all(b"GARBAGE\r\n\r\n").unwrap();
-    let mut reply = String::new();
-    s.read_to_string(&mut reply).unwrap();
+    let reply = raw(addr, b"GARBAGE\r\n\r\n");
     assert!(
         reply.starts_with("HTTP/1.1 400") && reply.contains("request line"),
         "{reply}"
