@@ -394,3 +394,36 @@ fn exploration_looks_again_from_nearer_cells_once_the_far_ones_are_out_of_reach(
     assert!(close, "look-arounds from {looks:?}");
     assert!(result.success, "{}", result.ended_because);
 }
+
+/// The objects the successful actions of `step`'s records acted on, in order.
+fn targets_of(log: &[agent::episode::HighLevelRecord], step: &str) -> Vec<String> {
+    log.iter()
+        .filter(|r| r.step == step)
+        .flat_map(|r| &r.actions)
+        .filter(|a| a.failure.is_none())
+        .filter_map(|a| a.action.target().map(|id| id.0.clone()))
+        .collect()
+}
+
+#[test]
+#[allow(clippy::unwrap_used)]
+fn a_slice_of_an_object_this_agent_put_away_slices_that_one() {
+    // The apple goes into the pot, then "Navigation apple, SliceObject apple": the expert
+    // slices the apple in the pot, not another apple on another counter.
+    let (_, result, log) =
+        oracle("pick_and_place_with_movable_recep-AppleSliced-Pot-CounterTop-4/");
+    let picked = targets_of(&log, "PickupObject apple");
+    assert_eq!(targets_of(&log, "SliceObject apple"), picked);
+    assert!(result.success, "{}", result.ended_because);
+    // The lettuce goes into the fridge; the fridge is opened again from elsewhere, where the
+    // lettuce inside does not show: the slice walks back to where it was put from.
+    let (_, result, log) = oracle("pick_two_obj_and_place-LettuceSliced-None-Fridge-1/");
+    let picked = targets_of(&log, "PickupObject lettuce");
+    let sliced = targets_of(&log, "SliceObject lettuce");
+    assert_eq!(sliced.len(), 2);
+    assert_eq!(
+        sliced, picked,
+        "each slice is of the lettuce put into the fridge"
+    );
+    assert!(result.success, "{}", result.ended_because);
+}

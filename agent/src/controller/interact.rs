@@ -55,9 +55,35 @@ impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
                     return Ok(outcome);
                 }
             }
+            let placed_target = self
+                .placed_of(class)
+                .filter(|_| step.is(StepAction::SliceObject));
+            // Slicing what this agent put into a container: from where it put it, it showed.
+            if let Some(target) = placed_target.clone().filter(|_| attempt == 0) {
+                if !self.tilt_until(|o| shows(o, &target))? {
+                    if let Some(pose) = self.put_pose_of(&target) {
+                        if let Acted::OutOfBudget = self.return_to(&pose)? {
+                            return Ok(Err(StepFailure::OutOfBudget));
+                        }
+                        self.tilt_until(|o| shows(o, &target))?;
+                    }
+                }
+            }
             if attempt > 0 {
                 avoid.insert(self.obs.pose.cell);
-                match self.navigate(class, &avoid)? {
+                let walked = match &placed_target {
+                    Some(target) => {
+                        let others: Vec<ObjectId> = self
+                            .map
+                            .objects_of(&mask::frame_class(class))
+                            .into_iter()
+                            .filter(|id| id != target)
+                            .collect();
+                        self.navigate_to(class, &avoid, &others, true)?
+                    }
+                    None => self.navigate(class, &avoid)?,
+                };
+                match walked {
                     Ok(()) => {}
                     Err(StepFailure::OutOfBudget) => return Ok(Err(StepFailure::OutOfBudget)),
                     Err(_) => break,
@@ -139,7 +165,7 @@ impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
                         StepAction::PutObject => {
                             self.put_into.push((object.clone(), self.obs.pose));
                             if let Some(h) = self.held.take() {
-                                self.placed.push(h.clone());
+                                self.placed.push((h.clone(), object.clone()));
                                 self.recent_put = Some(h);
                             }
                         }
@@ -199,7 +225,7 @@ impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
             };
             tried.push(next.clone());
             let rest: Vec<ObjectId> = known.into_iter().filter(|id| id != &next).collect();
-            match self.navigate_excluding(&kind, &HashSet::new(), &rest)? {
+            match self.navigate_to(&kind, &HashSet::new(), &rest, false)? {
                 Ok(()) => {}
                 Err(StepFailure::OutOfBudget) => {
                     return Ok(Attempt::Failed(StepFailure::OutOfBudget))
@@ -339,7 +365,7 @@ impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
             };
             tried.push(next.clone());
             let rest: Vec<ObjectId> = known.iter().filter(|id| **id != next).cloned().collect();
-            match self.navigate_excluding(&kind, &HashSet::new(), &rest)? {
+            match self.navigate_to(&kind, &HashSet::new(), &rest, false)? {
                 Ok(()) => {}
                 Err(StepFailure::OutOfBudget) => {
                     return Ok(Attempt::Failed(StepFailure::OutOfBudget))
@@ -385,6 +411,29 @@ impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
             .next()
     }
 
+    /// The last object of `class` this agent placed, if the map knows where it is.
+    pub(super) fn placed_of(&self, class: &str) -> Option<ObjectId> {
+        let kind = mask::frame_class(class);
+        self.placed
+            .iter()
+            .rev()
+            .map(|(p, _)| p)
+            .find(|p| {
+                p.object_type().eq_ignore_ascii_case(&kind) && self.map.object_position(p).is_some()
+            })
+            .cloned()
+    }
+
+    /// The pose this agent put `object` down from.
+    fn put_pose_of(&self, object: &ObjectId) -> Option<Pose> {
+        let (_, receptacle) = self.placed.iter().rev().find(|(p, _)| p == object)?;
+        self.put_into
+            .iter()
+            .rev()
+            .find(|(r, _)| r == receptacle)
+            .map(|(_, pose)| *pose)
+    }
+
     /// Whether `id` shows in the current frame.
     pub(super) fn sees_instance(&self, id: &ObjectId) -> bool {
         shows(&self.obs, id)
@@ -409,7 +458,26 @@ impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
         if step.is(StepAction::PickupObject) {
             add_visible(&mut ranked);
             let recent = self.recent_put.as_ref();
-            ranked.retain(|id| Some(id) == recent || !self.placed.contains(id));
+            let placed = |id: &ObjectId| self.placed.iter().any(|(p, _)| p == id);
+            let fresh: Vec<ObjectId> = ranked
+                .iter()
+                .filter(|id| Some(*id) == recent || !placed(id))
+                .cloned()
+                .collect();
+            // Nothing else of the class in view: one this agent put into the container just
+            // opened may be meant (the knife left in the fridge, taken again to slice there).
+            ranked = if fresh.is_empty() {
+                ranked
+                    .into_iter()
+                    .filter(|id| {
+                        self.placed
+                            .iter()
+                            .any(|(p, r)| p == id && Some(r) == self.last_opened.as_ref())
+                    })
+                    .collect()
+            } else {
+                fresh
+            };
             // Or the receptacle it was put into (a pot with the sponge just put in it, beside
             // another pot in the fridge).
             let kind = mask::frame_class(class);
@@ -438,6 +506,18 @@ impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
             };
             // Stable: IoU order breaks ties.
             ranked.sort_by(|a, b| d(a).total_cmp(&d(b)));
+        }
+        // A slice of an object this agent put somewhere slices that one (the apple put into
+        // the pot, the lettuce into the fridge), as the expert does.
+        if let Some(target) = self
+            .placed_of(class)
+            .filter(|_| step.is(StepAction::SliceObject))
+        {
+            add_visible(&mut ranked);
+            if ranked.contains(&target) {
+                ranked.retain(|id| id != &target);
+                ranked.insert(0, target);
+            }
         }
         if step.is(StepAction::PutObject) {
             add_visible(&mut ranked);

@@ -126,7 +126,8 @@ pub struct Body<'e, E: Env + ?Sized, S: FrameSink> {
     /// Objects this agent has put down, and the last one since the last navigation: a pickup
     /// right after a put (cooling, heating, rinsing) takes that object back, any other pickup
     /// leaves placed objects alone (the second object of a pair).
-    placed: Vec<ObjectId>,
+    /// (object, the receptacle it was put on or into).
+    placed: Vec<(ObjectId, ObjectId)>,
     recent_put: Option<ObjectId>,
     held: Option<ObjectId>,
     /// The object of the last interaction: of several visible candidates, an interaction takes
@@ -223,7 +224,9 @@ impl<'e, E: Env + ?Sized, S: FrameSink> Body<'e, E, S> {
                 self.recent_put = None;
                 self.last_opened = None;
                 let others = self.other_than_used(&step.object);
-                let done = self.navigate_excluding(&step.object, &HashSet::new(), &others)?;
+                // A placed object is a place to go to as any other: the plan may slice it or
+                // put something into it there (a pickup of its class leaves it alone).
+                let done = self.navigate_to(&step.object, &HashSet::new(), &others, true)?;
                 let kind = mask::frame_class(&step.object);
                 let reached = self.nearest_of(&kind).map(|(_, id)| id);
                 self.last_nav = Some((kind, reached));

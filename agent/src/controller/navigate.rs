@@ -38,23 +38,25 @@ impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
         class: &str,
         avoid: &HashSet<Cell>,
     ) -> anyhow::Result<Result<(), StepFailure>> {
-        self.navigate_excluding(class, avoid, &[])
+        self.navigate_to(class, avoid, &[], false)
     }
 
-    /// [`Body::navigate`], leaving `also` out of the targets.
-    pub(super) fn navigate_excluding(
+    /// [`Body::navigate`], leaving `also` out of the targets, and the objects this agent has
+    /// placed unless `to_placed` (save one just put down, to be taken back).
+    pub(super) fn navigate_to(
         &mut self,
         class: &str,
         avoid: &HashSet<Cell>,
         also: &[ObjectId],
+        to_placed: bool,
     ) -> anyhow::Result<Result<(), StepFailure>> {
         let class = mask::frame_class(class);
         for _ in 0..NAV_BUDGET {
-            // Placed objects are done with, unless just put down to be taken back.
             let exclude: Vec<ObjectId> = self
                 .placed
                 .iter()
-                .filter(|p| Some(*p) != self.recent_put.as_ref())
+                .map(|(p, _)| p)
+                .filter(|p| !to_placed && Some(*p) != self.recent_put.as_ref())
                 .chain(also)
                 .cloned()
                 .collect();
