@@ -427,3 +427,27 @@ fn a_slice_of_an_object_this_agent_put_away_slices_that_one() {
     );
     assert!(result.success, "{}", result.ended_because);
 }
+
+#[test]
+#[allow(clippy::unwrap_used)]
+fn with_nothing_left_to_explore_the_body_steps_where_the_map_cannot_rule_it_out() {
+    // The start faces a wall in a corridor whose floor no look-around shows; the way out
+    // passes a doorway with an obstacle point at its edge. Stepping into the cells the map
+    // cannot rule out finds the way to the counter 3 m off.
+    let (_, result, log) = oracle("pick_and_place_simple-SprayBottle-None-Toilet-422/");
+    assert!(result.success, "{}", result.ended_because);
+    assert_eq!(targets_of(&log, "PickupObject spraybottle").len(), 1);
+}
+
+#[test]
+#[allow(clippy::unwrap_used)]
+fn a_refusal_out_of_reach_walks_to_the_best_pose_for_that_object() {
+    // The drawer under the counter in front shows no pixel; the one in view is 3 m off and
+    // refused as out of reach. The pose search on the map walks to where that drawer is in
+    // view and in reach, and the spatulas go into it.
+    let (_, result, log) = oracle("pick_two_obj_and_place-Spatula-None-Drawer-13/");
+    assert!(result.success, "{}", result.ended_because);
+    let opened = targets_of(&log, "OpenObject drawer");
+    assert_eq!(opened.len(), 2);
+    assert_eq!(opened[0], opened[1], "both spatulas go into one drawer");
+}

@@ -9,6 +9,7 @@ use envs::geometry::{Cell, Pose, GRID_M, HORIZON_MAX_DEG, HORIZON_MIN_DEG};
 use envs::{Action, ActionFailure, Env, ObjectId, Observation};
 
 use super::path::{off_heading_deg, shortest_path};
+use super::pose::{ranked_poses, ActPose, Eye};
 use super::{mask, Acted, Body, FrameSink, StepFailure};
 use super::{CONTAINER_TRIES, NAV_BUDGET, POSE_TRIES, SEARCH_STATES, SURFACE_TRIES};
 use super::{STAND_MIN_M, SURVEY_HALF_ANGLE_DEG, SURVEY_POSES, SURVEY_REACH_M};
@@ -45,6 +46,9 @@ impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
         class: &str,
     ) -> anyhow::Result<Result<(), StepFailure>> {
         let mut avoid: HashSet<Cell> = HashSet::new();
+        // The poses acted from so far: a retry goes to the next best.
+        let mut tried: HashSet<ActPose> = HashSet::new();
+        self.last_refused = None;
         // Stays empty until some object of the class is acted on.
         let mut last = String::new();
         for attempt in 0..POSE_TRIES {
@@ -71,6 +75,20 @@ impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
             }
             if attempt > 0 {
                 avoid.insert(self.obs.pose.cell);
+                tried.insert(self.act_pose());
+                // The best pose not tried yet for what the map has seen of the target.
+                if let Some(pose) = self.pose_for(step, class, placed_target.as_ref(), &tried) {
+                    tried.insert(pose);
+                    if let Acted::OutOfBudget = self.go_to(pose)? {
+                        return Ok(Err(StepFailure::OutOfBudget));
+                    }
+                    if self.bring_into_view(class)? {
+                        if let Some(outcome) = self.try_objects(step, class, &mut last)?.outcome() {
+                            return Ok(outcome);
+                        }
+                        continue;
+                    }
+                }
                 let walked = match &placed_target {
                     Some(target) => {
                         let others: Vec<ObjectId> = self
@@ -176,7 +194,12 @@ impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
                 }
                 // Already open, closed, on or off: the step's intent holds.
                 Acted::Failed(ActionFailure::AlreadyInState { .. }) => return Ok(Attempt::Done),
-                Acted::Failed(f) => *last = f.to_string(),
+                Acted::Failed(f) => {
+                    if let ActionFailure::NotVisible { object } = &f {
+                        self.last_refused = Some(object.clone());
+                    }
+                    *last = f.to_string();
+                }
                 Acted::OutOfBudget => return Ok(Attempt::Failed(StepFailure::OutOfBudget)),
             }
         }
@@ -409,6 +432,65 @@ impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
         self.by_distance(&self.map.objects_of(class))
             .into_iter()
             .next()
+    }
+
+    /// The pose the interaction-pose search ranks first, not yet `tried`, for the target: the
+    /// object last refused as out of reach, the placed object a slice is for, else every seen
+    /// object of the class (a pickup's leaving out those placed).
+    pub(super) fn pose_for(
+        &self,
+        step: &PlanStep,
+        class: &str,
+        placed_target: Option<&ObjectId>,
+        tried: &HashSet<ActPose>,
+    ) -> Option<ActPose> {
+        let kind = mask::frame_class(class);
+        let refused = self
+            .last_refused
+            .as_ref()
+            .filter(|r| r.object_type().eq_ignore_ascii_case(&kind));
+        let targets = match refused.or(placed_target) {
+            Some(id) => self.map.object_points(id),
+            None => {
+                let exclude: Vec<ObjectId> = if step.is(StepAction::PickupObject) {
+                    self.placed.iter().map(|(p, _)| p.clone()).collect()
+                } else {
+                    Vec::new()
+                };
+                self.map
+                    .class_points(&kind, &exclude)
+                    .into_iter()
+                    .take(40)
+                    .collect()
+            }
+        };
+        let floor = self.map.floor_y()?;
+        let eye = Eye {
+            height_m: self.obs.camera.position.y - floor,
+            tan_half_fov: self.obs.camera.tan_half_fov,
+        };
+        ranked_poses(&self.map, self.obs.pose.cell, eye, &targets, tried)
+            .first()
+            .map(|s| s.pose)
+    }
+
+    /// The pose the body stands in now.
+    pub(super) fn act_pose(&self) -> ActPose {
+        ActPose {
+            cell: self.obs.pose.cell,
+            heading: self.obs.pose.heading,
+            horizon: self.obs.pose.horizon_deg,
+        }
+    }
+
+    /// Walk to `pose` and look as it says.
+    pub(super) fn go_to(&mut self, pose: ActPose) -> anyhow::Result<Acted> {
+        self.return_to(&Pose {
+            cell: pose.cell,
+            heading: pose.heading,
+            horizon_deg: pose.horizon,
+            ..self.obs.pose
+        })
     }
 
     /// The last object of `class` this agent placed, if the map knows where it is.

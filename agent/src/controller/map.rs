@@ -51,6 +51,9 @@ pub struct KnownMap {
     /// Failed forward moves so far.
     bumps: usize,
     visited: HashSet<Cell>,
+    /// The highest point above the floor seen in each cell (any height: lines of sight pass
+    /// over counters and not through walls).
+    tops: HashMap<Cell, f64>,
     /// Lower-case class → object → cell → where it was seen (an object seen again is
     /// re-filed where it is now).
     seen: HashMap<String, HashMap<ObjectId, HashMap<Cell, Seen>>>,
@@ -123,6 +126,8 @@ impl KnownMap {
                 continue;
             }
             let height = p[1] - floor_y;
+            let top = self.tops.entry(cell).or_insert(height);
+            *top = top.max(height);
             let core = (p[0] - f64::from(cell.0) * GRID_M).abs() <= OBSTACLE_CORE_M
                 && (p[2] - f64::from(cell.1) * GRID_M).abs() <= OBSTACLE_CORE_M;
             if (OBSTACLE_MIN_M..OBSTACLE_MAX_M).contains(&height) {
@@ -169,6 +174,36 @@ impl KnownMap {
             || self.visited.contains(&cell)
             || self.obstacle.contains_key(&cell)
             || self.bumped.contains(&cell)
+    }
+
+    /// The floor's height, once a frame has shown it.
+    pub fn floor_y(&self) -> Option<f64> {
+        self.floor_y
+    }
+
+    /// The highest point seen in `cell`, above the floor.
+    pub fn top(&self, cell: Cell) -> Option<f64> {
+        self.tops.get(&cell).copied()
+    }
+
+    /// A map of free floor cells and of cells whose highest point stands `top` metres above a
+    /// floor at height 0 (for tests of what reads the map).
+    pub fn from_cells(free: &[Cell], tops: &[(Cell, f64)]) -> KnownMap {
+        KnownMap {
+            floor_y: Some(0.0),
+            free: free.iter().copied().collect(),
+            tops: tops.iter().copied().collect(),
+            ..KnownMap::default()
+        }
+    }
+
+    /// Worth a step when nothing else is left: a cell no frame has shown, or one whose floor
+    /// showed beside obstacle points (a door frame's edge, a towel above) that no move has
+    /// bumped into yet.
+    pub fn worth_probing(&self, cell: Cell) -> bool {
+        !self.traversable(cell)
+            && !self.bumped.contains(&cell)
+            && (!self.is_known(cell) || self.free.contains(&cell))
     }
 
     /// Whether the agent may plan a path through `cell`.

@@ -19,6 +19,7 @@ pub mod map;
 pub mod mask;
 mod navigate;
 pub mod path;
+pub mod pose;
 
 use std::collections::HashSet;
 
@@ -53,6 +54,8 @@ const SURVEY_HALF_ANGLE_DEG: f64 = 25.0;
 /// diagonals, which 90° turns with a 60° field of view leave unseen, get seen from nearby).
 const LOOK_SPACING: i32 = 3;
 const DENSE_LOOK_SPACING: i32 = 1;
+/// Steps into cells no frame has shown, per episode, once nothing else is left to explore.
+const PROBES: usize = 4;
 /// Breadth-first search bound (a room has a few hundred cells × 4 headings).
 const SEARCH_STATES: usize = 40_000;
 
@@ -123,6 +126,8 @@ pub struct Body<'e, E: Env + ?Sized, S: FrameSink> {
     /// now.
     looked: HashSet<Cell>,
     look_spacing: i32,
+    /// Moves into unknown cells so far ([`PROBES`]).
+    probes: usize,
     /// Objects this agent has put down, and the last one since the last navigation: a pickup
     /// right after a put (cooling, heating, rinsing) takes that object back, any other pickup
     /// leaves placed objects alone (the second object of a pair).
@@ -144,6 +149,8 @@ pub struct Body<'e, E: Env + ?Sized, S: FrameSink> {
     /// other known objects of that class (the expert's side table may be the other one).
     /// (class, the object of that class nearest to where it ended).
     last_nav: Option<(String, Option<ObjectId>)>,
+    /// The object the last refusal "not visible within reach" named, during one interaction.
+    last_refused: Option<ObjectId>,
 }
 
 /// The result of one low-level action.
@@ -170,6 +177,7 @@ impl<'e, E: Env + ?Sized, S: FrameSink> Body<'e, E, S> {
             log: Vec::new(),
             looked: HashSet::new(),
             look_spacing: LOOK_SPACING,
+            probes: 0,
             placed: Vec::new(),
             recent_put: None,
             held: None,
@@ -177,6 +185,7 @@ impl<'e, E: Env + ?Sized, S: FrameSink> Body<'e, E, S> {
             last_opened: None,
             put_into: Vec::new(),
             last_nav: None,
+            last_refused: None,
         })
     }
 

@@ -9,7 +9,7 @@ use envs::{Action, Env, ObjectId};
 
 use super::path::{heading_towards, off_heading_deg, shortest_path};
 use super::{mask, Acted, Body, FrameSink, StepFailure};
-use super::{DENSE_LOOK_SPACING, NAV_BUDGET, SEARCH_STATES, STAND_MAX_M, STAND_MIN_M};
+use super::{DENSE_LOOK_SPACING, NAV_BUDGET, PROBES, SEARCH_STATES, STAND_MAX_M, STAND_MIN_M};
 
 impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
     /// The heading from which `cell` is a standing cell for the nearest target point under
@@ -90,7 +90,10 @@ impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
                     Some(a) => a,
                     None => match self.approach_action(&targets, avoid) {
                         Some(a) => a,
-                        None => return Ok(Err(StepFailure::NotFound(class))),
+                        None => match self.probe_action() {
+                            Some(a) => a,
+                            None => return Ok(Err(StepFailure::NotFound(class))),
+                        },
                     },
                 },
             };
@@ -125,6 +128,28 @@ impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
             SEARCH_STATES,
         )
         .and_then(|p| p.into_iter().next())
+    }
+
+    /// Nothing left to explore or approach: step into the nearest cell the map cannot rule out
+    /// ([`KnownMap::worth_probing`]: a corridor no frame showed the floor of, a doorway with
+    /// an obstacle point at its edge); a bump files it as blocked, so each is tried once.
+    /// A move that fails counts against the episode's failures: at most [`PROBES`] of them.
+    pub(super) fn probe_action(&mut self) -> Option<Action> {
+        if self.probes >= PROBES {
+            return None;
+        }
+        let map = &self.map;
+        let path = shortest_path(
+            &self.obs.pose,
+            |c| map.traversable(c),
+            |(c, h)| map.worth_probing(super::path::ahead(c, h)),
+            SEARCH_STATES,
+        )?;
+        let a = path.into_iter().next().unwrap_or(Action::MoveAhead);
+        if a == Action::MoveAhead {
+            self.probes += 1;
+        }
+        Some(a)
     }
 
     /// The next exploring action: look around where we stand (once per cell), else walk to
