@@ -451,3 +451,25 @@ fn a_refusal_out_of_reach_walks_to_the_best_pose_for_that_object() {
     assert_eq!(opened.len(), 2);
     assert_eq!(opened[0], opened[1], "both spatulas go into one drawer");
 }
+
+#[test]
+#[allow(clippy::unwrap_used)]
+fn what_this_agent_put_away_is_taken_back_where_it_put_it_though_no_pixel_shows() {
+    // The tomato put deep into the fridge shows no pixel when the fridge is opened again:
+    // the pickup takes it from where it was put from, not the other tomato on the counter.
+    let (_, result, log) = oracle("pick_cool_then_place_in_recep-Tomato-None-GarbageCan-6/");
+    let picked = targets_of(&log, "PickupObject tomato");
+    assert_eq!(picked.len(), 2);
+    assert_eq!(
+        picked[0], picked[1],
+        "the cooled tomato is the one taken back"
+    );
+    assert!(result.success, "{}", result.ended_because);
+    // The knife put into the mug hides the mug: the pickup takes the mug it went into.
+    let (_, result, log) = oracle("pick_and_place_with_movable_recep-Knife-Mug-DiningTable-27/");
+    assert_eq!(
+        targets_of(&log, "PickupObject mug"),
+        targets_of(&log, "PutObject knife mug")
+    );
+    assert!(result.success, "{}", result.ended_because);
+}

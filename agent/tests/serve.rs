@@ -262,7 +262,13 @@ fn twenty_clients_at_once_each_get_their_own_episode_and_those_who_leave_free_th
         .collect();
     // Every fifth client plans with the bundled model, the rest with the ground truth; every
     // fourth steps once and hangs up.
-    let planner_of = |i: usize| if i % 5 == 0 { "scene-llm" } else { "oracle" };
+    let planner_of = |i: usize| {
+        if i.is_multiple_of(5) {
+            "scene-llm"
+        } else {
+            "oracle"
+        }
+    };
     let leaves = |i: usize| i % 4 == 3;
     let (rss_idle, _) = memory_kb(server.pid());
     let round = |label: &str| -> Vec<(String, Vec<(String, Value)>)> {

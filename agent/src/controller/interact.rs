@@ -128,7 +128,17 @@ impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
                     }
                 }
             }
-            if !self.bring_into_view(class)? {
+            let remembered = self
+                .remembered(class)
+                .filter(|_| step.is(StepAction::PickupObject));
+            // Taken back from where it was put from, looking as then (the tilts above may
+            // have left the camera elsewhere).
+            if let Some(pose) = remembered.as_ref().and_then(|r| self.put_pose_of(r)) {
+                if let Acted::OutOfBudget = self.return_to(&pose)? {
+                    return Ok(Err(StepFailure::OutOfBudget));
+                }
+            }
+            if remembered.is_none() && !self.bring_into_view(class)? {
                 continue;
             }
             if let Some(outcome) = self.try_objects(step, class, &mut last)?.outcome() {
@@ -493,6 +503,21 @@ impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
         })
     }
 
+    /// What this agent itself put away is where it put it, even when no pixel of it shows: the
+    /// object just put, of `class`, while what it went into is in view (a tomato deep in the
+    /// fridge opened again), or the receptacle of `class` it went into, while the object is in
+    /// view (a mug hidden by the knife put into it).
+    pub(super) fn remembered(&self, class: &str) -> Option<ObjectId> {
+        let kind = mask::frame_class(class);
+        let recent = self.recent_put.as_ref()?;
+        let (_, into) = self.placed.iter().rev().find(|(p, _)| p == recent)?;
+        if recent.object_type().eq_ignore_ascii_case(&kind) && shows(&self.obs, into) {
+            return Some(recent.clone());
+        }
+        (into.object_type().eq_ignore_ascii_case(&kind) && shows(&self.obs, recent))
+            .then(|| into.clone())
+    }
+
     /// The last object of `class` this agent placed, if the map knows where it is.
     pub(super) fn placed_of(&self, class: &str) -> Option<ObjectId> {
         let kind = mask::frame_class(class);
@@ -571,6 +596,8 @@ impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
             let first = recent
                 .filter(|r| ranked.contains(r))
                 .or(holder.filter(|r| ranked.contains(r)));
+            let remembered = self.remembered(class).filter(|r| !ranked.contains(r));
+            let first = first.or(remembered.as_ref());
             if let Some(r) = first {
                 ranked.retain(|id| id != r);
                 ranked.insert(0, r.clone());
