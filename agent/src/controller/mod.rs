@@ -6,9 +6,11 @@
 //! view, walks the shortest known path (re-planned after every action), explores frontiers with
 //! look-arounds while the class is unseen, and tilts the camera onto the target. Interactions
 //! take the class's mask from the segmentation and resolve it to an object by IoU; a failed
-//! interaction is retried from another standing pose. A pickup whose object no frame has shown
-//! first surveys the receptacle the plan led to, from poses facing the parts of it not yet
-//! faced (90° turns with a 60° field of view leave every diagonal unseen).
+//! interaction is retried from the best pose the interaction-pose search ([`pose`]) has not
+//! tried yet. A pickup whose object no frame has shown first surveys the receptacle the plan
+//! led to, from poses facing the parts of it not yet faced (90° turns with a 60° field of view
+//! leave every diagonal unseen). What the agent put away itself it takes back where it put it.
+//! With nothing left to explore, it steps into cells its map cannot rule out.
 //!
 //! `Body` is split by what it does: this module holds its state, its actions and the step
 //! dispatch; [`navigate`] the walking, [`interact`] the interactions and the searches for an
