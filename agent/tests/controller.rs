@@ -369,32 +369,6 @@ fn a_put_refused_by_a_closed_receptacle_opens_it_and_puts() {
     assert!(result.success, "{}", result.ended_because);
 }
 
-#[test]
-#[allow(clippy::unwrap_used)]
-fn exploration_looks_again_from_nearer_cells_once_the_far_ones_are_out_of_reach() {
-    // The pencil is in no frame of the look-arounds three cells apart, and no cell that far
-    // from them can be reached: the next look-arounds are closer together, and one shows it.
-    let (_, result, log) = oracle("pick_and_place_simple-Pencil-None-Dresser-330");
-    let pickup = log
-        .iter()
-        .find(|r| r.step == "PickupObject pencil")
-        .unwrap();
-    assert_eq!(pickup.failure, None);
-    let looks: Vec<envs::geometry::Cell> = log
-        .iter()
-        .flat_map(|r| r.actions.windows(4))
-        .filter(|w| w.iter().all(|a| a.action == envs::Action::RotateRight))
-        .map(|w| w[0].pose_before.cell)
-        .collect();
-    let close = looks.iter().enumerate().any(|(i, a)| {
-        looks[..i]
-            .iter()
-            .any(|b| a != b && (a.0 - b.0).abs().max((a.1 - b.1).abs()) <= 3)
-    });
-    assert!(close, "look-arounds from {looks:?}");
-    assert!(result.success, "{}", result.ended_because);
-}
-
 /// The objects the successful actions of `step`'s records acted on, in order.
 fn targets_of(log: &[agent::episode::HighLevelRecord], step: &str) -> Vec<String> {
     log.iter()

@@ -51,11 +51,8 @@ const SURVEY_POSES: usize = 4;
 /// angle off its heading.
 const SURVEY_REACH_M: f64 = 1.5;
 const SURVEY_HALF_ANGLE_DEG: f64 = 25.0;
-/// Look-arounds while exploring are more than this many cells apart; once no cell that far
-/// from every look-around can be reached, more than the dense spacing (a small room's
-/// diagonals, which 90° turns with a 60° field of view leave unseen, get seen from nearby).
+/// Look-arounds while exploring are more than this many cells apart.
 const LOOK_SPACING: i32 = 3;
-const DENSE_LOOK_SPACING: i32 = 1;
 /// Steps into cells no frame has shown, per episode, once nothing else is left to explore.
 const PROBES: usize = 4;
 /// Breadth-first search bound (a room has a few hundred cells × 4 headings).
@@ -124,10 +121,8 @@ pub struct Body<'e, E: Env + ?Sized, S: FrameSink> {
     pub budget: Budget,
     limits: Limits,
     pub log: Vec<LowLevelRecord>,
-    /// Cells already looked around from while exploring, and how far apart look-arounds are
-    /// now.
+    /// Cells already looked around from while exploring.
     looked: HashSet<Cell>,
-    look_spacing: i32,
     /// Moves into unknown cells so far ([`PROBES`]).
     probes: usize,
     /// Objects this agent has put down, and the last one since the last navigation: a pickup
@@ -178,7 +173,6 @@ impl<'e, E: Env + ?Sized, S: FrameSink> Body<'e, E, S> {
             limits,
             log: Vec::new(),
             looked: HashSet::new(),
-            look_spacing: LOOK_SPACING,
             probes: 0,
             placed: Vec::new(),
             recent_put: None,

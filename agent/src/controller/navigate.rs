@@ -9,7 +9,7 @@ use envs::{Action, Env, ObjectId};
 
 use super::path::{heading_towards, off_heading_deg, shortest_path};
 use super::{mask, Acted, Body, FrameSink, StepFailure};
-use super::{DENSE_LOOK_SPACING, NAV_BUDGET, PROBES, SEARCH_STATES, STAND_MAX_M, STAND_MIN_M};
+use super::{LOOK_SPACING, NAV_BUDGET, PROBES, SEARCH_STATES, STAND_MAX_M, STAND_MIN_M};
 
 impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
     /// The heading from which `cell` is a standing cell for the nearest target point under
@@ -156,45 +156,37 @@ impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
     /// the nearest frontier not yet looked around from; `None` when nothing is left.
     pub(super) fn explore_action(&mut self) -> anyhow::Result<Option<Action>> {
         let here = self.obs.pose.cell;
-        let spacing = self.look_spacing;
         let near_looked = self
             .looked
             .iter()
-            .any(|l| (l.0 - here.0).abs().max((l.1 - here.1).abs()) <= spacing);
+            .any(|l| (l.0 - here.0).abs().max((l.1 - here.1).abs()) <= LOOK_SPACING);
         if !near_looked {
             // Level the camera first so walls and tables come into view, then turn.
             if self.obs.pose.horizon_deg > 15 {
                 return Ok(Some(Action::LookUp));
             }
             self.looked.insert(here);
-            for _ in 0..3 {
+            // Three quarter turns show all four headings (the first was in view already).
+            for _ in 0..2 {
                 if let Acted::OutOfBudget = self.act(Action::RotateRight)? {
                     return Ok(None);
                 }
             }
             return Ok(Some(Action::RotateRight));
         }
-        // Away from where we already looked around; none of those reachable, closer.
-        let mut spacing = spacing;
-        loop {
-            let goals = self.exploring_goals(spacing);
-            let map = &self.map;
-            let path = shortest_path(
-                &self.obs.pose,
-                |c| map.traversable(c),
-                |(c, _)| goals.contains(&c),
-                SEARCH_STATES,
-            );
-            match path {
-                Some(p) if !p.is_empty() => return Ok(Some(p[0].clone())),
-                // At a goal already (it was looked from): nothing to walk to.
-                Some(_) => return Ok(None),
-                None if spacing > DENSE_LOOK_SPACING => {
-                    spacing = DENSE_LOOK_SPACING;
-                    self.look_spacing = spacing;
-                }
-                None => return Ok(None),
-            }
+        // Away from where we already looked around.
+        let goals = self.exploring_goals(LOOK_SPACING);
+        let map = &self.map;
+        let path = shortest_path(
+            &self.obs.pose,
+            |c| map.traversable(c),
+            |(c, _)| goals.contains(&c),
+            SEARCH_STATES,
+        );
+        match path {
+            Some(p) if !p.is_empty() => Ok(Some(p[0].clone())),
+            // At a goal already (it was looked from), or none reachable: nothing to walk to.
+            _ => Ok(None),
         }
     }
 
