@@ -2,6 +2,10 @@
 //! per connection, a head of at most [`MAX_HEAD`] bytes, a body of at most what the caller
 //! allows, sent with `Content-Length`.
 
+use std::future::Future;
+use std::net::SocketAddr;
+
+use anyhow::Context;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::{TcpListener, TcpStream};
 
@@ -40,6 +44,34 @@ impl From<std::io::Error> for BadRequest {
     fn from(e: std::io::Error) -> BadRequest {
         BadRequest::Io(e)
     }
+}
+
+/// Listen on `addr` until the process ends: `bound` gets the bound address (port 0 picks a
+/// free one) and gives the handler each connection is answered by, on a task of its own.
+/// `flag` names the option in the error when the address cannot be had.
+pub fn serve_forever<H, F>(
+    addr: &str,
+    flag: &str,
+    bound: impl FnOnce(SocketAddr) -> H,
+) -> anyhow::Result<()>
+where
+    H: Fn(TcpStream) -> F,
+    F: Future<Output = ()> + Send + 'static,
+{
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_io()
+        .enable_time()
+        .build()
+        .context("starting the HTTP server's runtime")?;
+    runtime.block_on(async move {
+        let listener = TcpListener::bind(addr)
+            .await
+            .with_context(|| format!("{flag} {addr}: cannot listen there"))?;
+        let handle = bound(listener.local_addr()?);
+        loop {
+            tokio::spawn(handle(accept(&listener).await));
+        }
+    })
 }
 
 /// The next connection. A failed accept (no file descriptors left, a connection aborted before

@@ -26,12 +26,12 @@ use std::time::Duration;
 use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
-use tokio::net::{TcpListener, TcpStream};
+use tokio::net::TcpStream;
 use tokio::sync::mpsc;
 
 use crate::data::StaticData;
 use crate::http::{
-    accept, drain, query_param, read_request, respond, respond_with, start_event_stream, BadRequest,
+    drain, query_param, read_request, respond, respond_with, start_event_stream, BadRequest,
 };
 use crate::planning::SceneLlm;
 use crate::viewer::{resolve, serve_file, Resolved};
@@ -115,26 +115,16 @@ impl Shared {
 
 /// Serve on `addr` until the process ends; `ready` gets the bound address (port 0 picks one).
 pub fn serve(mut shared: Shared, addr: &str, ready: impl FnOnce(SocketAddr)) -> Result<()> {
-    let runtime = tokio::runtime::Builder::new_current_thread()
-        .enable_io()
-        .enable_time()
-        .build()
-        .context("starting the HTTP server's runtime")?;
-    runtime.block_on(async move {
-        let listener = TcpListener::bind(addr)
-            .await
-            .with_context(|| format!("serve {addr}: cannot listen there"))?;
-        let at = listener.local_addr()?;
+    crate::http::serve_forever(addr, "serve", |at| {
         shared.loopback = at.ip().is_loopback();
         let shared = Arc::new(shared);
         ready(at);
-        loop {
-            let stream = accept(&listener).await;
+        move |stream| {
             let shared = shared.clone();
-            tokio::spawn(async move {
-                // A client that hangs up mid-request is its own business.
+            // A client that hangs up mid-request is its own business.
+            async move {
                 let _ = answer(stream, shared).await;
-            });
+            }
         }
     })
 }

@@ -6,7 +6,7 @@ use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
-use tokio::net::{TcpListener, TcpStream};
+use tokio::net::TcpStream;
 
 use crate::http::{percent_decode, read_request, respond, respond_with, BadRequest};
 
@@ -20,23 +20,14 @@ pub fn serve(root: &Path, addr: &str, ready: impl FnOnce(SocketAddr)) -> Result<
         "--serve: {} holds no index.html; write a viewer there first (--logs or --results)",
         root.display()
     );
-    let runtime = tokio::runtime::Builder::new_current_thread()
-        .enable_io()
-        .enable_time()
-        .build()
-        .context("starting the HTTP server's runtime")?;
-    runtime.block_on(async move {
-        let listener = TcpListener::bind(addr)
-            .await
-            .with_context(|| format!("--serve {addr}: cannot listen there"))?;
-        ready(listener.local_addr()?);
-        loop {
-            let stream = crate::http::accept(&listener).await;
+    crate::http::serve_forever(addr, "--serve", |at| {
+        ready(at);
+        move |stream| {
             let root = root.clone();
-            tokio::spawn(async move {
-                // A client that hangs up mid-request is its own business.
+            // A client that hangs up mid-request is its own business.
+            async move {
                 let _ = answer(stream, &root).await;
-            });
+            }
         }
     })
 }
