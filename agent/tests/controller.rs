@@ -447,3 +447,20 @@ fn what_this_agent_put_away_is_taken_back_where_it_put_it_though_no_pixel_shows(
     );
     assert!(result.success, "{}", result.ended_because);
 }
+
+#[test]
+#[allow(clippy::unwrap_used)]
+fn a_pickup_of_a_class_no_frame_showed_walks_on_without_sweeping_the_horizons() {
+    // The plate lies on the far counter; the counter reached first shows none, nor did any
+    // frame on the way. Tilting through the horizons here cannot show it (every frame so far
+    // looked this way): the pickup surveys and walks on, its first action no tilt.
+    let (_, result, log) = oracle("pick_cool_then_place_in_recep-Plate-None-CounterTop-1/");
+    assert!(result.success, "{}", result.ended_because);
+    let pickup = log.iter().find(|r| r.step == "PickupObject plate").unwrap();
+    let tilts_before_moving = pickup
+        .actions
+        .iter()
+        .take_while(|a| matches!(a.action, envs::Action::LookUp | envs::Action::LookDown))
+        .count();
+    assert_eq!(tilts_before_moving, 0, "{:?}", pickup.actions);
+}

@@ -67,6 +67,7 @@ fn describe_scores(statics: &StaticData, data: &Path, args: &DescribeArgs) -> Re
         &sim,
         &statics.constants,
         limit,
+        None,
         state.tokens,
         state.saw,
     )?;

@@ -50,9 +50,14 @@ pub struct TrainArgs {
     /// Seed of the initial weights and of the batches drawn at each step.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Use only the first N trajectories.
+    /// Use only the first N trajectories (the file is sorted by task type: a small N is one
+    /// type).
     #[arg(long)]
     limit: Option<usize>,
+    /// Use N trajectories stratified by task type (each type's share of the file, after
+    /// --limit), drawn by --seed: the draw `eval --sample` makes.
+    #[arg(long)]
+    sample: Option<usize>,
     /// Save a checkpoint every N steps (at least 1).
     #[arg(long, default_value_t = 200, value_parser = clap::value_parser!(u64).range(1..))]
     checkpoint_every: u64,
@@ -251,6 +256,7 @@ fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
     let source = Source {
         data: &args.data,
         limit: args.limit,
+        sample: args.sample.map(|n| (n, args.seed)),
         tokens: args.token_recipe(),
         saw: args.saw_format(),
         out: &args.out,

@@ -1,6 +1,7 @@
 //! Interacting: the step's object found by class in the segmentation and resolved by IoU,
 //! the candidates tried from other standing poses, the receptacle surveyed, containers opened
-//! and surfaces walked to when it is nowhere in view, and the camera tilted until it shows.
+//! and surfaces walked to when it is nowhere in view, and the camera tilted onto where the map
+//! saw it (through every horizon only in a container just opened).
 
 use std::collections::HashSet;
 
@@ -707,9 +708,38 @@ impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
         Ok(Acted::Ok)
     }
 
-    /// Tilt through the horizons until `class` shows in the segmentation.
+    /// Bring `class` into the segmentation from where the body stands: tilt onto where the map
+    /// saw it ahead and within reach, or through every horizon for a container just opened.
+    /// A blind sweep elsewhere finds nothing the frames so far did not show (on valid_seen
+    /// none of 222 did) and costs up to six tilts: the caller tries another pose instead.
     pub(super) fn bring_into_view(&mut self, class: &str) -> anyhow::Result<bool> {
-        self.tilt_until(|o| !mask::class_mask(o, class).is_empty())
+        let shows = |o: &Observation| !mask::class_mask(o, class).is_empty();
+        if shows(&self.obs) {
+            return Ok(true);
+        }
+        // What a container just opened holds, no frame has shown before.
+        if self.last_opened.is_some() {
+            return self.tilt_until(shows);
+        }
+        // A sweep finds what the frames so far showed, never what they did not: tilt onto
+        // where the map saw the class, when that is ahead and within reach.
+        let pose = self.obs.pose;
+        let cam = self.obs.camera.position;
+        let ahead: Vec<[f64; 3]> = self
+            .map
+            .class_points(&mask::frame_class(class), &[])
+            .into_iter()
+            .filter(|p| {
+                let (dx, dz) = (p[0] - cam.x, p[2] - cam.z);
+                dx.hypot(dz) <= SURVEY_REACH_M
+                    && off_heading_deg(dx, dz, pose.heading).abs() <= envs::geometry::FOV_DEG / 2.0
+            })
+            .collect();
+        if ahead.is_empty() {
+            return Ok(false);
+        }
+        self.aim(&ahead)?;
+        Ok(shows(&self.obs))
     }
 
     /// Tilt through the horizons until `sees` holds for the frame.

@@ -1,7 +1,6 @@
 //! Which episodes of a data file a run covers: the first N, a sample stratified by task type,
 //! a shard.
 
-use std::collections::BTreeMap;
 use std::path::Path;
 
 use anyhow::{Context, Result};
@@ -60,62 +59,25 @@ impl Selection {
     }
 }
 
-/// `n` of `all` (or all, if fewer), each task type given its share by largest remainder; within
-/// a type the episodes with the smallest seeded hash of (task, annotation) are drawn.
+/// `n` of `all` (or all, if fewer), stratified by task type ([`envs::alfred::sample`]); an
+/// episode's place in the draw is hashed from its task and annotation.
 fn stratified(all: Vec<Episode>, n: usize, seed: u64) -> Vec<Episode> {
-    if n >= all.len() {
-        return all;
-    }
-    let kind = |e: &Episode| e.trajectory.task_type.clone().unwrap_or_default();
-    let mut by_type: BTreeMap<String, Vec<usize>> = BTreeMap::new();
-    for (i, e) in all.iter().enumerate() {
-        by_type.entry(kind(e)).or_default().push(i);
-    }
-    let total = all.len();
-    let mut quota: Vec<(String, usize, usize)> = by_type
-        .iter()
-        .map(|(t, v)| (t.clone(), v.len() * n / total, v.len() * n % total))
-        .collect();
-    let mut left = n - quota.iter().map(|q| q.1).sum::<usize>();
-    // Largest remainders first; ties by name, so the draw is reproducible.
-    let mut order: Vec<usize> = (0..quota.len()).collect();
-    order.sort_by(|&a, &b| {
-        quota[b]
-            .2
-            .cmp(&quota[a].2)
-            .then(quota[a].0.cmp(&quota[b].0))
-    });
-    for k in order {
-        if left == 0 {
-            break;
-        }
-        quota[k].1 += 1;
-        left -= 1;
-    }
-    let mut keep = vec![false; total];
-    for (t, q, _) in &quota {
-        let mut members = by_type[t].clone();
-        members.sort_by_key(|&i| draw(seed, &all[i]));
-        for &i in members.iter().take(*q) {
-            keep[i] = true;
-        }
-    }
+    let keep = envs::alfred::sample::stratified(
+        &all,
+        n,
+        seed,
+        |e| e.trajectory.task_type.clone().unwrap_or_default(),
+        |e| {
+            let mut name = e.trajectory.task.as_bytes().to_vec();
+            name.extend_from_slice(&e.repeat_idx.to_le_bytes());
+            name
+        },
+    );
     all.into_iter()
         .zip(keep)
         .filter(|(_, k)| *k)
         .map(|(e, _)| e)
         .collect()
-}
-
-/// A seeded hash of an episode (splitmix64 over FNV of its name): its place in the draw.
-fn draw(seed: u64, e: &Episode) -> u64 {
-    let mut fnv = envs::files::Fnv::new();
-    fnv.eat(e.trajectory.task.as_bytes());
-    fnv.eat(&e.repeat_idx.to_le_bytes());
-    let mut z = fnv.value() ^ seed.wrapping_mul(0x9e37_79b9_7f4a_7c15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-    z ^ (z >> 31)
 }
 
 /// The episodes of `data` that `selection` covers, in the file's order.

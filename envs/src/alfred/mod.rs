@@ -7,6 +7,7 @@ pub mod layout;
 pub mod metrics;
 pub mod parameters;
 pub mod plans;
+pub mod sample;
 pub mod trajectory;
 
 pub use constants::Constants;

@@ -86,23 +86,29 @@ pub fn read_pairs(path: &Path) -> Result<Vec<PlanningPair>> {
 }
 
 /// What a run's cached pairs and features are made from: the data (its canonical path and a
-/// digest of its bytes, or of a folder's file names, sizes and times), `--limit`, the 3D token
+/// digest of its bytes, or of a folder's file names, sizes and times), `--limit`, `--sample`, the 3D token
 /// recipe and the "I saw" format. A cache made from anything else is rebuilt.
 pub fn cache_key(
     data: &Path,
     limit: Option<usize>,
+    sample: Option<(usize, u64)>,
     tokens: TokenRecipe,
     saw: SawFormat,
 ) -> Result<serde_json::Value> {
     let canonical = std::fs::canonicalize(data).map_err(PlannerError::io(data))?;
     let digest = envs::files::digest(&canonical).map_err(PlannerError::io(&canonical))?;
-    Ok(serde_json::json!({
+    let mut key = serde_json::json!({
         "data": canonical.display().to_string(),
         "data_digest": digest,
         "limit": limit,
         "tokens": format!("{tokens:?}"),
         "saw": saw.name(),
-    }))
+    });
+    // Only when drawn: the caches of runs from before --sample keep their keys.
+    if let Some((n, seed)) = sample {
+        key["sample"] = serde_json::json!({ "n": n, "seed": seed });
+    }
+    Ok(key)
 }
 
 /// Whether the cache beside `key_path` was made from `key`. A cache from before caches were

@@ -31,20 +31,53 @@ pub struct EpisodeInput {
     pub supports: Supports,
 }
 
-/// [`inputs_of`] the first `limit` trajectories of a records file.
+/// [`inputs_of`] the trajectories of a records file [`select`] keeps.
 pub fn episode_inputs(
     records_path: &Path,
     sim: &Simulator,
     constants: &Constants,
     limit: Option<usize>,
+    sample: Option<(usize, u64)>,
     recipe: TokenRecipe,
     saw: SawFormat,
 ) -> Result<Vec<EpisodeInput>> {
-    let mut records = read_records(records_path)?;
+    let records = select(read_records(records_path)?, limit, sample)?;
+    inputs_of(&records, sim, constants, recipe, saw)
+}
+
+/// The first `limit` records, then `sample`'s N of them stratified by task type (the draw
+/// `eval --sample` makes of episodes, here of trajectories, hashed by task name).
+pub fn select(
+    mut records: Vec<Record>,
+    limit: Option<usize>,
+    sample: Option<(usize, u64)>,
+) -> Result<Vec<Record>> {
     if let Some(n) = limit {
         records.truncate(n);
     }
-    inputs_of(&records, sim, constants, recipe, saw)
+    let Some((n, seed)) = sample else {
+        return Ok(records);
+    };
+    let names = records
+        .iter()
+        .map(|r| {
+            let t = r.parse()?;
+            Ok((t.task_type.clone().unwrap_or_default(), t.task.clone()))
+        })
+        .collect::<Result<Vec<(String, String)>>>()?;
+    let keep = envs::alfred::sample::stratified(
+        &names,
+        n,
+        seed,
+        |(kind, _)| kind.clone(),
+        |(_, task)| task.as_bytes().to_vec(),
+    );
+    Ok(records
+        .into_iter()
+        .zip(keep)
+        .filter(|(_, k)| *k)
+        .map(|(r, _)| r)
+        .collect())
 }
 
 /// Every record's start looked around, in parallel (each worker its own clone of `sim`).

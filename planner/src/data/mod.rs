@@ -106,6 +106,8 @@ pub struct Source<'a> {
     pub data: &'a Path,
     /// Only its first N trajectories.
     pub limit: Option<usize>,
+    /// Then N of them stratified by task type, drawn by the seed ([`envs::alfred::sample`]).
+    pub sample: Option<(usize, u64)>,
     pub tokens: TokenRecipe,
     pub saw: SawFormat,
     /// The run's folder: the caches go here.
@@ -115,7 +117,7 @@ pub struct Source<'a> {
 impl Source<'_> {
     /// The key of every cache made from this source ([`cache::cache_key`]).
     pub fn cache_key(&self) -> Result<serde_json::Value> {
-        cache::cache_key(self.data, self.limit, self.tokens, self.saw)
+        cache::cache_key(self.data, self.limit, self.sample, self.tokens, self.saw)
     }
 }
 
@@ -226,6 +228,7 @@ fn expert_pairs(
         sim,
         constants,
         source.limit,
+        source.sample,
         source.tokens,
         source.saw,
     )?;

@@ -36,10 +36,7 @@ fn replayed_pairs(
     if let Some(cached) = cache::read_cached(&pairs_path, &features_path, &key, dim)? {
         return Ok(cached);
     }
-    let mut records = read_records(source.data)?;
-    if let Some(n) = source.limit {
-        records.truncate(n);
-    }
+    let records = super::inputs::select(read_records(source.data)?, source.limit, source.sample)?;
     let progress = crate::progress::bar(records.len(), what);
     let per: Vec<Result<PerTrajectory>> = records
         .par_iter()
