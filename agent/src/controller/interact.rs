@@ -708,8 +708,9 @@ impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
         Ok(Acted::Ok)
     }
 
-    /// Bring `class` into the segmentation from where the body stands: tilt onto where the map
-    /// saw it ahead and within reach, or through every horizon for a container just opened.
+    /// Bring `class` into the segmentation from where the body stands: tilt towards where the
+    /// map saw it ahead and within reach until it shows, or through every horizon for a
+    /// container just opened.
     /// A blind sweep elsewhere finds nothing the frames so far did not show (on valid_seen
     /// none of 222 did) and costs up to six tilts: the caller tries another pose instead.
     pub(super) fn bring_into_view(&mut self, class: &str) -> anyhow::Result<bool> {
@@ -738,8 +739,7 @@ impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
         if ahead.is_empty() {
             return Ok(false);
         }
-        self.aim(&ahead)?;
-        Ok(shows(&self.obs))
+        self.aim_until(&ahead, shows)
     }
 
     /// Tilt through the horizons until `sees` holds for the frame.

@@ -216,17 +216,30 @@ impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
 
     /// Tilt the camera towards the nearest target point.
     pub(super) fn aim(&mut self, targets: &[[f64; 3]]) -> anyhow::Result<()> {
+        self.aim_until(targets, |_| false).map(|_| ())
+    }
+
+    /// [`Body::aim`], stopping at the first horizon whose frame `enough` accepts (a faucet
+    /// turned on cleans only a basin still in view); whether one did.
+    pub(super) fn aim_until(
+        &mut self,
+        targets: &[[f64; 3]],
+        enough: impl Fn(&envs::Observation) -> bool,
+    ) -> anyhow::Result<bool> {
         let cam = self.obs.camera.position;
         let Some(p) = targets.iter().min_by(|a, b| {
             let d = |p: &[f64; 3]| (p[0] - cam.x).hypot(p[2] - cam.z);
             d(a).total_cmp(&d(b))
         }) else {
-            return Ok(());
+            return Ok(enough(&self.obs));
         };
         let dh = (p[0] - cam.x).hypot(p[2] - cam.z).max(0.05);
         let want = (cam.y - p[1]).atan2(dh).to_degrees();
         let want = ((want / 15.0).round() as i32 * 15).clamp(HORIZON_MIN_DEG, HORIZON_MAX_DEG);
         for _ in 0..8 {
+            if enough(&self.obs) {
+                return Ok(true);
+            }
             let h = self.obs.pose.horizon_deg;
             let a = match want.cmp(&h) {
                 std::cmp::Ordering::Greater => Action::LookDown,
@@ -238,6 +251,6 @@ impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
                 _ => break,
             }
         }
-        Ok(())
+        Ok(enough(&self.obs))
     }
 }
