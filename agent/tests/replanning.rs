@@ -1,5 +1,6 @@
-//! Re-planning in the loop: where a step's object never comes into view, the model names
-//! another place to look, and the detour stays in the executed plan.
+//! The loop with the bundled model: where a step's object never comes into view, the model
+//! names another place to look, and the detour stays in the executed plan; a faucet is turned
+//! on with the basin it is to clean still in view.
 
 mod common;
 
@@ -62,4 +63,28 @@ fn a_pickup_that_finds_nothing_asks_the_model_for_another_place() {
     assert!(!result.plan_match);
     assert!(!result.plan_prefix_match);
     assert!(result.parameters_match);
+}
+
+#[test]
+#[allow(clippy::unwrap_used)]
+fn a_faucet_is_turned_on_with_the_basin_still_in_view() {
+    // The bundled model's plan here is the expert's: the sponge from the bathtub into the
+    // sink, the faucet on and off, the sponge onto the cart. After the put the faucet is
+    // above the view; ThorEnv cleans only what lies in a basin in view, so the tilt towards
+    // the faucet stops where it first shows (centring it loses the basin: the sponge stays
+    // dirty and the episode ends on the cart with one goal condition of three).
+    let (statics, planner, episode) =
+        common::bundled_episode("pick_clean_then_place_in_recep-DishSponge-None-Cart-401/");
+    let mut sim = Simulator::new(statics.layouts.clone(), statics.constants.clone());
+    let (result, log) = run_episode(
+        &mut sim,
+        &episode,
+        &statics.constants,
+        &Planner::SceneLlm(&planner),
+        &LoopOptions::default(),
+    )
+    .unwrap();
+    let steps: Vec<&str> = log.iter().map(|r| r.step.as_str()).collect();
+    assert!(steps.contains(&"ToggleObjectOn faucet"), "{steps:?}");
+    assert!(result.success, "{}: {steps:?}", result.ended_because);
 }
