@@ -12,7 +12,7 @@ use std::time::Instant;
 use candle_core::quantized::GgmlDType;
 use candle_core::{Device, IndexOp, Tensor};
 use planner::model::gguf::GgufFile;
-use planner::model::{Cache, Llama, Ops};
+use planner::model::{Cache, Llama, Ops, RowCache, RowDecoder, RowFormat};
 
 const PROMPT_TOKENS: usize = 500;
 const DECODE_TOKENS: usize = 64;
@@ -71,6 +71,35 @@ fn run(llama: &Llama, ids: &[u32]) -> (f64, f64, Vec<u32>, Vec<f32>) {
     (prefill, t.elapsed().as_secs_f64(), out, first)
 }
 
+/// [`run`] on the row decoder (its own KV cache growing in place).
+fn run_rows(rows: &RowDecoder, ids: &[u32]) -> (f64, f64, Vec<u32>, Vec<f32>) {
+    let argmax = |l: &[f32]| {
+        l.iter()
+            .enumerate()
+            .max_by(|a, b| a.1.total_cmp(b.1))
+            .map_or(0, |(i, _)| i as u32)
+    };
+    let t = Instant::now();
+    let mut cache = RowCache::default();
+    let hidden = rows
+        .forward(&rows.embed(ids).expect("embed"), &mut cache)
+        .expect("prefill");
+    let mut logits = rows.last_logits(&hidden);
+    let prefill = t.elapsed().as_secs_f64();
+    let first = logits.clone();
+    let t = Instant::now();
+    let mut out = Vec::with_capacity(DECODE_TOKENS);
+    for _ in 0..DECODE_TOKENS {
+        let next = argmax(&logits);
+        out.push(next);
+        let hidden = rows
+            .forward(&rows.embed(&[next]).expect("embed"), &mut cache)
+            .expect("decode");
+        logits = rows.last_logits(&hidden);
+    }
+    (prefill, t.elapsed().as_secs_f64(), out, first)
+}
+
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let path = std::env::args()
         .nth(1)
@@ -94,15 +123,32 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     println!("| decoding weights | prefill tokens/s | decode tokens/s | leading tokens as f32 | max |Δlogit| |");
     println!("|---|---|---|---|---|");
     let mut reference: Option<(Vec<u32>, Vec<f32>)> = None;
+    llama.quantize_decoding(None)?;
+    let mut rows = llama.row_decoder()?;
     for (name, dtype) in [
-        ("f32", None),
-        ("q8_0", Some(GgmlDType::Q8_0)),
-        ("q4_1", Some(GgmlDType::Q4_1)),
-        ("q4_0", Some(GgmlDType::Q4_0)),
+        ("f32 (graph)", Some(None)),
+        ("f32 (rows)", None),
+        ("**q8_0 (rows, the default)**", None),
+        ("q4_0 (rows)", None),
+        ("q8_0 (graph)", Some(Some(GgmlDType::Q8_0))),
+        ("q4_1 (graph)", Some(Some(GgmlDType::Q4_1))),
+        ("q4_0 (graph)", Some(Some(GgmlDType::Q4_0))),
     ] {
-        llama.quantize_decoding(dtype)?;
-        run(&llama, &ids[..64]); // warm-up: pages, thread pool, scratch buffers
-        let runs: Vec<_> = (0..RUNS).map(|_| run(&llama, &ids)).collect();
+        match dtype {
+            Some(d) => llama.quantize_decoding(d)?,
+            None if name.starts_with("**q8_0") => rows.quantize(RowFormat::Q8_0)?,
+            None if name.starts_with("q4_0") => {
+                rows = llama.row_decoder()?;
+                rows.quantize(RowFormat::Q4_0)?
+            }
+            None => {}
+        }
+        let once = |ids: &[u32]| match dtype {
+            Some(_) => run(&llama, ids),
+            None => run_rows(&rows, ids),
+        };
+        once(&ids[..64]); // warm-up: pages, thread pool, scratch buffers
+        let runs: Vec<_> = (0..RUNS).map(|_| once(&ids)).collect();
         let prefill = median(runs.iter().map(|r| r.0).collect());
         let decode = median(runs.iter().map(|r| r.1).collect());
         let (tokens, first) = (&runs[0].2, &runs[0].3);

@@ -19,7 +19,7 @@ pub use card::ModelCard;
 pub use llama::{Cache, Llama, LlamaConfig, Ops};
 pub use lora::{AdapterFiles, LoraConfig};
 pub use projector::Projector;
-pub use rows::{RowCache, RowDecoder};
+pub use rows::{RowCache, RowDecoder, RowFormat};
 pub use scene_llm::SceneLlmModel;
 
 #[cfg(test)]

@@ -7,8 +7,10 @@
 //! decoded token) multiplies with the kernels' matrix-vector product; a pass of many (a prompt)
 //! with gemm through candle, which is faster there than anything written here.
 
+use candle_core::quantized::k_quants::{BlockQ4_0, BlockQ8_0, GgmlType};
 use candle_core::{DType, Device, Tensor};
 use pulp::Simd;
+use rayon::prelude::*;
 
 use super::kernels::{add_scaled, dot, matmul_t, rms_norm, rope, silu_mul, softmax};
 use super::llama::LlamaConfig;
@@ -16,8 +18,78 @@ use crate::error::{PlannerError, Result};
 
 /// A weight matrix (out × in), as rows for one-row passes and as a tensor for gemm.
 pub(super) struct Weight {
+    /// f32 rows; empty once `quantized` serves the one-row passes.
     rows: Vec<f32>,
     graph: Tensor,
+    /// Quantised rows for one-row passes: decoding a pretrained backbone is bound by the
+    /// bytes it reads, not by arithmetic (BENCHMARKS.md "The row decoder for SmolLM2").
+    quantized: Option<Blocks>,
+}
+
+/// The block formats one-row passes can read, each against a q8_0 copy of the input row.
+pub enum Blocks {
+    /// 34 bytes a block of 32: a quarter of f32's.
+    Q8_0(Vec<BlockQ8_0>),
+    /// 18 bytes a block of 32.
+    Q4_0(Vec<BlockQ4_0>),
+}
+
+/// The formats [`RowDecoder::quantize`] offers.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RowFormat {
+    Q8_0,
+    Q4_0,
+}
+
+impl Blocks {
+    fn new(format: RowFormat, rows: &[f32]) -> Blocks {
+        match format {
+            RowFormat::Q8_0 => Blocks::Q8_0(quantize_row(rows)),
+            RowFormat::Q4_0 => Blocks::Q4_0(quantize_as(rows)),
+        }
+    }
+
+    /// `out = x · Wᵀ` for one row `x`.
+    fn matvec(&self, x: &[f32], out: &mut [f32]) {
+        match self {
+            Blocks::Q8_0(w) => q_matvec(w, x, out),
+            Blocks::Q4_0(w) => q_matvec(w, x, out),
+        }
+    }
+}
+
+/// Output rows a task of a quantised one-row pass takes at least (fewer tasks cost more to
+/// hand out than they save).
+const Q_ROWS_PER_TASK: usize = 64;
+
+/// Multiply-adds of a pass's attention scores from which its heads go to rayon's threads.
+const PARALLEL_ATTENTION_MACS: usize = 1 << 17;
+
+/// `x` (a multiple of 32 long) as blocks of `T`.
+fn quantize_as<T: GgmlType>(x: &[f32]) -> Vec<T> {
+    let mut xq = vec![T::zeros(); x.len() / T::BLCK_SIZE];
+    T::from_float(x, &mut xq);
+    xq
+}
+
+/// `x` as q8_0 blocks, the form the dot products of q8_0 and q4_0 rows read.
+fn quantize_row(x: &[f32]) -> Vec<BlockQ8_0> {
+    quantize_as(x)
+}
+
+/// `out = x · Wᵀ` for one row `x` against quantised rows `w`, split over rayon's threads.
+fn q_matvec<T: GgmlType<VecDotType = BlockQ8_0>>(w: &[T], x: &[f32], out: &mut [f32]) {
+    let k = x.len();
+    let per = k / T::BLCK_SIZE;
+    let xq = quantize_row(x);
+    let threads = rayon::current_num_threads().max(1);
+    let chunk = out.len().div_ceil(threads).max(Q_ROWS_PER_TASK);
+    out.par_chunks_mut(chunk).enumerate().for_each(|(c, o)| {
+        for (j, v) in o.iter_mut().enumerate() {
+            let r = c * chunk + j;
+            *v = T::vec_dot(k, &w[r * per..(r + 1) * per], &xq);
+        }
+    });
 }
 
 impl Weight {
@@ -29,7 +101,20 @@ impl Weight {
         Ok(Weight {
             rows: graph.flatten_all()?.to_vec1::<f32>()?,
             graph,
+            quantized: None,
         })
+    }
+
+    /// Serve one-row passes from quantised copies of the rows (prompts keep f32 gemm).
+    fn quantize(&mut self, format: RowFormat, k: usize) -> Result<()> {
+        if !k.is_multiple_of(32) {
+            return Err(PlannerError::Invalid(format!(
+                "{format:?} packs 32 weights a block; rows of {k} are not whole blocks"
+            )));
+        }
+        self.quantized = Some(Blocks::new(format, &self.rows));
+        self.rows = Vec::new();
+        Ok(())
     }
 
     /// `out = x · Wᵀ` for rows `x` of width `k`.
@@ -37,7 +122,10 @@ impl Weight {
     fn apply<S: Simd>(&self, simd: S, x: &[f32], k: usize, out: &mut [f32]) -> Result<()> {
         let m = x.len() / k;
         if m <= 1 {
-            matmul_t(simd, x, &self.rows, k, out);
+            match &self.quantized {
+                Some(q) => q.matvec(x, out),
+                None => matmul_t(simd, x, &self.rows, k, out),
+            }
             return Ok(());
         }
         let y = Tensor::from_slice(x, (m, k), &Device::Cpu)?.matmul(&self.graph.t()?)?;
@@ -66,6 +154,8 @@ pub struct RowDecoder {
     norm: Vec<f32>,
     /// The output head (vocabulary × hidden); `None`: the embeddings (tied).
     head: Option<Vec<f32>>,
+    /// The head quantised, for the logits of one row ([`RowDecoder::quantize`]).
+    head_q: Option<Blocks>,
     /// cos and sin of position · θ^(−2i/d): max_position × head_dim / 2.
     cos: Vec<f32>,
     sin: Vec<f32>,
@@ -111,7 +201,6 @@ struct Pass {
     out: Vec<f32>,
     gate_up: Vec<f32>,
     act: Vec<f32>,
-    scores: Vec<f32>,
 }
 
 impl RowDecoder {
@@ -129,9 +218,30 @@ impl RowDecoder {
             layers,
             norm,
             head,
+            head_q: None,
             cos,
             sin,
         }
+    }
+
+    /// Decode one row at a time from `format` copies of every projection and of the head, as
+    /// llama.cpp decodes a quantised file; prompts of several rows keep the f32 gemm.
+    pub fn quantize(&mut self, format: RowFormat) -> Result<()> {
+        let c = &self.cfg;
+        let (h, qw, ffn) = (
+            c.hidden_size,
+            c.num_heads * c.head_dim(),
+            c.intermediate_size,
+        );
+        for layer in &mut self.layers {
+            layer.qkv.quantize(format, h)?;
+            layer.o.quantize(format, qw)?;
+            layer.gate_up.quantize(format, h)?;
+            layer.down.quantize(format, ffn)?;
+        }
+        let head = self.head.as_deref().unwrap_or(&self.embed);
+        self.head_q = Some(Blocks::new(format, head));
+        Ok(())
     }
 
     /// The embeddings of `ids`, one row each.
@@ -205,7 +315,6 @@ impl RowDecoder {
             out: vec![0.0; t * h],
             gate_up: vec![0.0; t * 2 * ffn],
             act: vec![0.0; t * ffn],
-            scores: vec![0.0; start + t],
         };
         let half = hd / 2;
         for (layer, (keys, values)) in self.layers.iter().zip(cache.kv.iter_mut()) {
@@ -221,26 +330,37 @@ impl RowDecoder {
                 values.extend_from_slice(&row[qw + kvw..]);
             }
             p.attn.fill(0.0);
-            for r in 0..t {
+            // Each (row, head) over rayon's threads: a decoded token's attention over a
+            // 500-position prompt costs a pretrained backbone about what its projections do.
+            let (qkv, keys, values) = (&p.qkv, &*keys, &*values);
+            let head_row = |scores: &mut Vec<f32>, (i, out): (usize, &mut [f32])| {
+                let (r, head) = (i / nh, i % nh);
                 let seen = start + r + 1;
-                for head in 0..nh {
-                    let g = head / n_rep;
-                    let q = &p.qkv[r * width + head * hd..r * width + (head + 1) * hd];
-                    let scores = &mut p.scores[..seen];
-                    for (pos, s) in scores.iter_mut().enumerate() {
-                        let k = &keys[pos * kvw + g * hd..pos * kvw + (g + 1) * hd];
-                        *s = dot(simd, q, k) * scale;
-                    }
-                    softmax(scores);
-                    let out = &mut p.attn[r * qw + head * hd..r * qw + (head + 1) * hd];
-                    for (pos, &s) in scores.iter().enumerate() {
-                        add_scaled(
-                            simd,
-                            out,
-                            s,
-                            &values[pos * kvw + g * hd..pos * kvw + (g + 1) * hd],
-                        );
-                    }
+                scores.resize(seen, 0.0);
+                let task = HeadAttention {
+                    q: &qkv[r * width + head * hd..r * width + (head + 1) * hd],
+                    keys,
+                    values,
+                    offset: (head / n_rep) * hd,
+                    stride: kvw,
+                    scale,
+                    scores: &mut scores[..seen],
+                    out,
+                };
+                // A closure run by rayon is compiled without the caller's target features:
+                // dispatch again, so the kernels inline into a function that has them.
+                pulp::Arch::new().dispatch(task);
+            };
+            // Small passes (the tiny decoder's) stay on this thread: handing them out costs more.
+            if t * nh * (start + t) * hd >= PARALLEL_ATTENTION_MACS {
+                p.attn
+                    .par_chunks_mut(hd)
+                    .enumerate()
+                    .for_each_init(Vec::new, head_row);
+            } else {
+                let mut scores = Vec::new();
+                for chunk in p.attn.chunks_mut(hd).enumerate() {
+                    head_row(&mut scores, chunk);
                 }
             }
             layer.o.apply(simd, &p.attn, qw, &mut p.out)?;
@@ -288,6 +408,11 @@ impl RowDecoder {
         let head = self.head.as_deref().unwrap_or(&self.embed);
         let h = self.cfg.hidden_size;
         let rows = &hidden[..hidden.len() / h * h];
+        if let (Some(q), true) = (&self.head_q, rows.len() == h) {
+            let mut out = vec![0.0; self.cfg.vocab_size];
+            q.matvec(rows, &mut out);
+            return out;
+        }
         let mut out = vec![0.0; rows.len() / h * (head.len() / h)];
         matmul_t(simd, rows, head, h, &mut out);
         out
@@ -309,6 +434,37 @@ impl pulp::WithSimd for Forward<'_> {
     #[inline(always)]
     fn with_simd<S: Simd>(self, simd: S) -> Result<Vec<f32>> {
         self.decoder.forward_body(simd, self.x, self.t, self.cache)
+    }
+}
+
+/// One row's attention for one query head over the positions in the cache.
+struct HeadAttention<'a> {
+    q: &'a [f32],
+    keys: &'a [f32],
+    values: &'a [f32],
+    /// Where the head's key/value group starts in a position's row, and the row's width.
+    offset: usize,
+    stride: usize,
+    scale: f32,
+    scores: &'a mut [f32],
+    out: &'a mut [f32],
+}
+
+impl pulp::WithSimd for HeadAttention<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn with_simd<S: Simd>(self, simd: S) {
+        let hd = self.q.len();
+        for (pos, s) in self.scores.iter_mut().enumerate() {
+            let at = pos * self.stride + self.offset;
+            *s = dot(simd, self.q, &self.keys[at..at + hd]) * self.scale;
+        }
+        softmax(self.scores);
+        for (pos, &s) in self.scores.iter().enumerate() {
+            let at = pos * self.stride + self.offset;
+            add_scaled(simd, self.out, s, &self.values[at..at + hd]);
+        }
     }
 }
 

@@ -843,3 +843,156 @@ fn the_row_decoder_gives_the_graphs_logits() {
         assert!(rows.embed(&[50]).is_err());
     }
 }
+
+/// Decoding from quantised rows gives what candle's graph gives from the same quantised copies,
+/// token by token (q8_0 nearer f32 than q4_0); a prompt long enough to spread its attention
+/// over rayon's threads gives the graph's f32 logits.
+#[test]
+fn quantised_rows_decode_close_to_f32_and_long_prompts_match_the_graph() {
+    let dev = Device::Cpu;
+    let cfg = LlamaConfig {
+        max_position: 256,
+        ..config()
+    };
+    let varmap = VarMap::new();
+    let llama = Llama::load(VarBuilder::from_varmap(&varmap, DType::F32, &dev), &cfg).unwrap();
+    scramble(&varmap);
+    // 120 positions: 120 · 4 heads · 120 · 8 multiply-adds, past the parallel threshold.
+    let ids: Vec<u32> = (0..120u32).map(|i| (i * 7 + 3) % 50).collect();
+    let x = llama
+        .embed_ids(
+            &Tensor::new(ids.as_slice(), &dev)
+                .unwrap()
+                .unsqueeze(0)
+                .unwrap(),
+        )
+        .unwrap();
+    let full: Vec<Vec<f32>> = llama
+        .forward_embeds(&x, 0, None, Ops::Fused)
+        .unwrap()
+        .squeeze(0)
+        .unwrap()
+        .to_vec2()
+        .unwrap();
+    let max_diff = |a: &[f32], b: &[f32]| {
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f32::max)
+    };
+    let argmax = |l: &[f32]| {
+        l.iter()
+            .enumerate()
+            .max_by(|a, b| a.1.total_cmp(b.1))
+            .map(|(i, _)| i)
+    };
+    let f32_rows = llama.row_decoder().unwrap();
+    let mut cache = super::RowCache::default();
+    let hidden = f32_rows
+        .forward(&f32_rows.embed(&ids[..110]).unwrap(), &mut cache)
+        .unwrap();
+    let prompt = f32_rows.logits(&hidden);
+    for p in [0, 57, 109] {
+        let d = max_diff(&prompt[p * 50..(p + 1) * 50], &full[p]);
+        assert!(d < 1e-3, "prompt row {p}: max |Δlogit| {d}");
+    }
+    // Token by token after the prompt: f32 rows, then each quantised format.
+    let decode = |rows: &super::RowDecoder| -> Vec<Vec<f32>> {
+        let mut cache = super::RowCache::default();
+        rows.forward(&rows.embed(&ids[..110]).unwrap(), &mut cache)
+            .unwrap();
+        ids[110..]
+            .iter()
+            .map(|id| {
+                let h = rows
+                    .forward(&rows.embed(&[*id]).unwrap(), &mut cache)
+                    .unwrap();
+                rows.last_logits(&h)
+            })
+            .collect()
+    };
+    let reference = decode(&f32_rows);
+    for (p, l) in reference.iter().enumerate() {
+        let d = max_diff(l, &full[110 + p]);
+        assert!(d < 1e-3, "f32 token {p}: max |Δlogit| {d}");
+    }
+    // Candle's graph decoding from quantised copies is the independent reference: the same
+    // blocks, the same q8_0 copy of each input row.
+    let spread = reference
+        .iter()
+        .flatten()
+        .fold(0.0f32, |m, v| m.max(v.abs()));
+    let mut from_f32 = Vec::new();
+    for (format, dtype) in [
+        (
+            super::RowFormat::Q8_0,
+            candle_core::quantized::GgmlDType::Q8_0,
+        ),
+        (
+            super::RowFormat::Q4_0,
+            candle_core::quantized::GgmlDType::Q4_0,
+        ),
+    ] {
+        let mut rows = llama.row_decoder().unwrap();
+        rows.quantize(format).unwrap();
+        let got = decode(&rows);
+        let mut graph =
+            Llama::load(VarBuilder::from_varmap(&varmap, DType::F32, &dev), &cfg).unwrap();
+        graph.quantize_decoding(Some(dtype)).unwrap();
+        let mut cache = super::Cache::default();
+        let prompt = graph
+            .embed_ids(
+                &Tensor::new(&ids[..110], &dev)
+                    .unwrap()
+                    .unsqueeze(0)
+                    .unwrap(),
+            )
+            .unwrap();
+        graph
+            .forward_hidden(&prompt, 0, Some(&mut cache), Ops::Fused)
+            .unwrap();
+        for (p, id) in ids[110..].iter().enumerate() {
+            let x = graph
+                .embed_ids(&Tensor::new(&[[*id]], &dev).unwrap())
+                .unwrap();
+            let h = graph
+                .forward_hidden(&x, 110 + p, Some(&mut cache), Ops::Fused)
+                .unwrap();
+            let want: Vec<f32> = graph
+                .logits(&h.squeeze(0).unwrap())
+                .unwrap()
+                .squeeze(0)
+                .unwrap()
+                .to_vec1()
+                .unwrap();
+            let d = max_diff(&got[p], &want);
+            assert!(
+                d < 1e-3 * spread,
+                "{format:?} token {p}: max |Δlogit| {d} against the graph"
+            );
+            assert_eq!(argmax(&got[p]), argmax(&want), "{format:?} token {p}");
+        }
+        let d = got
+            .iter()
+            .zip(&reference)
+            .map(|(a, b)| max_diff(a, b))
+            .fold(0.0, f32::max);
+        assert!(d > 0.0, "{format:?} rounds the weights");
+        from_f32.push(d);
+    }
+    assert!(
+        from_f32[0] < from_f32[1],
+        "q8_0 keeps more than q4_0: {from_f32:?}"
+    );
+    // Rows that are not whole blocks of 32 cannot be quantised.
+    let odd = LlamaConfig {
+        hidden_size: 24,
+        num_heads: 3,
+        num_kv_heads: 3,
+        ..config()
+    };
+    let varmap = VarMap::new();
+    let small = Llama::load(VarBuilder::from_varmap(&varmap, DType::F32, &dev), &odd).unwrap();
+    let mut rows = small.row_decoder().unwrap();
+    assert!(rows.quantize(super::RowFormat::Q8_0).is_err());
+}

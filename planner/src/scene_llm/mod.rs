@@ -25,7 +25,7 @@ use crate::decode::{StepGrammar, StepMask};
 use crate::error::{InContext, PlannerError, Result};
 use crate::goal_parse::{GoalParse, GoalParser, ReadGoal};
 use crate::goal_steps::StepFilter;
-use crate::model::{ModelCard, RowDecoder, SceneLlmModel};
+use crate::model::{ModelCard, RowDecoder, RowFormat, SceneLlmModel};
 use crate::prompt::{StepWords, STEP_END};
 use crate::step_classes::{grammar_steps, places, step_classes, step_words};
 use crate::supports::{Places, Supports};
@@ -87,8 +87,8 @@ impl<'a> Query<'a> {
 /// its answers are decoded under.
 pub struct SceneLlm {
     model: SceneLlmModel,
-    /// The decoder as plain f32 rows, where decoding reads f32 weights (`tiny`): every query's
-    /// passes run on it instead of candle's graph.
+    /// The decoder as plain rows (f32, with q8_0 copies for one-token passes of a pretrained
+    /// backbone): every query's passes run on it instead of candle's graph.
     rows: Option<RowDecoder>,
     /// The frozen goal encoder, for a checkpoint that reads the goal as goal tokens.
     goal_encoder: Option<TextEncoder>,
@@ -122,11 +122,13 @@ pub struct SceneLlm {
 /// How a loaded checkpoint runs its passes (`SCENE_LLM_DECODE`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Decoding {
-    /// f32 weights as plain rows ([`RowDecoder`]): `f32`, and the default for `tiny`.
-    Rows,
+    /// Plain rows ([`RowDecoder`]): f32 weights (`f32`, the default for `tiny`), or
+    /// quantised copies for one-token passes (`rows_q8_0`, the default for a pretrained
+    /// backbone; `rows_q4_0`); prompts keep f32 gemm.
+    Rows(Option<RowFormat>),
     /// Candle's graph, decoding with f32 weights (`graph`: the path before the row decoder,
-    /// kept to compare against) or quantised copies (`q8_0`, the default for a pretrained
-    /// backbone, BENCHMARKS.md "Inference speed"; `q4_0`, `q4_1`).
+    /// kept to compare against) or quantised copies (`q8_0`, `q4_0`, `q4_1`; BENCHMARKS.md
+    /// "Inference speed").
     Graph(Option<candle_core::quantized::GgmlDType>),
 }
 
@@ -135,15 +137,17 @@ pub fn decoding(pretrained: bool) -> Result<Decoding> {
     use candle_core::quantized::GgmlDType;
     let asked = std::env::var("SCENE_LLM_DECODE").ok();
     Ok(match asked.as_deref() {
-        None | Some("") if pretrained => Decoding::Graph(Some(GgmlDType::Q8_0)),
-        None | Some("") | Some("f32") => Decoding::Rows,
+        None | Some("") if pretrained => Decoding::Rows(Some(RowFormat::Q8_0)),
+        None | Some("") | Some("f32") => Decoding::Rows(None),
+        Some("rows_q8_0") => Decoding::Rows(Some(RowFormat::Q8_0)),
+        Some("rows_q4_0") => Decoding::Rows(Some(RowFormat::Q4_0)),
         Some("graph") => Decoding::Graph(None),
         Some("q8_0") => Decoding::Graph(Some(GgmlDType::Q8_0)),
         Some("q4_0") => Decoding::Graph(Some(GgmlDType::Q4_0)),
         Some("q4_1") => Decoding::Graph(Some(GgmlDType::Q4_1)),
         Some(other) => {
             return Err(PlannerError::Invalid(format!(
-                "SCENE_LLM_DECODE is {other:?}; use f32, graph, q8_0, q4_0 or q4_1"
+                "SCENE_LLM_DECODE is {other:?}; use f32, rows_q8_0, rows_q4_0, graph, q8_0, q4_0 or q4_1"
             )))
         }
     })
@@ -201,7 +205,14 @@ impl SceneLlm {
             .and_then(SceneLlmModel::merged)
             .in_context(|| format!("loading {}", dir.display()))?;
         let rows = match decoding(model.card().backbone.is_pretrained())? {
-            Decoding::Rows => Some(model.llama.row_decoder()?),
+            Decoding::Rows(format) => {
+                let mut rows = model.llama.row_decoder()?;
+                if let Some(format) = format {
+                    rows.quantize(format)
+                        .in_context(|| format!("quantising {} for decoding", dir.display()))?;
+                }
+                Some(rows)
+            }
             Decoding::Graph(weights) => {
                 model
                     .llama
