@@ -336,13 +336,13 @@ fn a_pickup_never_seen_surveys_the_receptacle_the_plan_led_to() {
 #[test]
 #[allow(clippy::unwrap_used)]
 fn a_put_refused_by_a_closed_receptacle_opens_it_and_puts() {
-    let (_, result, log) = oracle("pick_clean_then_place_in_recep-ButterKnife-None-Drawer-2");
+    let (_, result, log) = oracle("pick_clean_then_place_in_recep-LettuceSliced-None-Fridge-19/");
     let put = log
         .iter()
-        .find(|r| r.step == "PutObject butterknife drawer")
+        .find(|r| r.step == "PutObject butterknife cabinet")
         .unwrap();
-    // The drawer the plan's OpenObject opened is not the one in view for the put: the put is
-    // refused as closed, that drawer is opened, and the put goes into it.
+    // The cabinet the plan's OpenObject opened is not the one in view for the put: the put is
+    // refused as closed, that cabinet is opened, and the put goes into it.
     let actions = &put.actions;
     let refused = actions
         .iter()
