@@ -87,8 +87,9 @@ impl<'a> Query<'a> {
 /// its answers are decoded under.
 pub struct SceneLlm {
     model: SceneLlmModel,
-    /// The decoder as plain rows (f32, with q8_0 copies for one-token passes of a pretrained
-    /// backbone): every query's passes run on it instead of candle's graph.
+    /// The decoder as plain rows (f32, or quantised copies for one-token passes), where
+    /// decoding reads rows (`tiny`'s default): every query's passes run on it instead of
+    /// candle's graph.
     rows: Option<RowDecoder>,
     /// The frozen goal encoder, for a checkpoint that reads the goal as goal tokens.
     goal_encoder: Option<TextEncoder>,
@@ -123,12 +124,13 @@ pub struct SceneLlm {
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Decoding {
     /// Plain rows ([`RowDecoder`]): f32 weights (`f32`, the default for `tiny`), or
-    /// quantised copies for one-token passes (`rows_q8_0`, the default for a pretrained
-    /// backbone; `rows_q4_0`); prompts keep f32 gemm.
+    /// quantised copies for one-token passes (`rows_q8_0`, `rows_q4_0`; prompts keep f32
+    /// gemm; on SmolLM2 they decode at 0.86–0.97× the graph's q8_0 today, BENCHMARKS.md
+    /// "The row decoder for SmolLM2").
     Rows(Option<RowFormat>),
     /// Candle's graph, decoding with f32 weights (`graph`: the path before the row decoder,
-    /// kept to compare against) or quantised copies (`q8_0`, `q4_0`, `q4_1`; BENCHMARKS.md
-    /// "Inference speed").
+    /// kept to compare against) or quantised copies (`q8_0`, the default for a pretrained
+    /// backbone; `q4_0`, `q4_1`; BENCHMARKS.md "Inference speed").
     Graph(Option<candle_core::quantized::GgmlDType>),
 }
 
@@ -137,7 +139,7 @@ pub fn decoding(pretrained: bool) -> Result<Decoding> {
     use candle_core::quantized::GgmlDType;
     let asked = std::env::var("SCENE_LLM_DECODE").ok();
     Ok(match asked.as_deref() {
-        None | Some("") if pretrained => Decoding::Rows(Some(RowFormat::Q8_0)),
+        None | Some("") if pretrained => Decoding::Graph(Some(GgmlDType::Q8_0)),
         None | Some("") | Some("f32") => Decoding::Rows(None),
         Some("rows_q8_0") => Decoding::Rows(Some(RowFormat::Q8_0)),
         Some("rows_q4_0") => Decoding::Rows(Some(RowFormat::Q4_0)),
