@@ -4,9 +4,27 @@
 
 mod common;
 
-use agent::episode::{run_episode, LoopOptions, Planner};
+use agent::episode::{run_episode, EpisodeResult, HighLevelRecord, LoopOptions, Planner};
 use envs::alfred::ground_truth_plan;
 use envs::Simulator;
+
+/// The bundled model's loop on `episode`, in the built-in simulator.
+#[allow(clippy::unwrap_used)]
+fn run_bundled(
+    statics: &agent::data::StaticData,
+    planner: &agent::planning::SceneLlm,
+    episode: &envs::alfred::Episode,
+) -> (EpisodeResult, Vec<HighLevelRecord>) {
+    let mut sim = Simulator::new(statics.layouts.clone(), statics.constants.clone());
+    run_episode(
+        &mut sim,
+        episode,
+        &statics.constants,
+        &Planner::SceneLlm(planner),
+        &LoopOptions::default(),
+    )
+    .unwrap()
+}
 
 #[test]
 #[allow(clippy::unwrap_used)]
@@ -22,15 +40,7 @@ fn a_pickup_that_finds_nothing_asks_the_model_for_another_place() {
         "{truth}"
     );
 
-    let mut sim = Simulator::new(statics.layouts.clone(), statics.constants.clone());
-    let (result, log) = run_episode(
-        &mut sim,
-        &episode,
-        &statics.constants,
-        &Planner::SceneLlm(&planner),
-        &LoopOptions::default(),
-    )
-    .unwrap();
+    let (result, log) = run_bundled(&statics, &planner, &episode);
     let steps: Vec<&str> = log.iter().map(|r| r.step.as_str()).collect();
 
     // The bundled model walks elsewhere first (the scenario this covers), where no cloth shows.
@@ -75,15 +85,7 @@ fn a_faucet_is_turned_on_with_the_basin_still_in_view() {
     // dirty and the episode ends on the cart with one goal condition of three).
     let (statics, planner, episode) =
         common::bundled_episode("pick_clean_then_place_in_recep-DishSponge-None-Cart-401/");
-    let mut sim = Simulator::new(statics.layouts.clone(), statics.constants.clone());
-    let (result, log) = run_episode(
-        &mut sim,
-        &episode,
-        &statics.constants,
-        &Planner::SceneLlm(&planner),
-        &LoopOptions::default(),
-    )
-    .unwrap();
+    let (result, log) = run_bundled(&statics, &planner, &episode);
     let steps: Vec<&str> = log.iter().map(|r| r.step.as_str()).collect();
     assert!(steps.contains(&"ToggleObjectOn faucet"), "{steps:?}");
     assert!(result.success, "{}: {steps:?}", result.ended_because);

@@ -710,9 +710,8 @@ impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
 
     /// Bring `class` into the segmentation from where the body stands: tilt towards where the
     /// map saw it ahead and within reach until it shows, or through every horizon for a
-    /// container just opened.
-    /// A blind sweep elsewhere finds nothing the frames so far did not show (on valid_seen
-    /// none of 222 did) and costs up to six tilts: the caller tries another pose instead.
+    /// container just opened. A blind sweep elsewhere finds nothing the frames so far did not
+    /// show and costs up to six tilts: the caller tries another pose instead.
     pub(super) fn bring_into_view(&mut self, class: &str) -> anyhow::Result<bool> {
         let shows = |o: &Observation| !mask::class_mask(o, class).is_empty();
         if shows(&self.obs) {
@@ -722,8 +721,6 @@ impl<E: Env + ?Sized, S: FrameSink> Body<'_, E, S> {
         if self.last_opened.is_some() {
             return self.tilt_until(shows);
         }
-        // A sweep finds what the frames so far showed, never what they did not: tilt onto
-        // where the map saw the class, when that is ahead and within reach.
         let pose = self.obs.pose;
         let cam = self.obs.camera.position;
         let ahead: Vec<[f64; 3]> = self

@@ -86,8 +86,8 @@ pub fn read_pairs(path: &Path) -> Result<Vec<PlanningPair>> {
 }
 
 /// What a run's cached pairs and features are made from: the data (its canonical path and a
-/// digest of its bytes, or of a folder's file names, sizes and times), `--limit`, `--sample`, the 3D token
-/// recipe and the "I saw" format. A cache made from anything else is rebuilt.
+/// digest of its bytes, or of a folder's file names, sizes and times), `--limit`, `--sample`,
+/// the 3D token recipe and the "I saw" format. A cache made from anything else is rebuilt.
 pub fn cache_key(
     data: &Path,
     limit: Option<usize>,

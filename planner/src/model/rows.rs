@@ -1,5 +1,6 @@
-//! f32 inference without a graph: the decoder's weights copied once into plain rows (q, k and v
-//! as one matrix, gate and up as another), a key/value cache that grows in place, and a pass over
+//! Inference without a graph: the decoder's weights copied once into plain rows (q, k and v
+//! as one matrix, gate and up as another; f32, or quantised copies for one-row passes), a
+//! key/value cache that grows in place, and a pass over
 //! any number of new positions built from [`super::kernels`]. Candle's graph costs about twenty
 //! small operations per layer and token, each allocating, and its cache concatenates every
 //! earlier key and value at every token; for the 3.3M-parameter decoder that was most of a
@@ -21,13 +22,13 @@ pub(super) struct Weight {
     /// f32 rows; empty once `quantized` serves the one-row passes.
     rows: Vec<f32>,
     graph: Tensor,
-    /// Quantised rows for one-row passes: decoding a pretrained backbone is bound by the
-    /// bytes it reads, not by arithmetic (BENCHMARKS.md "The row decoder for SmolLM2").
+    /// Quantised rows for one-row passes: a decoded token reads every weight once, and these
+    /// are a quarter (q8_0) or less of f32's bytes (BENCHMARKS.md "The row decoder for SmolLM2").
     quantized: Option<Blocks>,
 }
 
 /// The block formats one-row passes can read, each against a q8_0 copy of the input row.
-pub enum Blocks {
+enum Blocks {
     /// 34 bytes a block of 32: a quarter of f32's.
     Q8_0(Vec<BlockQ8_0>),
     /// 18 bytes a block of 32.
@@ -330,8 +331,8 @@ impl RowDecoder {
                 values.extend_from_slice(&row[qw + kvw..]);
             }
             p.attn.fill(0.0);
-            // Each (row, head) over rayon's threads: a decoded token's attention over a
-            // 500-position prompt costs a pretrained backbone about what its projections do.
+            // Each (row, head) a task: a decoded token of a pretrained backbone attends to
+            // hundreds of positions in every layer.
             let (qkv, keys, values) = (&p.qkv, &*keys, &*values);
             let head_row = |scores: &mut Vec<f32>, (i, out): (usize, &mut [f32])| {
                 let (r, head) = (i / nh, i % nh);

@@ -766,6 +766,25 @@ fn scramble(varmap: &VarMap) {
     }
 }
 
+/// The graph's logits at every position of `ids`, fed as one prompt.
+fn graph_logits(llama: &Llama, ids: &[u32]) -> Vec<Vec<f32>> {
+    let x = llama
+        .embed_ids(
+            &Tensor::new(ids, &Device::Cpu)
+                .unwrap()
+                .unsqueeze(0)
+                .unwrap(),
+        )
+        .unwrap();
+    llama
+        .forward_embeds(&x, 0, None, Ops::Fused)
+        .unwrap()
+        .squeeze(0)
+        .unwrap()
+        .to_vec2()
+        .unwrap()
+}
+
 /// The row decoder is a second implementation of the same pass: against the graph's logits at
 /// every position, prompt then one token at a time, for both RoPE layouts and an untied head,
 /// and after taking positions back.
@@ -782,16 +801,7 @@ fn the_row_decoder_gives_the_graphs_logits() {
         let llama = Llama::load(VarBuilder::from_varmap(&varmap, DType::F32, &dev), &cfg).unwrap();
         scramble(&varmap);
         let ids = [1u32, 9, 4, 17, 3, 8, 2];
-        let x = llama
-            .embed_ids(&Tensor::new(&ids, &dev).unwrap().unsqueeze(0).unwrap())
-            .unwrap();
-        let full: Vec<Vec<f32>> = llama
-            .forward_embeds(&x, 0, None, Ops::Fused)
-            .unwrap()
-            .squeeze(0)
-            .unwrap()
-            .to_vec2()
-            .unwrap();
+        let full = graph_logits(&llama, &ids);
         let rows = llama.row_decoder().unwrap();
         let close = |a: &[f32], b: &[f32], what: &str| {
             let diff = a
@@ -859,21 +869,7 @@ fn quantised_rows_decode_close_to_f32_and_long_prompts_match_the_graph() {
     scramble(&varmap);
     // 120 positions: 120 · 4 heads · 120 · 8 multiply-adds, past the parallel threshold.
     let ids: Vec<u32> = (0..120u32).map(|i| (i * 7 + 3) % 50).collect();
-    let x = llama
-        .embed_ids(
-            &Tensor::new(ids.as_slice(), &dev)
-                .unwrap()
-                .unsqueeze(0)
-                .unwrap(),
-        )
-        .unwrap();
-    let full: Vec<Vec<f32>> = llama
-        .forward_embeds(&x, 0, None, Ops::Fused)
-        .unwrap()
-        .squeeze(0)
-        .unwrap()
-        .to_vec2()
-        .unwrap();
+    let full = graph_logits(&llama, &ids);
     let max_diff = |a: &[f32], b: &[f32]| {
         a.iter()
             .zip(b)

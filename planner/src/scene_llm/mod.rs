@@ -125,8 +125,8 @@ pub struct SceneLlm {
 pub enum Decoding {
     /// Plain rows ([`RowDecoder`]): f32 weights (`f32`, the default for `tiny`), or
     /// quantised copies for one-token passes (`rows_q8_0`, `rows_q4_0`; prompts keep f32
-    /// gemm; on SmolLM2 they decode at 0.86–0.97× the graph's q8_0 today, BENCHMARKS.md
-    /// "The row decoder for SmolLM2").
+    /// gemm; on SmolLM2 slower than the graph's q8_0 today, BENCHMARKS.md "The row decoder
+    /// for SmolLM2").
     Rows(Option<RowFormat>),
     /// Candle's graph, decoding with f32 weights (`graph`: the path before the row decoder,
     /// kept to compare against) or quantised copies (`q8_0`, the default for a pretrained
