@@ -4,6 +4,8 @@
 //! with how many of the decoded tokens each format shares with f32. `scripts/bench_inference.sh`
 //! runs it beside llama.cpp on the same file.
 //!
+//! Then the cost of a speculative pass of k tokens (`passes` as a second argument: that alone).
+//!
 //! `cargo run --release -p planner --example bench_inference -- SmolLM2-135M-Instruct.Q4_1.gguf`
 
 use std::path::Path;
@@ -115,6 +117,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         ids.extend_from_slice(enc.get_ids());
     }
     ids.truncate(PROMPT_TOKENS);
+    if std::env::args().nth(2).as_deref() == Some("passes") {
+        return passes(&mut llama, &ids);
+    }
     println!(
         "SmolLM2-135M, {PROMPT_TOKENS}-token prompt, {DECODE_TOKENS} decoded tokens, median of \
          {RUNS}, {} threads",
@@ -170,6 +175,108 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         if reference.is_none() {
             reference = Some((tokens.clone(), first.clone()));
         }
+    }
+    passes(&mut llama, &ids)?;
+    Ok(())
+}
+
+/// A speculative pass's cost: k tokens after a 100-token prompt on the default q8_0 copies,
+/// against k passes of one token, and whether each row's logits agree with the one-token
+/// passes' (the greedy choices a drafted "I saw" keeps).
+fn passes(llama: &mut Llama, ids: &[u32]) -> Result<(), Box<dyn std::error::Error>> {
+    llama.quantize_decoding(Some(GgmlDType::Q8_0))?;
+    let dev = Device::Cpu;
+    let (prompt, fed) = (&ids[..100], &ids[100..116]);
+    let embed = |llama: &Llama, t: &[u32]| llama.embed_ids(&Tensor::new(t, &dev)?.unsqueeze(0)?);
+    llama.quantize_decoding(None)?;
+    let mut decoder = llama.row_decoder()?;
+    decoder.quantize(RowFormat::Q8_0)?;
+    llama.quantize_decoding(Some(GgmlDType::Q8_0))?;
+    let mut row_base = RowCache::default();
+    decoder.forward(&decoder.embed(prompt)?, &mut row_base)?;
+    let mut base = Cache::default();
+    llama.forward_hidden(&embed(llama, prompt)?, 0, Some(&mut base), Ops::Fused)?;
+    // The one-token passes' logits of each of `fed`.
+    let mut cache = base.clone();
+    let mut single = Vec::new();
+    for (i, &t) in fed.iter().enumerate() {
+        single
+            .push(last_logits(llama, &embed(llama, &[t])?, 100 + i, &mut cache).to_vec1::<f32>()?);
+    }
+    println!(
+        "\n| pass of k tokens | graph q8_0 ms | ms per token | one-token passes | same greedy \
+         rows | graph f32 ms | rows q8_0 ms | same greedy rows |"
+    );
+    println!("|---|---|---|---|---|---|---|---|");
+    let one = {
+        let mut c = base.clone();
+        let t = Instant::now();
+        for _ in 0..RUNS {
+            c.truncate(100)?;
+            last_logits(llama, &embed(llama, &fed[..1])?, 100, &mut c);
+        }
+        t.elapsed().as_secs_f64() / RUNS as f64
+    };
+    for k in [1usize, 2, 4, 8, 16] {
+        let mut c = base.clone();
+        let mut times = Vec::new();
+        let mut rows = Vec::new();
+        for _ in 0..RUNS {
+            c.truncate(100)?;
+            let t = Instant::now();
+            let hidden =
+                llama.forward_hidden(&embed(llama, &fed[..k])?, 100, Some(&mut c), Ops::Fused)?;
+            rows = llama.logits(&hidden.squeeze(0)?)?.to_vec2::<f32>()?;
+            times.push(t.elapsed().as_secs_f64());
+        }
+        let argmax = |l: &[f32]| {
+            l.iter()
+                .enumerate()
+                .max_by(|a, b| a.1.total_cmp(b.1))
+                .map(|(i, _)| i)
+        };
+        let same = rows
+            .iter()
+            .zip(&single)
+            .filter(|(a, b)| argmax(a) == argmax(b))
+            .count();
+        let ms = median(times) * 1e3;
+        // The same pass on the f32 weights (candle's gemm), one-token passes against it.
+        llama.quantize_decoding(None)?;
+        let mut c = base.clone();
+        let mut f32_times = Vec::new();
+        for _ in 0..RUNS {
+            c.truncate(100)?;
+            let t = Instant::now();
+            let hidden =
+                llama.forward_hidden(&embed(llama, &fed[..k])?, 100, Some(&mut c), Ops::Fused)?;
+            llama.logits(&hidden.squeeze(0)?)?.to_vec2::<f32>()?;
+            f32_times.push(t.elapsed().as_secs_f64());
+        }
+        llama.quantize_decoding(Some(GgmlDType::Q8_0))?;
+        // The row decoder's q8_0 copies (several rows per pass over the weights).
+        let mut row_times = Vec::new();
+        let mut row_same = 0;
+        for _ in 0..RUNS {
+            let mut c = row_base.clone();
+            let t = Instant::now();
+            let hidden = decoder.forward(&decoder.embed(&fed[..k])?, &mut c)?;
+            let logits = decoder.logits(&hidden);
+            row_times.push(t.elapsed().as_secs_f64());
+            let vocab = logits.len() / k;
+            row_same = logits
+                .chunks(vocab)
+                .zip(&single)
+                .filter(|(a, b)| argmax(a) == argmax(b))
+                .count();
+        }
+        println!(
+            "| {k} | {ms:.1} | {:.1} | {:.2} | {same}/{k} | {:.1} | {:.1} | {row_same}/{k} |",
+            ms / k as f64,
+            ms / (one * 1e3),
+            median(f32_times) * 1e3,
+            median(row_times) * 1e3,
+        );
     }
     Ok(())
 }

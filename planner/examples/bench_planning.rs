@@ -7,7 +7,10 @@
 //! whether the two answered every question alike. Threads are pinned as `scene-llm` pins them;
 //! `RAYON_NUM_THREADS=1` times them as one of `eval --workers 2`'s workers runs them.
 //!
-//! `cargo run --release -p planner --example bench_planning [-- ROUNDS]`
+//! With a CHECKPOINT, its default decoding one token a pass against its "I saw" draft
+//! (`planner::saw_draft`) instead.
+//!
+//! `cargo run --release -p planner --example bench_planning [-- ROUNDS [CHECKPOINT]]`
 
 use std::path::Path;
 use std::sync::Arc;
@@ -17,7 +20,7 @@ use envs::alfred::{ground_truth_plan, read_records, Constants, Layouts};
 use envs::Simulator;
 use planner::data::inputs::inputs_of;
 use planner::data::inputs::EpisodeInput;
-use planner::scene_llm::{Query, SceneLlm};
+use planner::scene_llm::{Decoding, Query, SceneLlm};
 
 type Res<T> = Result<T, Box<dyn std::error::Error>>;
 
@@ -29,22 +32,36 @@ fn median(mut v: Vec<f64>) -> f64 {
 }
 
 fn main() -> Res<()> {
-    let rounds: usize = std::env::args()
-        .nth(1)
+    let mut args = std::env::args().skip(1);
+    let rounds: usize = args
+        .next()
         .map_or(Ok(3), |r| r.parse())
         .map_err(|e| format!("ROUNDS: {e}"))?;
+    let checkpoint = args.next().map(std::path::PathBuf::from);
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../data");
     let alfred = root.join("alfred");
     let constants = Constants::load(&alfred.join("constants.json"))?;
     let layouts = Layouts::load(&alfred.join("layouts.json.gz"))?;
     planner::model::pin_thread_count();
-    let load = |decode: &str| {
-        std::env::set_var("SCENE_LLM_DECODE", decode);
-        SceneLlm::load(&root.join("model"), &constants)
+    // The bundled model on the graph against the rows; a checkpoint one token a pass against
+    // its "I saw" draft, both with its default decoding.
+    let (first, second, names) = match &checkpoint {
+        None => {
+            let load = |d| SceneLlm::load_decoding(&root.join("model"), &constants, d);
+            (
+                load(Decoding::Graph(None))?,
+                load(Decoding::Rows(None))?,
+                ["candle graph", "row decoder"],
+            )
+        }
+        Some(dir) => {
+            let mut plain = SceneLlm::load(dir, &constants)?;
+            plain.set_draft(None);
+            let drafted = SceneLlm::load(dir, &constants)?;
+            (plain, drafted, ["no draft", "draft"])
+        }
     };
-    let graph = load("graph")?;
-    let rows = load("f32")?;
-    std::env::remove_var("SCENE_LLM_DECODE");
+    let (graph, rows) = (first, second);
     let card = rows.card();
     let records = read_records(&alfred.join("valid_seen.jsonl.gz"))?;
     let every = (records.len() / TRAJECTORIES).max(1);
@@ -61,7 +78,7 @@ fn main() -> Res<()> {
         inputs.iter().map(|i| i.frames.len()).sum::<usize>(),
         inputs.len() * 3
     );
-    let models = [("candle graph", &graph), ("row decoder", &rows)];
+    let models = [(names[0], &graph), (names[1], &rows)];
     let times = time(&models, &inputs, &constants, rounds)?;
     for ((name, _), t) in models.iter().zip(&times) {
         println!(
@@ -76,8 +93,10 @@ fn main() -> Res<()> {
         // cancels the machine's drift (the median of the ratios).
         let ratio = |a: &[f64], b: &[f64]| median(a.iter().zip(b).map(|(x, y)| x / y).collect());
         println!(
-            "row decoder against the graph (median of per-question ratios): \"I saw\" {:.2}x, \
-             planning query {:.2}x faster; answers {}",
+            "{} against {} (median of per-question ratios): \"I saw\" {:.2}x, planning query \
+             {:.2}x faster; answers {}",
+            names[1],
+            names[0],
             ratio(&g.saw, &r.saw),
             ratio(&g.plan, &r.plan),
             if g.answers == r.answers {

@@ -17,6 +17,7 @@ pub mod points;
 pub mod progress;
 pub mod prompt;
 pub mod saw;
+pub mod saw_draft;
 pub mod scene_llm;
 pub mod semantic;
 pub mod step_classes;

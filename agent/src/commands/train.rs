@@ -291,7 +291,24 @@ fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
     let mut trainer = trainer_for(statics, args, &set, config, dim, resumed)?;
     args.backbone.prepare(&mut trainer, stage, args.seed)?;
     record_model_card(&mut trainer, args, resumed)?;
+    write_saw_draft(&trainer, args, &pools)?;
     run_steps(&mut trainer, args, &pools, stage)
+}
+
+/// The n-gram draft of the "I saw" texts (`planner::saw_draft`), counted on the frame pairs'
+/// answers as training spells them, written beside the checkpoint once.
+fn write_saw_draft(trainer: &Trainer, args: &TrainArgs, pools: &Pools) -> Result<()> {
+    let path = args.out.join(planner::saw_draft::FILE);
+    if path.exists() {
+        return Ok(());
+    }
+    let draft = planner::saw_draft::SawDraft::of_pairs(
+        trainer.model().tokenizer(),
+        pools.frame.iter().copied(),
+    )?;
+    draft.save(&path)?;
+    eprintln!("{}: {} contexts", path.display(), draft.len());
+    Ok(())
 }
 
 /// The trainer to go on with: OUT's checkpoint, `--init`'s weights, a pretrained backbone,

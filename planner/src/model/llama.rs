@@ -140,6 +140,18 @@ impl Cache {
     pub fn is_empty(&self) -> bool {
         self.len() == 0
     }
+
+    /// Forget every position from `len` on (a speculative pass's rejected guesses).
+    pub fn truncate(&mut self, len: usize) -> Result<()> {
+        for (k, v) in self.kv.iter_mut().flatten() {
+            if k.dims()[2] > len {
+                *k = k.narrow(2, 0, len)?;
+                *v = v.narrow(2, 0, len)?;
+            }
+        }
+        self.rows.truncate(len);
+        Ok(())
+    }
 }
 
 struct Block {
@@ -407,7 +419,7 @@ impl Llama {
     /// Final hidden states (…, H) → logits (…, V): the output head, or the tied embeddings.
     pub fn logits(&self, hidden: &Tensor) -> Result<Tensor> {
         if let Some(q) = &self.head_quantized {
-            if lora::one_row(hidden) {
+            if lora::few_rows(hidden) {
                 return Ok(q.forward(&hidden.contiguous()?)?);
             }
         }
@@ -469,7 +481,7 @@ impl Llama {
             let h = rms_norm(&x, &blk.attn_norm, self.cfg.rms_norm_eps, ops)?;
             let heads =
                 |y: Tensor, n: usize| y.reshape((b, t, n, hd))?.transpose(1, 2)?.contiguous();
-            let (q, k, v) = match (&blk.qkv, lora::one_row(&h)) {
+            let (q, k, v) = match (&blk.qkv, lora::few_rows(&h)) {
                 (Some(fused), true) => {
                     let y = fused.forward(&h.contiguous()?)?;
                     (
@@ -509,7 +521,7 @@ impl Llama {
             x = (residual + blk.o.forward(&attn)?)?;
             let residual = x.clone();
             let h = rms_norm(&x, &blk.ffn_norm, self.cfg.rms_norm_eps, ops)?;
-            let (gate, up) = match (&blk.gate_up, lora::one_row(&h)) {
+            let (gate, up) = match (&blk.gate_up, lora::few_rows(&h)) {
                 (Some(fused), true) => {
                     let y = fused.forward(&h.contiguous()?)?;
                     let n = self.cfg.intermediate_size;

@@ -149,14 +149,19 @@ impl Adapter {
 pub struct Proj {
     pub base: Linear,
     pub lora: Option<Adapter>,
-    /// A quantised copy of the (merged) base weight for one-row inputs: decoding reads every
+    /// A quantised copy of the (merged) base weight for short passes ([`few_rows`]): decoding reads every
     /// weight once per token, so fewer bytes per weight is what makes it fast.
     pub quantized: Option<QMatMul>,
 }
 
-/// Whether `x` is one row (one token of one sequence).
-pub(crate) fn one_row(x: &Tensor) -> bool {
-    x.dims().iter().rev().skip(1).product::<usize>() == 1
+/// Rows a pass may have and still run on the quantised copies: candle's quantised matmul reads
+/// each weight once per 16 rows, so a pass this short (a token, or a speculative guess) costs
+/// about one token's; longer prompts run faster on the f32 weights.
+pub(crate) const QUANTISED_ROWS: usize = 16;
+
+/// Whether `x` has at most [`QUANTISED_ROWS`] rows (tokens of all its sequences).
+pub(crate) fn few_rows(x: &Tensor) -> bool {
+    x.dims().iter().rev().skip(1).product::<usize>() <= QUANTISED_ROWS
 }
 
 impl Proj {
@@ -195,7 +200,7 @@ impl Proj {
 impl Module for Proj {
     fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
         if let (Some(q), None) = (&self.quantized, &self.lora) {
-            if one_row(x) {
+            if few_rows(x) {
                 return q.forward(&x.contiguous()?);
             }
         }

@@ -1,5 +1,5 @@
 //! Inference without a graph: the decoder's weights copied once into plain rows (q, k and v
-//! as one matrix, gate and up as another; f32, or quantised copies for one-row passes), a
+//! as one matrix, gate and up as another; f32, or quantised copies for short passes), a
 //! key/value cache that grows in place, and a pass over
 //! any number of new positions built from [`super::kernels`]. Candle's graph costs about twenty
 //! small operations per layer and token, each allocating, and its cache concatenates every
@@ -9,6 +9,8 @@
 //! with gemm through candle, which is faster there than anything written here.
 
 use candle_core::quantized::k_quants::{BlockQ4_0, BlockQ8_0, GgmlType};
+
+use super::q8::Q8Rows;
 use candle_core::{DType, Device, Tensor};
 use pulp::Simd;
 use rayon::prelude::*;
@@ -17,21 +19,23 @@ use super::kernels::{add_scaled, dot, matmul_t, rms_norm, rope, silu_mul, softma
 use super::llama::LlamaConfig;
 use crate::error::{PlannerError, Result};
 
-/// A weight matrix (out × in), as rows for one-row passes and as a tensor for gemm.
+/// A weight matrix (out × in), as rows for short passes and as a tensor for gemm.
 pub(super) struct Weight {
-    /// f32 rows; empty once `quantized` serves the one-row passes.
+    /// f32 rows; empty once `quantized` serves the short passes.
     rows: Vec<f32>,
     graph: Tensor,
-    /// Quantised rows for one-row passes: a decoded token reads every weight once, and these
+    /// Quantised rows for short passes: a decoded token reads every weight once, and these
     /// are a quarter (q8_0) or less of f32's bytes (BENCHMARKS.md "The row decoder for SmolLM2").
     quantized: Option<Blocks>,
 }
 
-/// The block formats one-row passes can read, each against a q8_0 copy of the input row.
+/// The block formats short passes can read.
 enum Blocks {
-    /// 34 bytes a block of 32: a quarter of f32's.
-    Q8_0(Vec<BlockQ8_0>),
-    /// 18 bytes a block of 32.
+    /// 8-bit integers and an f32 scale a block of 32 ([`super::q8`]): several input rows per
+    /// pass over the weights.
+    Q8_0(Q8Rows),
+    /// 18 bytes a block of 32, one input row at a time (candle's dot product against a q8_0
+    /// copy of the row).
     Q4_0(Vec<BlockQ4_0>),
 }
 
@@ -42,18 +46,30 @@ pub enum RowFormat {
     Q4_0,
 }
 
+/// Rows a pass may have and still run on q8_0 copies: a token, or a speculative guess.
+/// Longer prompts multiply with candle's f32 gemm.
+pub const Q8_PASS_ROWS: usize = 16;
+
 impl Blocks {
-    fn new(format: RowFormat, rows: &[f32]) -> Blocks {
+    fn new(format: RowFormat, rows: &[f32], k: usize) -> Blocks {
         match format {
-            RowFormat::Q8_0 => Blocks::Q8_0(quantize_row(rows)),
+            RowFormat::Q8_0 => Blocks::Q8_0(Q8Rows::new(rows, k)),
             RowFormat::Q4_0 => Blocks::Q4_0(quantize_as(rows)),
         }
     }
 
-    /// `out = x · Wᵀ` for one row `x`.
-    fn matvec(&self, x: &[f32], out: &mut [f32]) {
+    /// Whether a pass of `m` rows runs on these copies.
+    fn serves(&self, m: usize) -> bool {
         match self {
-            Blocks::Q8_0(w) => q_matvec(w, x, out),
+            Blocks::Q8_0(_) => m <= Q8_PASS_ROWS,
+            Blocks::Q4_0(_) => m == 1,
+        }
+    }
+
+    /// `out = x · Wᵀ` for rows `x` ([`Blocks::serves`] their number).
+    fn matmul(&self, x: &[f32], out: &mut [f32]) {
+        match self {
+            Blocks::Q8_0(w) => w.matmul(x, out),
             Blocks::Q4_0(w) => q_matvec(w, x, out),
         }
     }
@@ -106,14 +122,14 @@ impl Weight {
         })
     }
 
-    /// Serve one-row passes from quantised copies of the rows (prompts keep f32 gemm).
+    /// Serve short passes from quantised copies of the rows (prompts keep f32 gemm).
     fn quantize(&mut self, format: RowFormat, k: usize) -> Result<()> {
         if !k.is_multiple_of(32) {
             return Err(PlannerError::Invalid(format!(
                 "{format:?} packs 32 weights a block; rows of {k} are not whole blocks"
             )));
         }
-        self.quantized = Some(Blocks::new(format, &self.rows));
+        self.quantized = Some(Blocks::new(format, &self.rows, k));
         self.rows = Vec::new();
         Ok(())
     }
@@ -122,12 +138,16 @@ impl Weight {
     #[inline(always)]
     fn apply<S: Simd>(&self, simd: S, x: &[f32], k: usize, out: &mut [f32]) -> Result<()> {
         let m = x.len() / k;
-        if m <= 1 {
-            match &self.quantized {
-                Some(q) => q.matvec(x, out),
-                None => matmul_t(simd, x, &self.rows, k, out),
+        match &self.quantized {
+            Some(q) if q.serves(m) => {
+                q.matmul(x, out);
+                return Ok(());
             }
-            return Ok(());
+            None if m <= 1 => {
+                matmul_t(simd, x, &self.rows, k, out);
+                return Ok(());
+            }
+            _ => {}
         }
         let y = Tensor::from_slice(x, (m, k), &Device::Cpu)?.matmul(&self.graph.t()?)?;
         out.copy_from_slice(&y.flatten_all()?.to_vec1::<f32>()?);
@@ -155,7 +175,7 @@ pub struct RowDecoder {
     norm: Vec<f32>,
     /// The output head (vocabulary × hidden); `None`: the embeddings (tied).
     head: Option<Vec<f32>>,
-    /// The head quantised, for the logits of one row ([`RowDecoder::quantize`]).
+    /// The head quantised, for the logits of a short pass ([`RowDecoder::quantize`]).
     head_q: Option<Blocks>,
     /// cos and sin of position · θ^(−2i/d): max_position × head_dim / 2.
     cos: Vec<f32>,
@@ -225,8 +245,9 @@ impl RowDecoder {
         }
     }
 
-    /// Decode one row at a time from `format` copies of every projection and of the head, as
-    /// llama.cpp decodes a quantised file; prompts of several rows keep the f32 gemm.
+    /// Decode from `format` copies of every projection and of the head, as llama.cpp decodes a
+    /// quantised file: a token, or up to [`Q8_PASS_ROWS`] of them in q8_0 (a speculative
+    /// guess); longer prompts keep the f32 gemm.
     pub fn quantize(&mut self, format: RowFormat) -> Result<()> {
         let c = &self.cfg;
         let (h, qw, ffn) = (
@@ -241,7 +262,7 @@ impl RowDecoder {
             layer.down.quantize(format, ffn)?;
         }
         let head = self.head.as_deref().unwrap_or(&self.embed);
-        self.head_q = Some(Blocks::new(format, head));
+        self.head_q = Some(Blocks::new(format, head, h));
         Ok(())
     }
 
@@ -409,9 +430,9 @@ impl RowDecoder {
         let head = self.head.as_deref().unwrap_or(&self.embed);
         let h = self.cfg.hidden_size;
         let rows = &hidden[..hidden.len() / h * h];
-        if let (Some(q), true) = (&self.head_q, rows.len() == h) {
-            let mut out = vec![0.0; self.cfg.vocab_size];
-            q.matvec(rows, &mut out);
+        if let Some(q) = self.head_q.as_ref().filter(|q| q.serves(rows.len() / h)) {
+            let mut out = vec![0.0; rows.len() / h * self.cfg.vocab_size];
+            q.matmul(rows, &mut out);
             return out;
         }
         let mut out = vec![0.0; rows.len() / h * (head.len() / h)];

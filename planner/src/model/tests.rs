@@ -671,7 +671,14 @@ fn quantised_decoding_stays_close_and_respects_a_later_adapter() {
     )
     .unwrap();
     let run = |l: &Llama| -> (Vec<f32>, Vec<f32>) {
-        let ids = Tensor::new(&[[3u32, 1, 4, 1, 5]], &Device::Cpu).unwrap();
+        // Past the rows a pass runs on quantised copies: this prompt is f32 in both.
+        let ids = Tensor::new(
+            &[[
+                3u32, 1, 4, 1, 5, 9, 2, 6, 5, 3, 5, 8, 9, 7, 9, 3, 2, 3, 8, 4,
+            ]],
+            &Device::Cpu,
+        )
+        .unwrap();
         let mut cache = Cache::default();
         let prefill = l
             .forward_embeds(&l.embed_ids(&ids).unwrap(), 0, Some(&mut cache), Ops::Fused)
@@ -680,7 +687,7 @@ fn quantised_decoding_stays_close_and_respects_a_later_adapter() {
         let decoded = l
             .forward_embeds(
                 &l.embed_ids(&next).unwrap(),
-                5,
+                20,
                 Some(&mut cache),
                 Ops::Fused,
             )

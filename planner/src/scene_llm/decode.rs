@@ -9,6 +9,7 @@ use crate::decode::StepMask;
 use crate::error::{PlannerError, Result};
 use crate::model::{Cache, Ops, RowCache, RowDecoder};
 use crate::prompt::NEXT_STEP;
+use crate::saw_draft::MAX_DRAFT;
 use crate::vocab;
 
 /// Longest "I saw" answer, in tokens: plain texts are about half as long as grounded ones.
@@ -101,6 +102,8 @@ impl SceneLlm {
             return rows_logits(rows, &x, pos, cache);
         }
         let llama = &self.model.llama;
+        // A position before the cache's end takes back what followed it, as on the rows.
+        cache.truncate(pos)?;
         let hidden = llama.forward_hidden(&x.unsqueeze(0)?, pos, Some(cache), Ops::Fused)?;
         let last = hidden.i((0, n - 1))?.unsqueeze(0)?;
         Ok(llama.logits(&last)?.squeeze(0)?.to_vec1::<f32>()?)
@@ -119,8 +122,41 @@ impl SceneLlm {
         }
     }
 
-    /// The egocentric query: frame tokens, " I saw" → greedy text until the end token.
+    /// The logits after each of `ids` fed at `pos`, one vector per token (a speculative pass).
+    fn logits_of_each(&self, ids: &[u32], pos: usize, cache: &mut Cache) -> Result<Vec<Vec<f32>>> {
+        let all = match &self.rows {
+            Some(rows) => {
+                if pos != cache.rows.len() {
+                    cache.truncate(pos)?;
+                }
+                let hidden = rows.forward(&rows.embed(ids)?, &mut cache.rows)?;
+                rows.logits(&hidden)
+            }
+            None => {
+                cache.truncate(pos)?;
+                let llama = &self.model.llama;
+                let x = self.embed(ids)?.unsqueeze(0)?;
+                let hidden = llama.forward_hidden(&x, pos, Some(cache), Ops::Fused)?;
+                llama
+                    .logits(&hidden.squeeze(0)?)?
+                    .flatten_all()?
+                    .to_vec1::<f32>()?
+            }
+        };
+        let vocab = all.len() / ids.len().max(1);
+        Ok(all.chunks(vocab.max(1)).map(<[f32]>::to_vec).collect())
+    }
+
+    /// The egocentric query: frame tokens, " I saw" → greedy text until the end token. With
+    /// the checkpoint's draft ([`crate::saw_draft::SawDraft`]), each pass also checks the draft's guess of the
+    /// tokens after it and keeps what the greedy choice agrees with: the same text in fewer
+    /// passes.
     pub fn describe(&self, frame_features: &[f32]) -> Result<String> {
+        Ok(self.describe_counted(frame_features)?.0)
+    }
+
+    /// [`SceneLlm::describe`] and the number of passes after the prompt's.
+    pub(super) fn describe_counted(&self, frame_features: &[f32]) -> Result<(String, usize)> {
         let prefix = self.prefix(frame_features, &crate::prompt::frame_query().after)?;
         let mut cache = Cache::default();
         let mut logits = self.next_logits(&prefix, 0, &mut cache)?;
@@ -128,25 +164,53 @@ impl SceneLlm {
         let cap = max_description_tokens(self.model.card().saw);
         let eos = self.model.eos();
         let mut ended = false;
-        for pos in prefix.dims()[0]..prefix.dims()[0] + cap {
+        let mut pos = prefix.dims()[0];
+        let mut passes = 0;
+        while out.len() < cap {
             let best = argmax(&logits).unwrap_or(eos);
             if best == eos {
                 ended = true;
                 break;
             }
             out.push(best);
-            logits = self.next_logits_ids(&[best], pos, &mut cache)?;
+            let room = (cap - out.len()).min(MAX_DRAFT);
+            let guess = match &self.draft {
+                Some(d) if room > 0 => d.propose(&out, room),
+                _ => Vec::new(),
+            };
+            passes += 1;
+            if guess.is_empty() {
+                logits = self.next_logits_ids(&[best], pos, &mut cache)?;
+                pos += 1;
+                continue;
+            }
+            let fed: Vec<u32> = std::iter::once(best).chain(guess.iter().copied()).collect();
+            let mut each = self.logits_of_each(&fed, pos, &mut cache)?.into_iter();
+            pos += 1;
+            logits = each.next().unwrap_or_default();
+            for &g in &guess {
+                // The greedy choice after what is kept so far: a guess it agrees with is kept,
+                // and the logits after it are already computed.
+                if argmax(&logits) != Some(g) {
+                    break;
+                }
+                out.push(g);
+                pos += 1;
+                logits = each.next().unwrap_or_default();
+            }
+            // The positions of rejected guesses are taken back at the next pass.
         }
         let text = self
             .model
             .tokenizer()
             .decode(&out, true)
             .map_err(|e| PlannerError::Invalid(format!("decoding the description: {e}")))?;
-        Ok(if ended {
+        let text = if ended {
             text
         } else {
             whole_items(&text).to_string()
-        })
+        };
+        Ok((text, passes))
     }
 
     /// The planning query's greedy answer under the grammar, within `mask` if given.

@@ -27,6 +27,7 @@ use crate::goal_parse::{GoalParse, GoalParser, ReadGoal};
 use crate::goal_steps::StepFilter;
 use crate::model::{ModelCard, RowDecoder, RowFormat, SceneLlmModel};
 use crate::prompt::{StepWords, STEP_END};
+use crate::saw_draft::SawDraft;
 use crate::step_classes::{grammar_steps, places, step_classes, step_words};
 use crate::supports::{Places, Supports};
 use crate::text_encoder::TextEncoder;
@@ -115,6 +116,9 @@ pub struct SceneLlm {
     step_end: u32,
     /// The classes a seen object may rest on.
     support_classes: Places,
+    /// The n-gram guesses that let one pass check several "I saw" tokens (the checkpoint's
+    /// [`crate::saw_draft::FILE`]; none: one token a pass).
+    draft: Option<SawDraft>,
     /// The 3D tokenizer (its semantic table read once, at load: a missing table is a setup
     /// error, not every episode's).
     tokens: Tokenizer3d,
@@ -124,13 +128,12 @@ pub struct SceneLlm {
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Decoding {
     /// Plain rows ([`RowDecoder`]): f32 weights (`f32`, the default for `tiny`), or
-    /// quantised copies for one-token passes (`rows_q8_0`, `rows_q4_0`; prompts keep f32
-    /// gemm; on SmolLM2 slower than the graph's q8_0 today, BENCHMARKS.md "The row decoder
-    /// for SmolLM2").
+    /// quantised copies for short passes (`rows_q8_0`, the default for a pretrained backbone;
+    /// `rows_q4_0`; prompts keep f32 gemm; BENCHMARKS.md "The row decoder for SmolLM2").
     Rows(Option<RowFormat>),
     /// Candle's graph, decoding with f32 weights (`graph`: the path before the row decoder,
-    /// kept to compare against) or quantised copies (`q8_0`, the default for a pretrained
-    /// backbone; `q4_0`, `q4_1`; BENCHMARKS.md "Inference speed").
+    /// kept to compare against) or quantised copies (`q8_0`, `q4_0`, `q4_1`; BENCHMARKS.md
+    /// "Inference speed").
     Graph(Option<candle_core::quantized::GgmlDType>),
 }
 
@@ -139,7 +142,7 @@ pub fn decoding(pretrained: bool) -> Result<Decoding> {
     use candle_core::quantized::GgmlDType;
     let asked = std::env::var("SCENE_LLM_DECODE").ok();
     Ok(match asked.as_deref() {
-        None | Some("") if pretrained => Decoding::Graph(Some(GgmlDType::Q8_0)),
+        None | Some("") if pretrained => Decoding::Rows(Some(RowFormat::Q8_0)),
         None | Some("") | Some("f32") => Decoding::Rows(None),
         Some("rows_q8_0") => Decoding::Rows(Some(RowFormat::Q8_0)),
         Some("rows_q4_0") => Decoding::Rows(Some(RowFormat::Q4_0)),
@@ -202,11 +205,25 @@ pub(super) const GOAL_CACHE: usize = 64;
 
 impl SceneLlm {
     pub fn load(dir: &Path, constants: &Constants) -> Result<SceneLlm> {
+        let pretrained = crate::checkpoint::read_state(dir)
+            .in_context(|| format!("loading {}", dir.display()))?
+            .card
+            .backbone
+            .is_pretrained();
+        SceneLlm::load_decoding(dir, constants, decoding(pretrained)?)
+    }
+
+    /// [`SceneLlm::load`] with its passes run as `decoding` says.
+    pub fn load_decoding(
+        dir: &Path,
+        constants: &Constants,
+        decoding: Decoding,
+    ) -> Result<SceneLlm> {
         // LoRA folded into the base: inference runs one matmul per projection.
         let mut model = SceneLlmModel::load(dir)
             .and_then(SceneLlmModel::merged)
             .in_context(|| format!("loading {}", dir.display()))?;
-        let rows = match decoding(model.card().backbone.is_pretrained())? {
+        let rows = match decoding {
             Decoding::Rows(format) => {
                 let mut rows = model.llama.row_decoder()?;
                 if let Some(format) = format {
@@ -236,7 +253,14 @@ impl SceneLlm {
         .in_context(|| format!("the step grammar of {}", dir.display()))?;
         let (goal_encoder, goal_parser) = goal_reader(dir, model.card())?;
         let tokens = crate::tokens::bundled(model.card().tokens)?;
+        let draft_file = dir.join(crate::saw_draft::FILE);
+        let draft = if draft_file.exists() {
+            Some(SawDraft::load(&draft_file)?)
+        } else {
+            None
+        };
         Ok(SceneLlm {
+            draft,
             tokens,
             model,
             rows,
@@ -283,6 +307,10 @@ impl SceneLlm {
     pub fn set_keep_to_goal(&mut self, on: bool) {
         self.keep_to_goal = on;
         envs::sync::lock(&self.goal_cache).clear();
+    }
+    /// Guess "I saw" tokens with `draft` (None: one token a pass, as without a draft file).
+    pub fn set_draft(&mut self, draft: Option<SawDraft>) {
+        self.draft = draft;
     }
     /// Whether decoding keeps to the goal parser's reading: asked, and there is a parser.
     pub fn keeps_to_goal(&self) -> bool {

@@ -255,3 +255,64 @@ fn every_step_the_grammar_allows_is_spoken_distinctly() {
     // The grammar was built (no two steps tokenise alike) over every step.
     assert_eq!(m.grammar.steps().len(), grammar_steps(&constants).len());
 }
+
+/// Pseudo-random features of `rows` tokens (no particular frame).
+fn noise(rows: usize, dim: usize, mut seed: u64) -> Vec<f32> {
+    (0..rows * dim)
+        .map(|_| {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1);
+            ((seed >> 40) as f32 / (1u64 << 24) as f32) - 0.5
+        })
+        .collect()
+}
+
+/// A draft only changes how many passes the "I saw" takes: on the rows and on candle's graph,
+/// a draft counted on the model's own answers gives the same text in at most
+/// half the passes, and a draft of other texts gives the same text too.
+#[test]
+fn a_drafted_description_is_the_greedy_one_in_fewer_passes() {
+    use crate::saw_draft::SawDraft;
+    let dir = envs::bundled::MODEL.require().unwrap();
+    let constants =
+        Constants::load(&envs::alfred::default_data_dir().join("constants.json")).unwrap();
+    for decoding in [Decoding::Rows(None), Decoding::Graph(None)] {
+        let mut m = SceneLlm::load_decoding(&dir, &constants, decoding).unwrap();
+        m.set_draft(None);
+        let dim = m.card().feature_dim;
+        let frames: Vec<Vec<f32>> = (0..3).map(|i| noise(30, dim, 5 + i)).collect();
+        let plain: Vec<(String, usize)> = frames
+            .iter()
+            .map(|f| m.describe_counted(f).unwrap())
+            .collect();
+        let ids: Vec<Vec<u32>> = plain
+            .iter()
+            .map(|(t, _)| vocab::encode(m.model.tokenizer(), t).unwrap())
+            .collect();
+        for ((text, passes), ids) in plain.iter().zip(&ids) {
+            assert!(ids.len() > 8, "{decoding:?}: {text:?}");
+            // Without a draft a pass is a token (the last pass finds the end).
+            assert!(
+                *passes >= ids.len(),
+                "{decoding:?}: {passes} passes, {}",
+                ids.len()
+            );
+        }
+        let own = SawDraft::count(ids.iter().chain(&ids).map(Vec::as_slice));
+        let other: Vec<Vec<u32>> = ["a sofa on the left, far; a box on the sofa, ahead, near"; 2]
+            .iter()
+            .map(|t| vocab::encode(m.model.tokenizer(), t).unwrap())
+            .collect();
+        let other = SawDraft::count(other.iter().map(Vec::as_slice));
+        for (f, (text, passes)) in frames.iter().zip(&plain) {
+            m.set_draft(Some(own.clone()));
+            let (drafted, fewer) = m.describe_counted(f).unwrap();
+            assert_eq!(&drafted, text, "{decoding:?}");
+            assert!(
+                fewer * 2 <= *passes,
+                "{decoding:?}: {fewer} passes against {passes}"
+            );
+            m.set_draft(Some(other.clone()));
+            assert_eq!(&m.describe_counted(f).unwrap().0, text, "{decoding:?}");
+        }
+    }
+}
