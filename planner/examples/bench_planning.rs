@@ -80,11 +80,15 @@ fn main() -> Res<()> {
     );
     let models = [(names[0], &graph), (names[1], &rows)];
     let times = time(&models, &inputs, &constants, rounds)?;
+    if let Some(first) = times.first().and_then(|t| t.answers.first()) {
+        println!("first \"I saw\": {first}");
+    }
     for ((name, _), t) in models.iter().zip(&times) {
         println!(
-            "{name:>12}: \"I saw\" (describe) median {:.2} ms; planning query (next_step) median \
-             {:.2} ms",
+            "{name:>12}: \"I saw\" (describe) median {:.2} ms, {:.1} passes; planning query \
+             (next_step) median {:.2} ms",
             median(t.saw.clone()) * 1e3,
+            t.passes as f64 / t.saw.len().max(1) as f64,
             median(t.plan.clone()) * 1e3
         );
     }
@@ -112,6 +116,8 @@ fn main() -> Res<()> {
 #[derive(Default)]
 struct Timing {
     saw: Vec<f64>,
+    /// Passes after the prompts of every timed "I saw".
+    passes: usize,
     plan: Vec<f64>,
     answers: Vec<String>,
 }
@@ -133,9 +139,10 @@ fn time(
             for (features, _) in &input.frames {
                 for ((_, model), t) in models.iter().zip(&mut out) {
                     let start = Instant::now();
-                    let text = model.describe(features)?;
+                    let (text, passes) = model.describe_counted(features)?;
                     if round > 0 {
                         t.saw.push(start.elapsed().as_secs_f64());
+                        t.passes += passes;
                     }
                     t.answers.push(text);
                 }

@@ -129,6 +129,22 @@ impl Backbone {
         }
     }
 
+    /// The backbone with a relative path taken from `dir`, the checkpoint's folder: a bundled
+    /// checkpoint names its base beside it (`base/…`), fetched there, not committed.
+    pub fn anchored(self, dir: &Path) -> Backbone {
+        match self {
+            Backbone::Gguf { path, files } if path.is_relative() => Backbone::Gguf {
+                path: dir.join(path),
+                files,
+            },
+            Backbone::Hf { path, files } if path.is_relative() => Backbone::Hf {
+                path: dir.join(path),
+                files,
+            },
+            other => other,
+        }
+    }
+
     /// Check that the base's files still have the recorded digests; `checkpoint` is the
     /// `state.json` that recorded them, for the error.
     pub fn verify(&self, checkpoint: &Path) -> Result<()> {
@@ -137,6 +153,16 @@ impl Backbone {
             Backbone::Gguf { path, files } => (Kind::Gguf, path, files),
             Backbone::Hf { path, files } => (Kind::Hf, path, files),
         };
+        if !path.exists() {
+            return Err(PlannerError::Table {
+                path: checkpoint.to_path_buf(),
+                message: format!(
+                    "extends the pretrained base {}, which is absent (a bundled checkpoint's \
+                     README says how to fetch it)",
+                    path.display()
+                ),
+            });
+        }
         let now = digests(&kind.files(path)?)?;
         for (name, want) in files {
             match now.get(name) {

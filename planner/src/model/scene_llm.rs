@@ -138,6 +138,10 @@ impl SceneLlmModel {
     /// The model `card` describes, with the weights of the checkpoint files in `dir`.
     pub(crate) fn open(dir: &Path, card: ModelCard) -> Result<SceneLlmModel> {
         let state_path = dir.join("state.json");
+        let card = ModelCard {
+            backbone: card.backbone.anchored(dir),
+            ..card
+        };
         let mut model = if card.backbone.is_pretrained() {
             card.backbone.verify(&state_path)?;
             let device = super::device()?;

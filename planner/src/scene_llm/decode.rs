@@ -156,7 +156,7 @@ impl SceneLlm {
     }
 
     /// [`SceneLlm::describe`] and the number of passes after the prompt's.
-    pub(super) fn describe_counted(&self, frame_features: &[f32]) -> Result<(String, usize)> {
+    pub fn describe_counted(&self, frame_features: &[f32]) -> Result<(String, usize)> {
         let prefix = self.prefix(frame_features, &crate::prompt::frame_query().after)?;
         let mut cache = Cache::default();
         let mut logits = self.next_logits(&prefix, 0, &mut cache)?;

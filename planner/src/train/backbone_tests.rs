@@ -223,3 +223,62 @@ fn a_checkpoint_refuses_other_base_weights() {
         "{e}"
     );
 }
+
+/// A bundled checkpoint names its base by a path relative to its folder (`base`, fetched
+/// beside it): it loads from wherever the folder is, as the original did, and without the base
+/// the error names the absent folder and the checkpoint.
+#[test]
+fn a_checkpoint_finds_its_base_beside_it_by_a_relative_path() {
+    let dir = tempfile::tempdir().unwrap();
+    let (backbone, _) = base(&dir.path().join("elsewhere"));
+    let mut t = Trainer::pretrained(backbone, 6, config(Stage::Two), 3).unwrap();
+    t.model_mut()
+        .attach_lora(
+            LoraConfig {
+                rank: 2,
+                alpha: 4.0,
+                targets: vec!["q_proj".into(), "v_proj".into()],
+                rslora: false,
+            },
+            5,
+        )
+        .unwrap();
+    t.step(&examples()).unwrap();
+    let ckpt = dir.path().join("ckpt");
+    t.save(&ckpt).unwrap();
+    let want = text_logits(&SceneLlmModel::load(&ckpt).unwrap().merged().unwrap().llama);
+    // The bundle: the step's files flat, the base moved into it, its path made relative.
+    let bundle = dir.path().join("moved").join("bundle");
+    std::fs::create_dir_all(bundle.join(ADAPTER)).unwrap();
+    let files = crate::checkpoint::files(&ckpt).unwrap();
+    for entry in std::fs::read_dir(&files).unwrap() {
+        let p = entry.unwrap().path();
+        if p.is_file() {
+            std::fs::copy(&p, bundle.join(p.file_name().unwrap())).unwrap();
+        }
+    }
+    for entry in std::fs::read_dir(files.join(ADAPTER)).unwrap() {
+        let p = entry.unwrap().path();
+        std::fs::copy(&p, bundle.join(ADAPTER).join(p.file_name().unwrap())).unwrap();
+    }
+    std::fs::rename(dir.path().join("elsewhere"), bundle.join("base")).unwrap();
+    let state = bundle.join("state.json");
+    let mut json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&state).unwrap()).unwrap();
+    json["backbone"]["path"] = "base".into();
+    std::fs::write(&state, json.to_string()).unwrap();
+    let got = text_logits(
+        &SceneLlmModel::load(&bundle)
+            .unwrap()
+            .merged()
+            .unwrap()
+            .llama,
+    );
+    assert_eq!(got, want);
+    std::fs::remove_dir_all(bundle.join("base")).unwrap();
+    let e = SceneLlmModel::load(&bundle).err().unwrap().to_string();
+    assert!(
+        e.contains("state.json") && e.contains("absent") && e.contains("base"),
+        "{e}"
+    );
+}
