@@ -133,15 +133,15 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     for (name, dtype) in [
         ("f32 (graph)", Some(None)),
         ("f32 (rows)", None),
-        ("q8_0 (rows)", None),
+        ("**q8_0 (rows, the default)**", None),
         ("q4_0 (rows)", None),
-        ("**q8_0 (graph, the default)**", Some(Some(GgmlDType::Q8_0))),
+        ("q8_0 (graph)", Some(Some(GgmlDType::Q8_0))),
         ("q4_1 (graph)", Some(Some(GgmlDType::Q4_1))),
         ("q4_0 (graph)", Some(Some(GgmlDType::Q4_0))),
     ] {
         match dtype {
             Some(d) => llama.quantize_decoding(d)?,
-            None if name.starts_with("q8_0 (rows)") => rows.quantize(RowFormat::Q8_0)?,
+            None if name.contains("q8_0 (rows") => rows.quantize(RowFormat::Q8_0)?,
             None if name.starts_with("q4_0") => {
                 rows = llama.row_decoder()?;
                 rows.quantize(RowFormat::Q4_0)?

@@ -22,6 +22,10 @@ use agent::pictures;
 /// `train --lr` of a new run.
 pub const DEFAULT_LR: f64 = 1e-3;
 
+/// Examples of the held-out trajectories (`planner::data::batch::held_out`) whose mean loss
+/// each checkpoint records in OUT/valid.csv: a quarter frame pairs in stage 2.
+const VALID_EXAMPLES: usize = 32;
+
 /// LoRA rank of stage 2 on a pretrained backbone unless `--lora-rank` says otherwise.
 const DEFAULT_LORA_RANK: usize = 8;
 
@@ -58,7 +62,8 @@ pub struct TrainArgs {
     /// --limit), drawn by --seed: the draw `eval --sample` makes.
     #[arg(long)]
     sample: Option<usize>,
-    /// Save a checkpoint every N steps (at least 1).
+    /// Save a checkpoint every N steps (at least 1), and record the mean loss of the held-out
+    /// trajectories' pairs (one in 50, never trained on) in OUT/valid.csv.
     #[arg(long, default_value_t = 200, value_parser = clap::value_parser!(u64).range(1..))]
     checkpoint_every: u64,
     /// Start from this checkpoint's weights (stage 2 after stage 1).
@@ -283,6 +288,11 @@ fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
         set.features.len()
     );
     let pools = Pools::new(&set.pairs, &set.features, &set.goals, args.frame_share);
+    let (plans, frames) = match stage {
+        Stage::One => (0, VALID_EXAMPLES),
+        Stage::Two => (VALID_EXAMPLES - VALID_EXAMPLES / 4, VALID_EXAMPLES / 4),
+    };
+    let valid = Pools::validation(&set.pairs, &set.features, &set.goals, plans, frames);
     anyhow::ensure!(
         !pools.plan.is_empty() && !pools.frame.is_empty(),
         "no planning or frame pairs from {}",
@@ -292,7 +302,7 @@ fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
     args.backbone.prepare(&mut trainer, stage, args.seed)?;
     record_model_card(&mut trainer, args, resumed)?;
     write_saw_draft(&trainer, args, &pools)?;
-    run_steps(&mut trainer, args, &pools, stage)
+    run_steps(&mut trainer, args, &pools, &valid, stage)
 }
 
 /// The n-gram draft of the "I saw" texts (`planner::saw_draft`), counted on the frame pairs'
@@ -470,6 +480,7 @@ fn run_steps(
     trainer: &mut Trainer,
     args: &TrainArgs,
     pools: &Pools<'_>,
+    valid: &[Example],
     stage: Stage,
 ) -> Result<()> {
     let log_path = args.out.join("loss.csv");
@@ -500,6 +511,11 @@ fn run_steps(
         if (step + 1).is_multiple_of(every) || step + 1 == last || stop {
             trainer.save(&args.out)?;
             plot_loss(&log_path, &args.out.join("loss.png"))?;
+            if !valid.is_empty() && !stop {
+                let loss = trainer.mean_loss(valid, args.batch)?;
+                record_validation(&args.out.join("valid.csv"), step + 1, loss)?;
+                progress.println(format!("step {}: validation loss {loss:.4}", step + 1));
+            }
         }
         if stop {
             progress.finish_and_clear();
@@ -532,6 +548,23 @@ fn run_steps(
             args.out.display()
         );
     }
+    Ok(())
+}
+
+/// Appends `step,loss` to the validation log (a header first in a new file); a resumed run
+/// goes on appending.
+fn record_validation(path: &Path, step: usize, loss: f32) -> Result<()> {
+    let new = !path.exists();
+    let mut f = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(path)
+        .with_context(|| format!("opening {}", path.display()))?;
+    if new {
+        writeln!(f, "step,loss")?;
+    }
+    writeln!(f, "{step},{loss}")?;
+    f.flush()?;
     Ok(())
 }
 

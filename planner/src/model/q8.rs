@@ -2,11 +2,10 @@
 //! of 32 (ggml's q8_0, the same rounding and the same f16 scales, kept as f32), multiplied by
 //! input rows quantised the same way, several input rows per pass over the weights.
 //!
-//! Candle's q8_0 product takes one weight row and one input row per call, so a pass of eight
-//! tokens cost about eight passes of one (BENCHMARKS.md "Drafted I saw"). Here each weight block
-//! is loaded once and multiplied into every input row of a group, and the weight rows are split
-//! over rayon's threads: a short pass (a token, a speculative guess) costs about what reading the
-//! weights does.
+//! Candle's q8_0 product takes one weight row and one input row per call, so a pass of a few
+//! tokens cost nearly as many passes of one (BENCHMARKS.md "A q8_0 kernel and a drafted I
+//! saw"). Here each weight block is loaded once and multiplied into every input row of a group,
+//! and the weight rows are split over rayon's threads.
 
 use rayon::prelude::*;
 

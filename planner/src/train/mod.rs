@@ -163,6 +163,16 @@ impl Trainer {
         self.batch_loss(std::slice::from_ref(ex))
     }
 
+    /// The mean of [`Trainer::batch_loss`] over `examples` in batches of `batch`, each batch
+    /// weighted by its examples (the validation loss; no step is taken).
+    pub fn mean_loss(&self, examples: &[Example], batch: usize) -> Result<f32> {
+        let mut total = 0.0;
+        for chunk in examples.chunks(batch.max(1)) {
+            total += self.batch_loss(chunk)?.to_scalar::<f32>()? * chunk.len() as f32;
+        }
+        Ok(total / examples.len().max(1) as f32)
+    }
+
     /// Mean cross-entropy over every answer token of the batch, in one forward pass: sequences
     /// are right-padded, and under the causal mask no real position attends to a pad.
     pub fn batch_loss(&self, batch: &[Example]) -> Result<Tensor> {

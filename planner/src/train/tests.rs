@@ -305,3 +305,23 @@ fn a_state_with_impossible_sizes_is_refused_by_field() {
         );
     }
 }
+
+/// The validation loss weighs each batch by its examples: in batches of one it is the mean of
+/// each example's loss, and it takes no step.
+#[test]
+fn the_validation_loss_is_the_mean_over_its_examples() {
+    let t = trainer(Stage::Two);
+    let ex = examples();
+    let each: Vec<f32> = ex
+        .iter()
+        .map(|e| t.batch_loss(std::slice::from_ref(e)).unwrap().to_scalar::<f32>().unwrap())
+        .collect();
+    let want = each.iter().sum::<f32>() / each.len() as f32;
+    let got = t.mean_loss(&ex, 1).unwrap();
+    assert!((got - want).abs() < 1e-5, "{got} against {want}");
+    // Batches of two and one: (mean of the first two) · 2 + the third, over three.
+    let pair = t.batch_loss(&ex[..2]).unwrap().to_scalar::<f32>().unwrap();
+    let got = t.mean_loss(&ex, 2).unwrap();
+    assert!((got - (pair * 2.0 + each[2]) / 3.0).abs() < 1e-5);
+    assert_eq!(t.step_count(), 0);
+}
