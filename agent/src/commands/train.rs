@@ -47,6 +47,11 @@ pub struct TrainArgs {
     /// Examples per step.
     #[arg(long, default_value_t = 8)]
     batch: usize,
+    /// Examples per forward and backward pass (default: the whole batch): a step's gradients
+    /// are summed over its passes, so the step is the same and the memory of the longest
+    /// sequences falls with the pass (SmolLM2 at batch 8 in one pass outgrew 24 GB).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+    micro_batch: Option<u64>,
     /// Peak learning rate (AdamW; default 1e-3). A resumed run keeps the one it ran with
     /// unless this changes it.
     #[arg(long = "lr", value_name = "LR")]
@@ -300,6 +305,7 @@ fn train(statics: &StaticData, args: &TrainArgs) -> Result<()> {
     );
     let mut trainer = trainer_for(statics, args, &set, config, dim, resumed)?;
     args.backbone.prepare(&mut trainer, stage, args.seed)?;
+    trainer.set_micro_batch(args.micro_batch.map(usize::try_from).transpose()?);
     record_model_card(&mut trainer, args, resumed)?;
     write_saw_draft(&trainer, args, &pools)?;
     run_steps(&mut trainer, args, &pools, &valid, stage)

@@ -145,9 +145,8 @@ mod tests {
         pairs.extend((20..30).map(|i| pair(LOOP_PAIR, i)));
         let features: Vec<Vec<f32>> = (0..30).map(|i| vec![i as f32]).collect();
         let pools = Pools::new(&pairs, &features, &[], 15);
-        let kept = |range: std::ops::Range<usize>| {
-            range.filter(|&i| !held_out(&pairs[i].task)).count()
-        };
+        let kept =
+            |range: std::ops::Range<usize>| range.filter(|&i| !held_out(&pairs[i].task)).count();
         assert_eq!(
             (pools.plan.len(), pools.frame.len(), pools.looped.len()),
             (kept(0..10), kept(10..20), kept(20..30))
@@ -204,7 +203,8 @@ mod tests {
         // FNV-1a's published values.
         assert_eq!(fnv1a(""), 0xcbf2_9ce4_8422_2325);
         assert_eq!(fnv1a("a"), 0xaf63_dc4c_8601_ec8c);
-        let mut pairs: Vec<PlanningPair> = (0..1000).map(|i| pair("pick_heat_then_place", i)).collect();
+        let mut pairs: Vec<PlanningPair> =
+            (0..1000).map(|i| pair("pick_heat_then_place", i)).collect();
         pairs.extend((1000..2000).map(|i| pair(FRAME_PAIR, i)));
         let features: Vec<Vec<f32>> = (0..2000).map(|i| vec![i as f32]).collect();
         let held = pairs.iter().filter(|p| held_out(&p.task)).count();

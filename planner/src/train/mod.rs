@@ -87,6 +87,9 @@ pub struct Trainer {
     train: TrainConfig,
     /// AdamW moments by parameter name.
     moments: HashMap<String, (Tensor, Tensor)>,
+    /// Examples per forward and backward pass (None: the whole batch at once); a step's
+    /// gradients are summed over its passes, so only memory changes.
+    micro_batch: Option<usize>,
 }
 
 impl Trainer {
@@ -98,6 +101,7 @@ impl Trainer {
             step: 0,
             train,
             moments: HashMap::new(),
+            micro_batch: None,
         }
     }
 
@@ -176,6 +180,17 @@ impl Trainer {
     /// Mean cross-entropy over every answer token of the batch, in one forward pass: sequences
     /// are right-padded, and under the causal mask no real position attends to a pad.
     pub fn batch_loss(&self, batch: &[Example]) -> Result<Tensor> {
+        Ok(self.batch_loss_counted(batch)?.0)
+    }
+
+    /// Pass `n` examples at a time through forward and backward ([`Trainer::step`]): the
+    /// memory of the longest sequences grows with the pass, not with the batch.
+    pub fn set_micro_batch(&mut self, n: Option<usize>) {
+        self.micro_batch = n.filter(|&n| n > 0);
+    }
+
+    /// [`Trainer::batch_loss`] and the number of answer tokens it is the mean over.
+    fn batch_loss_counted(&self, batch: &[Example]) -> Result<(Tensor, usize)> {
         let model = &self.model;
         let device = model.device();
         let mut rows = Vec::with_capacity(batch.len());
@@ -231,10 +246,9 @@ impl Trainer {
             .collect();
         let index = Tensor::new(index.as_slice(), device)?;
         let predicted = model.llama.logits(&flat.index_select(&index, 0)?)?;
-        Ok(candle_nn::loss::cross_entropy(
-            &predicted,
-            &Tensor::new(targets.as_slice(), device)?,
-        )?)
+        let loss =
+            candle_nn::loss::cross_entropy(&predicted, &Tensor::new(targets.as_slice(), device)?)?;
+        Ok((loss, targets.len()))
     }
 
     /// One optimiser step on the mean token loss of `batch`; returns that loss.
@@ -242,22 +256,43 @@ impl Trainer {
         if batch.is_empty() {
             return Ok(0.0);
         }
-        let loss = self.batch_loss(batch)?;
-        let grads = loss.backward()?;
         let vars: Vec<(String, Var)> = self.model.trainable(self.train.stage == Stage::Two);
+        // The gradient of the mean over every answer token of the batch: each pass's mean
+        // weighted by its tokens, summed, over the batch's tokens.
+        let mut summed: HashMap<String, Tensor> = HashMap::new();
+        let (mut loss_sum, mut tokens) = (0.0f64, 0usize);
+        for part in batch.chunks(self.micro_batch.unwrap_or(batch.len())) {
+            let (loss, n) = self.batch_loss_counted(part)?;
+            let grads = loss.backward()?;
+            loss_sum += f64::from(loss.to_scalar::<f32>()?) * n as f64;
+            tokens += n;
+            for (name, v) in &vars {
+                if let Some(g) = grads.get(v) {
+                    let g = (g * n as f64)?;
+                    let total = match summed.remove(name) {
+                        Some(t) => (t + g)?,
+                        None => g,
+                    };
+                    summed.insert(name.clone(), total);
+                }
+            }
+        }
+        let tokens_f = tokens.max(1) as f64;
+        let mut grads: HashMap<String, Tensor> = HashMap::new();
+        for (name, g) in summed {
+            grads.insert(name, (g / tokens_f)?);
+        }
         // Global-norm clipping.
         let mut sq = 0.0f64;
-        for (_, v) in &vars {
-            if let Some(g) = grads.get(v) {
-                sq += f64::from(g.sqr()?.sum_all()?.to_scalar::<f32>()?);
-            }
+        for g in grads.values() {
+            sq += f64::from(g.sqr()?.sum_all()?.to_scalar::<f32>()?);
         }
         let scale = (self.train.clip_norm / sq.sqrt().max(1e-12)).min(1.0);
         let lr = self.train.learning_rate_at(self.step);
         let (b1, b2, eps, wd) = (0.9f64, 0.999f64, 1e-8, self.train.weight_decay);
         let t = (self.step + 1) as i32;
         for (name, v) in vars {
-            let Some(g) = grads.get(&v) else { continue };
+            let Some(g) = grads.get(&name) else { continue };
             let g = (g * scale)?;
             let (m, s) = match self.moments.remove(&name) {
                 Some(ms) => ms,
@@ -273,7 +308,7 @@ impl Trainer {
             self.moments.insert(name, (m, s));
         }
         self.step += 1;
-        Ok(loss.to_scalar::<f32>()?)
+        Ok((loss_sum / tokens_f) as f32)
     }
 
     /// Save a checkpoint as one set ([`crate::checkpoint::save_set`]): the model's weights

@@ -314,7 +314,12 @@ fn the_validation_loss_is_the_mean_over_its_examples() {
     let ex = examples();
     let each: Vec<f32> = ex
         .iter()
-        .map(|e| t.batch_loss(std::slice::from_ref(e)).unwrap().to_scalar::<f32>().unwrap())
+        .map(|e| {
+            t.batch_loss(std::slice::from_ref(e))
+                .unwrap()
+                .to_scalar::<f32>()
+                .unwrap()
+        })
         .collect();
     let want = each.iter().sum::<f32>() / each.len() as f32;
     let got = t.mean_loss(&ex, 1).unwrap();
@@ -324,4 +329,41 @@ fn the_validation_loss_is_the_mean_over_its_examples() {
     let got = t.mean_loss(&ex, 2).unwrap();
     assert!((got - (pair * 2.0 + each[2]) / 3.0).abs() < 1e-5);
     assert_eq!(t.step_count(), 0);
+}
+
+/// Passing a batch in parts changes memory only: one step on three examples in passes of one
+/// gives the loss and the weights of one pass over all three.
+#[test]
+fn a_step_in_parts_equals_one_pass_over_the_batch() {
+    let ex = examples();
+    let mut whole = trainer(Stage::Two);
+    let mut parts = trainer(Stage::Two);
+    parts.set_micro_batch(Some(1));
+    for _ in 0..3 {
+        let (a, b) = (whole.step(&ex).unwrap(), parts.step(&ex).unwrap());
+        assert!((a - b).abs() < 1e-5, "loss {a} against {b}");
+    }
+    let weights = |t: &Trainer| -> Vec<f32> {
+        t.model()
+            .trainable(true)
+            .iter()
+            .flat_map(|(_, v)| {
+                v.as_tensor()
+                    .flatten_all()
+                    .unwrap()
+                    .to_vec1::<f32>()
+                    .unwrap()
+            })
+            .collect()
+    };
+    let (a, b) = (weights(&whole), weights(&parts));
+    let d = a
+        .iter()
+        .zip(&b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0f32, f32::max);
+    assert!(d < 1e-5, "weights differ by {d}");
+    // And the step moved them.
+    let fresh = weights(&trainer(Stage::Two));
+    assert!(fresh.iter().zip(&a).any(|(x, y)| (x - y).abs() > 1e-4));
 }
