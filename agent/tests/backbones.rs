@@ -33,11 +33,54 @@ fn json(path: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
 }
 
-const HIDDEN: usize = 32;
-const FFN: usize = 64;
-const LAYERS: usize = 2;
-const HEADS: usize = 4;
-const KV_HEADS: usize = 2;
+/// A random Llama's config: the vocabulary is [`tokens`] up to `vocab`.
+#[derive(Clone, Copy, Debug)]
+struct Shape {
+    vocab: usize,
+    hidden: usize,
+    ffn: usize,
+    layers: usize,
+    heads: usize,
+    kv_heads: usize,
+    context: usize,
+    rope_theta: f32,
+    eps: f32,
+}
+
+/// The small model the training tests run.
+const TINY: Shape = Shape {
+    vocab: VOCAB,
+    hidden: 32,
+    ffn: 64,
+    layers: 2,
+    heads: 4,
+    kv_heads: 2,
+    context: CONTEXT,
+    rope_theta: 10_000.0,
+    eps: 1e-5,
+};
+const HIDDEN: usize = TINY.hidden;
+const FFN: usize = TINY.ffn;
+const LAYERS: usize = TINY.layers;
+
+impl Shape {
+    /// The config a checkpoint's state.json records for its base (`model`).
+    fn of_checkpoint(model: &serde_json::Value) -> Shape {
+        let n = |key: &str| model[key].as_u64().unwrap_or_else(|| panic!("{key}")) as usize;
+        Shape {
+            vocab: n("vocab_size"),
+            hidden: n("hidden_size"),
+            ffn: n("intermediate_size"),
+            layers: n("num_layers"),
+            heads: n("num_heads"),
+            kv_heads: n("num_kv_heads"),
+            context: n("max_position"),
+            rope_theta: model["rope_theta"].as_f64().unwrap() as f32,
+            eps: model["rms_norm_eps"].as_f64().unwrap() as f32,
+        }
+    }
+}
+
 const VOCAB: usize = 264;
 const CONTEXT: usize = 4096;
 /// `<|endoftext|>`, after the 256 byte tokens.
@@ -65,40 +108,52 @@ fn byte_chars() -> Vec<char> {
     out
 }
 
-/// The tokens: every byte, `<|endoftext|>`, and one merge ("Ġ" "t": " t").
-fn tokens() -> Vec<String> {
+/// The tokens: every byte, `<|endoftext|>`, one merge ("Ġ" "t": " t"), then tokens no text
+/// spells up to `vocab`.
+fn tokens(vocab: usize) -> Vec<String> {
     let mut t: Vec<String> = byte_chars().into_iter().map(String::from).collect();
     t.push("<|endoftext|>".into());
     t.push("Ġt".into());
+    let spelt = t.len();
+    t.extend((spelt..vocab).map(|i| format!("<unused{i}>")));
     t
 }
 
 /// Deterministic weights near N(0, 0.05²), the embeddings N(0, 0.5²) so that the tied head can
 /// peak (norm weights 1), by Hugging Face name and shape.
-fn weights() -> Vec<(String, Vec<usize>)> {
-    let kv = KV_HEADS * HIDDEN / HEADS;
-    let mut w = vec![("model.embed_tokens.weight".to_string(), vec![VOCAB, HIDDEN])];
-    for l in 0..LAYERS {
+fn weights(shape: Shape) -> Vec<(String, Vec<usize>)> {
+    let Shape {
+        vocab,
+        hidden,
+        ffn,
+        layers,
+        heads,
+        kv_heads,
+        ..
+    } = shape;
+    let kv = kv_heads * hidden / heads;
+    let mut w = vec![("model.embed_tokens.weight".to_string(), vec![vocab, hidden])];
+    for l in 0..layers {
         let p = format!("model.layers.{l}.");
         for (name, shape) in [
-            ("input_layernorm.weight", vec![HIDDEN]),
-            ("post_attention_layernorm.weight", vec![HIDDEN]),
-            ("self_attn.q_proj.weight", vec![HIDDEN, HIDDEN]),
-            ("self_attn.k_proj.weight", vec![kv, HIDDEN]),
-            ("self_attn.v_proj.weight", vec![kv, HIDDEN]),
-            ("self_attn.o_proj.weight", vec![HIDDEN, HIDDEN]),
-            ("mlp.gate_proj.weight", vec![FFN, HIDDEN]),
-            ("mlp.up_proj.weight", vec![FFN, HIDDEN]),
-            ("mlp.down_proj.weight", vec![HIDDEN, FFN]),
+            ("input_layernorm.weight", vec![hidden]),
+            ("post_attention_layernorm.weight", vec![hidden]),
+            ("self_attn.q_proj.weight", vec![hidden, hidden]),
+            ("self_attn.k_proj.weight", vec![kv, hidden]),
+            ("self_attn.v_proj.weight", vec![kv, hidden]),
+            ("self_attn.o_proj.weight", vec![hidden, hidden]),
+            ("mlp.gate_proj.weight", vec![ffn, hidden]),
+            ("mlp.up_proj.weight", vec![ffn, hidden]),
+            ("mlp.down_proj.weight", vec![hidden, ffn]),
         ] {
             w.push((format!("{p}{name}"), shape));
         }
     }
-    w.push(("model.norm.weight".into(), vec![HIDDEN]));
+    w.push(("model.norm.weight".into(), vec![hidden]));
     w
 }
 
-fn tensors(seed: u64) -> Vec<(String, Tensor)> {
+fn tensors(shape: Shape, seed: u64) -> Vec<(String, Tensor)> {
     let mut state = seed;
     let mut next = move || {
         state = state
@@ -109,7 +164,7 @@ fn tensors(seed: u64) -> Vec<(String, Tensor)> {
             .map(|k| ((state >> (16 * k)) & 0xffff) as f32 / 65536.0)
             .sum::<f32>()
     };
-    weights()
+    weights(shape)
         .into_iter()
         .map(|(name, shape)| {
             let n: usize = shape.iter().product();
@@ -126,16 +181,16 @@ fn tensors(seed: u64) -> Vec<(String, Tensor)> {
 
 fn write_hf(dir: &Path, seed: u64) {
     std::fs::create_dir_all(dir).unwrap();
-    let map: HashMap<String, Tensor> = tensors(seed).into_iter().collect();
+    let map: HashMap<String, Tensor> = tensors(TINY, seed).into_iter().collect();
     candle_core::safetensors::save(&map, dir.join("model.safetensors")).unwrap();
     let config = serde_json::json!({
         "model_type": "llama", "vocab_size": VOCAB, "hidden_size": HIDDEN,
-        "intermediate_size": FFN, "num_hidden_layers": LAYERS, "num_attention_heads": HEADS,
-        "num_key_value_heads": KV_HEADS, "rope_theta": 10000.0, "rms_norm_eps": 1e-5,
+        "intermediate_size": FFN, "num_hidden_layers": LAYERS, "num_attention_heads": TINY.heads,
+        "num_key_value_heads": TINY.kv_heads, "rope_theta": 10000.0, "rms_norm_eps": 1e-5,
         "max_position_embeddings": CONTEXT, "tie_word_embeddings": true, "eos_token_id": EOS,
     });
     std::fs::write(dir.join("config.json"), config.to_string()).unwrap();
-    let vocab: serde_json::Map<String, serde_json::Value> = tokens()
+    let vocab: serde_json::Map<String, serde_json::Value> = tokens(VOCAB)
         .into_iter()
         .enumerate()
         .map(|(i, t)| (t, i.into()))
@@ -155,8 +210,9 @@ fn write_hf(dir: &Path, seed: u64) {
     std::fs::write(dir.join("tokenizer.json"), tokenizer.to_string()).unwrap();
 }
 
-/// The same kind of model as a GGUF file, with llama.cpp's names and metadata.
-fn write_gguf(path: &Path, seed: u64) {
+/// The same kind of model as a GGUF file, with llama.cpp's names and metadata; its matrices in
+/// `matrices` (norms stay f32, as llama.cpp writes them).
+fn write_gguf(path: &Path, shape: Shape, matrices: GgmlDType, seed: u64) {
     let gguf_name = |hf: &str| -> String {
         let fixed = [
             ("model.embed_tokens.weight", "token_embd.weight"),
@@ -183,29 +239,34 @@ fn write_gguf(path: &Path, seed: u64) {
         .unwrap();
         format!("blk.{layer}.{module}")
     };
-    let quantized: Vec<(String, QTensor)> = tensors(seed)
+    let quantized: Vec<(String, QTensor)> = tensors(shape, seed)
         .into_iter()
         .map(|(n, t)| {
-            (
-                gguf_name(&n),
-                QTensor::quantize(&t, GgmlDType::F32).unwrap(),
-            )
+            let dtype = if n.contains("norm") {
+                GgmlDType::F32
+            } else {
+                matrices
+            };
+            (gguf_name(&n), QTensor::quantize(&t, dtype).unwrap())
         })
         .collect();
     use gguf_file::Value as V;
     let strings = |v: Vec<String>| V::Array(v.into_iter().map(V::String).collect());
     let metadata: Vec<(&str, V)> = vec![
         ("general.architecture", V::String("llama".into())),
-        ("llama.embedding_length", V::U32(HIDDEN as u32)),
-        ("llama.feed_forward_length", V::U32(FFN as u32)),
-        ("llama.block_count", V::U32(LAYERS as u32)),
-        ("llama.attention.head_count", V::U32(HEADS as u32)),
-        ("llama.attention.head_count_kv", V::U32(KV_HEADS as u32)),
-        ("llama.attention.layer_norm_rms_epsilon", V::F32(1e-5)),
-        ("llama.context_length", V::U32(CONTEXT as u32)),
-        ("llama.rope.freq_base", V::F32(10_000.0)),
+        ("llama.embedding_length", V::U32(shape.hidden as u32)),
+        ("llama.feed_forward_length", V::U32(shape.ffn as u32)),
+        ("llama.block_count", V::U32(shape.layers as u32)),
+        ("llama.attention.head_count", V::U32(shape.heads as u32)),
+        (
+            "llama.attention.head_count_kv",
+            V::U32(shape.kv_heads as u32),
+        ),
+        ("llama.attention.layer_norm_rms_epsilon", V::F32(shape.eps)),
+        ("llama.context_length", V::U32(shape.context as u32)),
+        ("llama.rope.freq_base", V::F32(shape.rope_theta)),
         ("tokenizer.ggml.model", V::String("gpt2".into())),
-        ("tokenizer.ggml.tokens", strings(tokens())),
+        ("tokenizer.ggml.tokens", strings(tokens(shape.vocab))),
         ("tokenizer.ggml.merges", strings(vec!["Ġ t".into()])),
         ("tokenizer.ggml.eos_token_id", V::U32(EOS)),
     ];
@@ -401,7 +462,7 @@ fn a_hugging_face_llama_trains_with_lora_then_plans_and_evaluates() {
 fn a_gguf_llama_trains_with_lora_and_plans() {
     let dir = tempfile::tempdir().unwrap();
     let file = dir.path().join("tiny-llama.gguf");
-    write_gguf(&file, 3);
+    write_gguf(&file, TINY, GgmlDType::F32, 3);
     let ckpt = dir.path().join("ckpt");
     ok(&train(
         &[
@@ -444,4 +505,77 @@ fn a_gguf_llama_trains_with_lora_and_plans() {
         !run.status.success() && stderr.contains("stage 1 trains the projection only"),
         "{stderr}"
     );
+}
+
+/// Copy a folder's files and subfolders, leaving out `skip`.
+fn copy_tree(from: &Path, to: &Path, skip: &str) {
+    std::fs::create_dir_all(to).unwrap();
+    for entry in std::fs::read_dir(from).unwrap() {
+        let entry = entry.unwrap();
+        let name = entry.file_name();
+        if name == skip {
+            continue;
+        }
+        if entry.file_type().unwrap().is_dir() {
+            copy_tree(&entry.path(), &to.join(&name), skip);
+        } else {
+            std::fs::copy(entry.path(), to.join(&name)).unwrap();
+        }
+    }
+}
+
+/// The bundled SmolLM2 checkpoint (data/smollm2: projection, adapter, goal parser, "I saw"
+/// draft) where its base is absent, as on a fresh clone: loading names the file to fetch. On a
+/// random Llama of the config its state.json records (SmolLM2-135M's, 135 M weights in q8_0),
+/// put where the bundle names its base with that file's digest, every tensor loads into its
+/// shape and the checkpoint plans.
+#[test]
+fn the_bundled_smollm2_checkpoint_runs_on_a_random_llama_of_its_shapes() {
+    let bundle = Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/smollm2");
+    let dir = tempfile::tempdir().unwrap();
+    let ckpt = dir.path().join("smollm2");
+    copy_tree(&bundle, &ckpt, "base");
+    let state_path = ckpt.join("state.json");
+    let mut state = json(&state_path);
+    assert_eq!(state["backbone"]["kind"], "gguf");
+    let rel = state["backbone"]["path"].as_str().unwrap().to_string();
+    assert!(rel.starts_with("base/"), "{rel}");
+    let report = dir.path().join("plan.json");
+
+    let run = plan(&ckpt, &report);
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(
+        !run.status.success() && stderr.contains(&rel) && stderr.contains("fetch_base.sh"),
+        "{stderr}"
+    );
+
+    let shape = Shape::of_checkpoint(&state["model"]);
+    assert_eq!(
+        (shape.hidden, shape.layers, shape.heads, shape.kv_heads),
+        (576, 30, 9, 3)
+    );
+    let base = ckpt.join(&rel);
+    std::fs::create_dir_all(base.parent().unwrap()).unwrap();
+    write_gguf(&base, shape, GgmlDType::Q8_0, 5);
+    let file = base.file_name().unwrap().to_str().unwrap().to_string();
+    state["backbone"]["files"][&file] = sha256sum(&base).into();
+    std::fs::write(&state_path, state.to_string()).unwrap();
+
+    // One episode, from the simulator's "I saw": random weights would write the longest one
+    // there is.
+    let run = scene_llm()
+        .args([
+            "plan",
+            "--episodes",
+            "1",
+            "--true-description",
+            "--checkpoint",
+        ])
+        .arg(&ckpt)
+        .arg("--json")
+        .arg(&report)
+        .output()
+        .unwrap();
+    ok(&run);
+    assert_eq!(json(&report)["episodes"], 1);
 }

@@ -157,9 +157,10 @@ impl Backbone {
             return Err(PlannerError::Table {
                 path: checkpoint.to_path_buf(),
                 message: format!(
-                    "extends the pretrained base {}, which is absent (a bundled checkpoint's \
-                     README says how to fetch it)",
-                    path.display()
+                    "extends the pretrained base {}, which is absent (a bundled checkpoint \
+                     fetches SmolLM2's with scripts/fetch_base.sh {})",
+                    path.display(),
+                    checkpoint.parent().unwrap_or(checkpoint).display()
                 ),
             });
         }

@@ -158,8 +158,9 @@ impl SawDraft {
         envs::files::write_atomic(path, &text).map_err(PlannerError::write(path))
     }
 
-    /// The table [`SawDraft::save`] wrote; a bad file is an error naming it.
-    pub fn load(path: &Path) -> Result<SawDraft> {
+    /// The table [`SawDraft::save`] wrote, for a model of `vocab` tokens; a bad file, or one
+    /// counted for a larger vocabulary (another tokenizer), is an error naming it.
+    pub fn load(path: &Path, vocab: usize) -> Result<SawDraft> {
         let text = std::fs::read(path).map_err(PlannerError::io(path))?;
         let stored: Stored =
             serde_json::from_slice(&text).map_err(|e| PlannerError::data(path, e))?;
@@ -181,6 +182,21 @@ impl SawDraft {
                     stored.order,
                     e.count,
                     e.total
+                ),
+            ));
+        }
+        let outside = stored
+            .entries
+            .iter()
+            .flat_map(|e| e.context.iter().chain([&e.next]))
+            .find(|&&t| t as usize >= vocab);
+        if let Some(t) = outside {
+            return Err(PlannerError::data(
+                path,
+                format!(
+                    "token {t} is outside the model's vocabulary of {vocab}: the table was \
+                     counted for another tokenizer (build-saw-draft counts one for this \
+                     checkpoint)"
                 ),
             ));
         }
@@ -238,15 +254,21 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join(FILE);
         draft.save(&path).unwrap();
-        let back = SawDraft::load(&path).unwrap();
+        let back = SawDraft::load(&path, 4).unwrap();
         assert_eq!(back.entries, draft.entries);
         assert_eq!(back.propose(&[1], 8), vec![2, 3]);
+        // Token 3 needs a vocabulary of at least 4.
+        let e = SawDraft::load(&path, 3).unwrap_err().to_string();
+        assert!(
+            e.contains(FILE) && e.contains("token 3 is outside") && e.contains("of 3"),
+            "{e}"
+        );
         std::fs::write(
             &path,
             br#"{"order":2,"entries":[{"context":[],"next":1,"count":1,"total":1}]}"#,
         )
         .unwrap();
-        let e = SawDraft::load(&path).unwrap_err().to_string();
+        let e = SawDraft::load(&path, 4).unwrap_err().to_string();
         assert!(e.contains(FILE) && e.contains("tokens of context"), "{e}");
     }
 }

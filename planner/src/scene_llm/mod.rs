@@ -255,7 +255,10 @@ impl SceneLlm {
         let tokens = crate::tokens::bundled(model.card().tokens)?;
         let draft_file = dir.join(crate::saw_draft::FILE);
         let draft = if draft_file.exists() {
-            Some(SawDraft::load(&draft_file)?)
+            Some(SawDraft::load(
+                &draft_file,
+                model.tokenizer().get_vocab_size(true),
+            )?)
         } else {
             None
         };
