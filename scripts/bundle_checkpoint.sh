@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # Copy what inference needs from a training folder into a bundled checkpoint folder: the
 # weights, state and tokenizer of the set that OUT/latest names (or of OUT itself, for a flat
-# checkpoint), its LoRA adapter, the goal parser, the "I saw" draft and the loss picture; the
-# optimiser moments stay behind. A checkpoint on a pretrained base names it as base/FILE, beside
-# the bundle: scripts/fetch_base.sh DEST puts it there (it is not committed).
+# checkpoint), its LoRA adapter, the goal parser, the "I saw" draft and the loss (picture,
+# loss.csv, valid.csv); the optimiser moments stay behind. A checkpoint on a pretrained base
+# names it as base/FILE, beside the bundle: scripts/fetch_base.sh DEST puts it there (it is not
+# committed).
 # Usage: scripts/bundle_checkpoint.sh OUT DEST   (e.g. runs/bundled/goal-parse data/model)
 set -euo pipefail
 out=${1:?training folder}
@@ -18,7 +19,7 @@ if [ -d "$set_dir/adapter" ]; then
     mkdir -p "$dest/adapter"
     cp "$set_dir"/adapter/* "$dest/adapter/"
 fi
-for f in goal_parser.safetensors goal_parser.json saw_draft.json loss.png; do
+for f in goal_parser.safetensors goal_parser.json saw_draft.json loss.png loss.csv valid.csv; do
     [ -f "$out/$f" ] && cp "$out/$f" "$dest/"
 done
 # A pretrained base: its path made relative to the bundle (base/FILE), its digests kept.
