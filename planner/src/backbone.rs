@@ -130,15 +130,21 @@ impl Backbone {
     }
 
     /// The backbone with a relative path taken from `dir`, the checkpoint's folder: a bundled
-    /// checkpoint names its base beside it (`base/…`), fetched there, not committed.
+    /// checkpoint names its base beside it (`base/…`), fetched there, not committed. The path
+    /// is made absolute, so that a run trained from the bundle (`train --init data/smollm2`)
+    /// records where the base is, not where it was from the working folder.
     pub fn anchored(self, dir: &Path) -> Backbone {
+        let from_dir = |path: PathBuf| {
+            let joined = dir.join(path);
+            std::path::absolute(&joined).unwrap_or(joined)
+        };
         match self {
             Backbone::Gguf { path, files } if path.is_relative() => Backbone::Gguf {
-                path: dir.join(path),
+                path: from_dir(path),
                 files,
             },
             Backbone::Hf { path, files } if path.is_relative() => Backbone::Hf {
-                path: dir.join(path),
+                path: from_dir(path),
                 files,
             },
             other => other,
@@ -279,6 +285,28 @@ mod tests {
             let e = bad.parse::<BackboneSpec>().unwrap_err();
             assert!(e.contains("tiny, gguf:PATH"), "{bad}: {e}");
         }
+    }
+
+    /// A bundle's relative base is taken from the bundle's folder and made absolute (the
+    /// working folder's path before it); an absolute one is kept as it is.
+    #[test]
+    fn a_relative_base_is_anchored_at_the_checkpoint_as_an_absolute_path() {
+        let files = BTreeMap::new();
+        let gguf = |p: &str| Backbone::Gguf {
+            path: p.into(),
+            files: files.clone(),
+        };
+        let cwd = std::env::current_dir().unwrap();
+        let Backbone::Gguf { path, .. } = gguf("base/s.gguf").anchored(Path::new("data/smollm2"))
+        else {
+            panic!("not gguf")
+        };
+        assert_eq!(path, cwd.join("data/smollm2/base/s.gguf"));
+        let Backbone::Gguf { path, .. } = gguf("/m/s.gguf").anchored(Path::new("data/smollm2"))
+        else {
+            panic!("not gguf")
+        };
+        assert_eq!(path, PathBuf::from("/m/s.gguf"));
     }
 
     /// The digest is SHA-256 itself: FIPS 180-2's "abc" vector and the empty file.
