@@ -17,7 +17,7 @@ use crate::semantic::class_phrase;
 /// Objects with fewer pixels than this are not mentioned.
 const MIN_PIXELS: usize = 150;
 /// At most this many objects are mentioned.
-const MAX_OBJECTS: usize = 8;
+pub const MAX_OBJECTS: usize = 8;
 
 /// Which "I saw" text a checkpoint was trained on.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]

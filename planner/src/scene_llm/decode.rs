@@ -18,6 +18,30 @@ pub(super) fn whole_items(text: &str) -> &str {
     text.rfind("; ").map_or(text, |at| text[..at].trim_end())
 }
 
+/// The "; " between an "I saw"'s items, counted as its tokens are chosen.
+pub(super) struct ItemCount<'a> {
+    /// The tokens that hold a ";", sorted.
+    ends: &'a [u32],
+    separators: usize,
+}
+
+impl<'a> ItemCount<'a> {
+    pub(super) fn new(ends: &'a [u32]) -> ItemCount<'a> {
+        ItemCount {
+            ends,
+            separators: 0,
+        }
+    }
+
+    /// Whether `t`, the next token, would open an item past [`crate::saw::MAX_OBJECTS`]: no
+    /// training text names more objects, so the text ends before it (a model that repeats
+    /// an item over and over stops there rather than at the token cap).
+    pub(super) fn opens_too_many(&mut self, t: u32) -> bool {
+        self.separators += usize::from(self.ends.binary_search(&t).is_ok());
+        self.separators >= crate::saw::MAX_OBJECTS
+    }
+}
+
 fn max_description_tokens(saw: crate::saw::SawFormat) -> usize {
     match saw {
         crate::saw::SawFormat::Plain => 64,
@@ -166,9 +190,10 @@ impl SceneLlm {
         let mut ended = false;
         let mut pos = prefix.dims()[0];
         let mut passes = 0;
-        while out.len() < cap {
+        let mut items = ItemCount::new(&self.item_ends);
+        'decoding: while out.len() < cap {
             let best = argmax(&logits).unwrap_or(eos);
-            if best == eos {
+            if best == eos || items.opens_too_many(best) {
                 ended = true;
                 break;
             }
@@ -193,6 +218,10 @@ impl SceneLlm {
                 // and the logits after it are already computed.
                 if argmax(&logits) != Some(g) {
                     break;
+                }
+                if items.opens_too_many(g) {
+                    ended = true;
+                    break 'decoding;
                 }
                 out.push(g);
                 pos += 1;

@@ -119,6 +119,8 @@ pub struct SceneLlm {
     /// The n-gram guesses that let one pass check several "I saw" tokens (the checkpoint's
     /// [`crate::saw_draft::FILE`]; none: one token a pass).
     draft: Option<SawDraft>,
+    /// The tokens that hold the "; " between an "I saw"'s items, sorted.
+    item_ends: Vec<u32>,
     /// The 3D tokenizer (its semantic table read once, at load: a missing table is a setup
     /// error, not every episode's).
     tokens: Tokenizer3d,
@@ -160,6 +162,18 @@ pub fn decoding(pretrained: bool) -> Result<Decoding> {
 
 /// The goal encoder and parser a checkpoint reads the goal with (the encoder its folder
 /// holds, else the bundled one), checked against its model card.
+/// The tokens of `tokenizer` that hold a ";", sorted: each ends an "I saw" item.
+pub(super) fn item_ends(tokenizer: &tokenizers::Tokenizer) -> Vec<u32> {
+    let mut ids: Vec<u32> = tokenizer
+        .get_vocab(true)
+        .into_iter()
+        .filter(|(t, _)| t.contains(';'))
+        .map(|(_, id)| id)
+        .collect();
+    ids.sort_unstable();
+    ids
+}
+
 fn goal_reader(dir: &Path, card: &ModelCard) -> Result<(Option<TextEncoder>, Option<GoalParser>)> {
     let state_file = dir.join("state.json");
     let encoder = if card.goal_dim > 0 {
@@ -264,6 +278,7 @@ impl SceneLlm {
         };
         Ok(SceneLlm {
             draft,
+            item_ends: item_ends(model.tokenizer()),
             tokens,
             model,
             rows,

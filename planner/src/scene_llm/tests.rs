@@ -2,7 +2,7 @@
 
 use std::collections::BTreeSet;
 
-use super::decode::whole_items;
+use super::decode::{whole_items, ItemCount};
 use super::*;
 
 /// A description cut by the token cap loses its unfinished item, not a whole one.
@@ -13,6 +13,24 @@ fn a_capped_description_ends_on_a_whole_item() {
         "a mug on the table ahead, near"
     );
     assert_eq!(whole_items("a mug ahead"), "a mug ahead");
+}
+
+/// An "I saw" stops before the separator that would open a ninth item, on the bundled
+/// tokenizer: what is kept decodes to the first eight items.
+#[test]
+fn a_description_ends_after_as_many_items_as_training_texts_hold() {
+    let (m, _) = bundled();
+    let tokenizer = m.model.tokenizer();
+    let item = |i: usize| format!("a {} ahead, near", ["mug", "cup", "fridge"][i % 3]);
+    let ten: Vec<String> = (0..10).map(item).collect();
+    let ids = vocab::encode(tokenizer, &ten.join("; ")).unwrap();
+    let ends = super::item_ends(tokenizer);
+    let mut count = ItemCount::new(&ends);
+    let stop = ids.iter().position(|&t| count.opens_too_many(t)).unwrap();
+    let kept = tokenizer.decode(&ids[..stop], true).unwrap();
+    let eight = ten[..crate::saw::MAX_OBJECTS].join("; ");
+    // The word-level tokenizer decodes with a space between words and marks.
+    assert_eq!(kept.replace(" ;", ";").replace(" ,", ","), eight);
 }
 
 fn bundled() -> (SceneLlm, Constants) {
