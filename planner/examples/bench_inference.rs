@@ -183,6 +183,30 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
 /// A speculative pass's cost: k tokens after a 100-token prompt on the default q8_0 copies,
 /// against k passes of one token, and whether each row's logits agree with the one-token
 /// passes' (the greedy choices a drafted "I saw" keeps).
+/// Pass times, and the logits of every row of the last pass.
+type Passes = (Vec<f64>, Vec<Vec<f32>>);
+
+/// `RUNS` passes of the embedded tokens `x` on the graph, each from the end of the cached
+/// prompt `base`.
+fn timed_passes(
+    llama: &Llama,
+    base: &Cache,
+    x: &Tensor,
+) -> Result<Passes, Box<dyn std::error::Error>> {
+    let mut c = base.clone();
+    let at = c.len();
+    let mut times = Vec::new();
+    let mut rows = Vec::new();
+    for _ in 0..RUNS {
+        c.truncate(at)?;
+        let t = Instant::now();
+        let hidden = llama.forward_hidden(x, at, Some(&mut c), Ops::Fused)?;
+        rows = llama.logits(&hidden.squeeze(0)?)?.to_vec2::<f32>()?;
+        times.push(t.elapsed().as_secs_f64());
+    }
+    Ok((times, rows))
+}
+
 fn passes(llama: &mut Llama, ids: &[u32]) -> Result<(), Box<dyn std::error::Error>> {
     llama.quantize_decoding(Some(GgmlDType::Q8_0))?;
     let dev = Device::Cpu;
@@ -218,17 +242,7 @@ fn passes(llama: &mut Llama, ids: &[u32]) -> Result<(), Box<dyn std::error::Erro
         t.elapsed().as_secs_f64() / RUNS as f64
     };
     for k in [1usize, 2, 4, 8, 16] {
-        let mut c = base.clone();
-        let mut times = Vec::new();
-        let mut rows = Vec::new();
-        for _ in 0..RUNS {
-            c.truncate(100)?;
-            let t = Instant::now();
-            let hidden =
-                llama.forward_hidden(&embed(llama, &fed[..k])?, 100, Some(&mut c), Ops::Fused)?;
-            rows = llama.logits(&hidden.squeeze(0)?)?.to_vec2::<f32>()?;
-            times.push(t.elapsed().as_secs_f64());
-        }
+        let (times, rows) = timed_passes(llama, &base, &embed(llama, &fed[..k])?)?;
         let argmax = |l: &[f32]| {
             l.iter()
                 .enumerate()
@@ -243,16 +257,7 @@ fn passes(llama: &mut Llama, ids: &[u32]) -> Result<(), Box<dyn std::error::Erro
         let ms = median(times) * 1e3;
         // The same pass on the f32 weights (candle's gemm), one-token passes against it.
         llama.quantize_decoding(None)?;
-        let mut c = base.clone();
-        let mut f32_times = Vec::new();
-        for _ in 0..RUNS {
-            c.truncate(100)?;
-            let t = Instant::now();
-            let hidden =
-                llama.forward_hidden(&embed(llama, &fed[..k])?, 100, Some(&mut c), Ops::Fused)?;
-            llama.logits(&hidden.squeeze(0)?)?.to_vec2::<f32>()?;
-            f32_times.push(t.elapsed().as_secs_f64());
-        }
+        let (f32_times, _) = timed_passes(llama, &base, &embed(llama, &fed[..k])?)?;
         llama.quantize_decoding(Some(GgmlDType::Q8_0))?;
         // The row decoder's q8_0 copies (several rows per pass over the weights).
         let mut row_times = Vec::new();
