@@ -562,20 +562,58 @@ fn the_bundled_smollm2_checkpoint_runs_on_a_random_llama_of_its_shapes() {
     std::fs::write(&state_path, state.to_string()).unwrap();
 
     // One episode, from the simulator's "I saw": random weights would write the longest one
-    // there is.
+    // there is. Trained without a goal parser, it keeps to the bundled tiny model's when
+    // asked: the report records it, and the parser reads the goal (`--verbose` prints it).
+    let tiny = Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/model");
     let run = scene_llm()
-        .args([
-            "plan",
-            "--episodes",
-            "1",
-            "--true-description",
-            "--checkpoint",
-        ])
+        .args(["plan", "--episodes", "1", "--true-description", "--verbose"])
+        .arg("--checkpoint")
         .arg(&ckpt)
+        .arg("--goal-parser-from")
+        .arg(&tiny)
         .arg("--json")
         .arg(&report)
         .output()
         .unwrap();
     ok(&run);
-    assert_eq!(json(&report)["episodes"], 1);
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(stdout.contains("  goal parse: "), "{stdout}");
+    let written = json(&report);
+    assert_eq!(written["episodes"], 1);
+    assert_eq!(written["goal_constraint"], true);
+    assert_eq!(
+        written["goal_parser_from"],
+        std::fs::canonicalize(&tiny).unwrap().display().to_string()
+    );
+}
+
+/// `--goal-parser-from` names a folder without a parser, and a checkpoint that reads goals
+/// with its own encoder refuses another's parser.
+#[test]
+fn a_borrowed_goal_parser_is_refused_where_it_cannot_apply() {
+    let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let run = scene_llm()
+        .args(["plan", "--episodes", "1", "--checkpoint"])
+        .arg(repo.join("data/model"))
+        .arg("--goal-parser-from")
+        .arg(repo.join("data/smollm2"))
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(
+        !run.status.success()
+            && stderr.contains("data/smollm2")
+            && stderr.contains("no goal parser"),
+        "{stderr}"
+    );
+    let run = scene_llm()
+        .args(["plan", "--episodes", "1", "--goal-parser-from"])
+        .arg(repo.join("data/model"))
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(
+        !run.status.success() && stderr.contains("its own encoder and parser"),
+        "{stderr}"
+    );
 }

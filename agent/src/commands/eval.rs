@@ -2,7 +2,7 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use agent::data::{self, StaticData};
@@ -86,6 +86,10 @@ pub struct EvalArgs {
     /// Checkpoint folder (default: the bundled data/model).
     #[arg(long)]
     checkpoint: Option<PathBuf>,
+    /// Keep decoding to the goal parser of this checkpoint (e.g. the bundled data/model), for a
+    /// checkpoint trained without one; its prompts are unchanged (recorded in the results).
+    #[arg(long)]
+    goal_parser_from: Option<PathBuf>,
     /// Episodes run at once, each with its own simulator.
     #[arg(long, default_value_t = 2)]
     workers: usize,
@@ -163,6 +167,7 @@ impl EvalArgs {
             selection: self.choose.selection(),
             planner: self.planner,
             checkpoint: self.checkpoint,
+            goal_parser_from: self.goal_parser_from,
             workers: self.workers,
             results,
             resume: self.resume,
@@ -192,6 +197,7 @@ impl EvalArgs {
             (self.no_egocentric_update, "-no-ego"),
             (self.no_scene_update, "-no-scene"),
             (self.no_goal_constraint, "-no-goal-constraint"),
+            (self.goal_parser_from.is_some(), "-borrowed-goal-parser"),
             (self.no_seen_places, "-no-seen-places"),
             (self.env == EnvKind::Thor, "-thor"),
         ] {
@@ -215,6 +221,7 @@ struct EvalCmd {
     selection: agent::eval::Selection,
     planner: PlannerArg,
     checkpoint: Option<PathBuf>,
+    goal_parser_from: Option<PathBuf>,
     workers: usize,
     results: PathBuf,
     resume: bool,
@@ -301,6 +308,23 @@ fn report_with(
     Ok(())
 }
 
+/// `--goal-parser-from`'s encoder and parser, read before the model so that a folder without
+/// a parser is named at once.
+pub fn borrowed_goal_reader(
+    dir: Option<&Path>,
+    planner: PlannerArg,
+) -> Result<Option<planner::scene_llm::GoalReader>> {
+    let Some(dir) = dir else { return Ok(None) };
+    anyhow::ensure!(
+        planner == PlannerArg::SceneLlm,
+        "--goal-parser-from applies to --planner scene-llm only"
+    );
+    Ok(Some(
+        planner::scene_llm::GoalReader::load(dir)
+            .with_context(|| format!("--goal-parser-from {}", dir.display()))?,
+    ))
+}
+
 /// The checkpoint a model planner loads (default: the bundled one), and the model if the
 /// planner is Scene-LLM.
 pub fn load_model(
@@ -348,8 +372,13 @@ fn eval(statics: &StaticData, args: &EvalCmd) -> Result<()> {
             args.selection.flags()
         );
     }
+    let reader = borrowed_goal_reader(args.goal_parser_from.as_deref(), args.planner)?;
     let (mut model, checkpoint) = load_model(statics, args.planner, args.checkpoint.as_deref())?;
     if let Some(m) = &mut model {
+        if let Some(r) = reader {
+            m.borrow_goal_reader(r)
+                .with_context(|| format!("--goal-parser-from with {}", checkpoint.display()))?;
+        }
         m.set_keep_to_goal(args.options.goal_constraint);
     }
     let (planner, planner_name) = match &model {
@@ -377,6 +406,7 @@ fn eval(statics: &StaticData, args: &EvalCmd) -> Result<()> {
         planner,
         planner_name,
         checkpoint: model.as_ref().map(|_| checkpoint.as_path()),
+        goal_parser_from: args.goal_parser_from.as_deref(),
         selection: args.selection,
         options: args.options,
         backend: args.backend.clone(),

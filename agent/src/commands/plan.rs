@@ -3,7 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use planner::data::inputs::EpisodeInput;
 
 use agent::planning::SceneLlm;
@@ -34,6 +34,10 @@ pub struct PlanArgs {
     /// A checkpoint folder written by `scene-llm train` (default: the bundled data/model).
     #[arg(long)]
     checkpoint: Option<PathBuf>,
+    /// Keep decoding to the goal parser of this checkpoint (e.g. the bundled data/model), for a
+    /// checkpoint trained without one; its prompts are unchanged (recorded in the report).
+    #[arg(long)]
+    goal_parser_from: Option<PathBuf>,
     #[command(flatten)]
     choose: ChooseArgs,
     /// Write the scores as JSON here (overall and by task type).
@@ -74,8 +78,19 @@ impl PlanArgs {
         let model = match self.planner {
             PlannerKind::Symbolic => None,
             _ => {
+                let reader = match &self.goal_parser_from {
+                    Some(from) => Some(
+                        planner::scene_llm::GoalReader::load(from)
+                            .with_context(|| format!("--goal-parser-from {}", from.display()))?,
+                    ),
+                    None => None,
+                };
                 let dir = agent::data::checkpoint_or_bundled(self.checkpoint.as_deref())?;
                 let mut m = SceneLlm::load(&dir, &statics.constants)?;
+                if let Some(r) = reader {
+                    m.borrow_goal_reader(r)
+                        .with_context(|| format!("--goal-parser-from with {}", dir.display()))?;
+                }
                 m.set_keep_to_goal(!self.no_goal_constraint);
                 Some((m, std::fs::canonicalize(&dir)?.display().to_string()))
             }
@@ -108,6 +123,12 @@ impl PlanArgs {
         report.beam = self.beam;
         report.true_description = self.true_description;
         report.goal_constraint = model.as_ref().is_some_and(|(m, _)| m.keeps_to_goal());
+        report.goal_parser_from = self
+            .goal_parser_from
+            .as_deref()
+            .map(std::fs::canonicalize)
+            .transpose()?
+            .map(|p| p.display().to_string());
         report.seen_places = !self.no_seen_places && self.planner == PlannerKind::SceneLlm;
         report.print(planning.hits());
         if let Some(path) = &self.json {

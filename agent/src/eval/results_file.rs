@@ -28,6 +28,9 @@ pub struct Header {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub checkpoint_digest: Option<String>,
     pub options: LoopOptions,
+    /// The checkpoint whose goal parser decoding kept to (`--goal-parser-from`), canonical.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub goal_parser_from: Option<String>,
     /// `builtin-rays`, `builtin-rendered`, `builtin-geometric` or `thor`; `builtin` in files
     /// written before the visibility rule was recorded (and before the bridge existed).
     #[serde(default = "builtin")]
@@ -76,6 +79,7 @@ impl Header {
             checkpoint,
             checkpoint_digest,
             options: run.options,
+            goal_parser_from: run.goal_parser_from.map(canonical).transpose()?,
             env: run.backend.name().into(),
             shard: run.selection.shard,
             sample: run.selection.sample.map(|n| (n, run.selection.seed)),
@@ -129,6 +133,11 @@ impl Header {
             "the goal constraint (--no-goal-constraint turns it off)",
             on(self.options.goal_constraint),
             on(other.options.goal_constraint),
+        );
+        differ(
+            "the borrowed goal parser (--goal-parser-from)",
+            self.goal_parser_from.clone().unwrap_or_else(none),
+            other.goal_parser_from.clone().unwrap_or_else(none),
         );
         let limits = |o: &LoopOptions| {
             format!(
@@ -387,5 +396,29 @@ mod tests {
         );
         now.options.goal_constraint = false;
         assert!(file.differences(&now, true, "in the file").is_empty());
+    }
+
+    /// A run that keeps to a borrowed goal parser is another run than one without: a header
+    /// from before the option reads as none, and the two are named apart.
+    #[test]
+    fn a_borrowed_goal_parser_is_part_of_a_runs_identity() {
+        let old = r#"{"format":"scene-llm-eval-3","data":"/d/valid_seen.jsonl.gz","data_digest":"9df31f88afc1a7c0","planner":"scene-llm","checkpoint":"/m","checkpoint_digest":"8167e671f4f30149","options":{"egocentric_update":true,"scene_update":true,"goal_constraint":true,"seen_places":true,"limits":{"max_steps":1000,"max_fails":10}},"env":"builtin"}"#;
+        let file: Header = serde_json::from_str(old).unwrap();
+        assert_eq!(file.goal_parser_from, None);
+        let mut now = file.clone();
+        now.goal_parser_from = Some("/repo/data/model".into());
+        let said = file.differences(&now, true, "in the file");
+        assert_eq!(
+            said,
+            ["the borrowed goal parser (--goal-parser-from): /repo/data/model here, none in the file"]
+        );
+        let written = serde_json::to_string(&now).unwrap();
+        assert!(
+            written.contains(r#""goal_parser_from":"/repo/data/model""#),
+            "{written}"
+        );
+        assert!(!serde_json::to_string(&file)
+            .unwrap()
+            .contains("goal_parser_from"));
     }
 }

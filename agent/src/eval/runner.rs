@@ -26,6 +26,8 @@ pub struct EvalRun<'a> {
     pub planner_name: String,
     /// The model's checkpoint folder (with a model planner).
     pub checkpoint: Option<&'a Path>,
+    /// The checkpoint whose goal parser decoding keeps to (`--goal-parser-from`).
+    pub goal_parser_from: Option<&'a Path>,
     /// How the episodes were chosen: its shard and sample are part of the run's identity.
     pub selection: Selection,
     pub options: LoopOptions,

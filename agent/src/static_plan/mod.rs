@@ -341,6 +341,7 @@ impl Planning {
             beam: 1,
             true_description: false,
             goal_constraint: false,
+            goal_parser_from: None,
             seen_places: false,
             wording,
             choices: (!ceilings.is_empty()).then(|| ChoiceCeiling::mean(&ceilings)),

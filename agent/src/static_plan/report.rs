@@ -31,6 +31,9 @@ pub struct HlpReport {
     /// existed: no).
     #[serde(default)]
     pub goal_constraint: bool,
+    /// The checkpoint whose goal parser decoding kept to (`--goal-parser-from`), canonical.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub goal_parser_from: Option<String>,
     /// Sent each pickup's Navigation where the look-around showed the object (files from
     /// before it existed: no).
     #[serde(default)]

@@ -66,7 +66,11 @@ impl SceneLlm {
         cache: &mut Cache,
     ) -> Result<(usize, Vec<f32>)> {
         let prompt = crate::prompt::planning_query(query.description, query.goal, spoken).after;
-        let Some(encoder) = &self.goal_encoder else {
+        let Some(encoder) = self
+            .goal_encoder
+            .as_ref()
+            .filter(|_| self.reads_goal_tokens())
+        else {
             let prefix = self.prefix(query.scene, &prompt)?;
             return Ok((prefix.dims()[0], self.next_logits(&prefix, 0, cache)?));
         };
@@ -77,7 +81,7 @@ impl SceneLlm {
             ..
         } = self.goal_entry(encoder, query.goal)?;
         let mut rest = crate::prompt::without_task(&prompt, query.goal);
-        if let Some(r) = &read {
+        if let Some(r) = read.as_ref().filter(|_| self.model.card().goal_parse) {
             rest = crate::prompt::with_goal_line(&rest, &r.parse.sentence());
         }
         let text = vocab::encode(self.model.tokenizer(), &rest)?;

@@ -45,7 +45,11 @@ impl SceneLlm {
             }
             _ => None,
         };
-        let rows = self.goal_rows(&states)?.map(Arc::new);
+        let rows = if self.reads_goal_tokens() {
+            self.goal_rows(&states)?.map(Arc::new)
+        } else {
+            None
+        };
         let entry = GoalEntry {
             states,
             read,

@@ -92,7 +92,8 @@ pub struct SceneLlm {
     /// decoding reads rows (`tiny`'s default): every query's passes run on it instead of
     /// candle's graph.
     rows: Option<RowDecoder>,
-    /// The frozen goal encoder, for a checkpoint that reads the goal as goal tokens.
+    /// The frozen goal encoder, for a checkpoint that reads the goal as goal tokens (or the
+    /// one of a [`GoalReader`] it borrows: its prompts then hold no goal tokens).
     goal_encoder: Option<TextEncoder>,
     /// The goal parser whose sentence its planning prompts hold, when it was trained so.
     goal_parser: Option<GoalParser>,
@@ -160,8 +161,6 @@ pub fn decoding(pretrained: bool) -> Result<Decoding> {
     })
 }
 
-/// The goal encoder and parser a checkpoint reads the goal with (the encoder its folder
-/// holds, else the bundled one), checked against its model card.
 /// The tokens of `tokenizer` that hold a ";", sorted: each ends an "I saw" item.
 pub(super) fn item_ends(tokenizer: &tokenizers::Tokenizer) -> Vec<u32> {
     let mut ids: Vec<u32> = tokenizer
@@ -174,6 +173,37 @@ pub(super) fn item_ends(tokenizer: &tokenizers::Tokenizer) -> Vec<u32> {
     ids
 }
 
+/// Another checkpoint's goal encoder and parser, for a model trained without one: decoding
+/// keeps to its reading (the goal constraint) while the prompt stays as the model was trained.
+pub struct GoalReader {
+    encoder: TextEncoder,
+    parser: GoalParser,
+    dir: std::path::PathBuf,
+}
+
+impl GoalReader {
+    /// The goal encoder and parser of the checkpoint in `dir` (the bundled `data/model` has
+    /// both).
+    pub fn load(dir: &Path) -> Result<GoalReader> {
+        let card = crate::checkpoint::read_state(dir)
+            .in_context(|| format!("reading the goal parser's checkpoint {}", dir.display()))?
+            .card;
+        match goal_reader(dir, &card)? {
+            (Some(encoder), Some(parser)) => Ok(GoalReader {
+                encoder,
+                parser,
+                dir: dir.to_path_buf(),
+            }),
+            _ => Err(PlannerError::data(
+                &dir.join("state.json"),
+                "this checkpoint has no goal parser to read goals with (goal_parse is not set)",
+            )),
+        }
+    }
+}
+
+/// The goal encoder and parser a checkpoint reads the goal with (the encoder its folder
+/// holds, else the bundled one), checked against its model card.
 fn goal_reader(dir: &Path, card: &ModelCard) -> Result<(Option<TextEncoder>, Option<GoalParser>)> {
     let state_file = dir.join("state.json");
     let encoder = if card.goal_dim > 0 {
@@ -302,10 +332,42 @@ impl SceneLlm {
             support_classes: places(constants),
         })
     }
+    /// Keeps decoding to `reader`'s reading of each goal, for a checkpoint that has no goal
+    /// parser of its own; its prompts are unchanged (no goal tokens, no parser's sentence).
+    pub fn borrow_goal_reader(&mut self, reader: GoalReader) -> Result<()> {
+        if self.goal_encoder.is_some() {
+            return Err(PlannerError::Invalid(format!(
+                "this checkpoint reads goals with its own encoder{}; {}'s parser would read \
+                 other token states",
+                if self.goal_parser.is_some() {
+                    " and parser"
+                } else {
+                    ""
+                },
+                reader.dir.display()
+            )));
+        }
+        self.goal_encoder = Some(reader.encoder);
+        self.goal_parser = Some(reader.parser);
+        envs::sync::lock(&self.goal_cache).clear();
+        envs::sync::lock(&self.masks).clear();
+        Ok(())
+    }
+
+    /// Whether the prompts hold goal tokens (the model card's), not only a borrowed reader's
+    /// encoder.
+    fn reads_goal_tokens(&self) -> bool {
+        self.model.card().goal_dim > 0
+    }
+
     /// How many of `text`'s words the checkpoint's tokenizer cannot spell (its unknown token):
     /// the goal encoder's WordPiece when the goal is read as goal tokens.
     pub fn unknown_words(&self, text: &str) -> Result<usize> {
-        if let Some(e) = &self.goal_encoder {
+        if let Some(e) = self
+            .goal_encoder
+            .as_ref()
+            .filter(|_| self.reads_goal_tokens())
+        {
             return e.unknown_words(text);
         }
         let tokenizer = self.model.tokenizer();
