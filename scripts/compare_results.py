@@ -11,17 +11,22 @@ import json
 import sys
 
 
-def load(path):
-    out = {}
+def episodes(path):
+    """The episode records of a results file, in order (the header and blank lines skipped)."""
     with open(path) as f:
         for line in f:
             if not line.strip():
                 continue
             r = json.loads(line)
-            if "task" not in r:  # the header
-                continue
-            r.pop("seconds", None)
-            out[(r["task"], r["repeat_idx"])] = r
+            if "task" in r:  # not the header
+                yield r
+
+
+def load(path):
+    out = {}
+    for r in episodes(path):
+        r.pop("seconds", None)
+        out[(r["task"], r["repeat_idx"])] = r
     return out
 
 

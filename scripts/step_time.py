@@ -7,23 +7,17 @@ For each episode, its seconds over the high-level steps it executed (`executed_p
 median over the episodes, their range, the total, the seconds per episode, and what EPISODES
 episodes (default 820, all of valid_seen) would take on one worker at the mean per episode.
 """
-import json
 import statistics
 import sys
+
+from compare_results import episodes
 
 
 def per_step(path):
     rows = []
-    with open(path) as f:
-        for line in f:
-            if not line.strip():
-                continue
-            r = json.loads(line)
-            if "task" not in r:  # the header
-                continue
-            plan = r.get("executed_plan", "")
-            steps = len([s for s in plan.split(", ") if s]) if plan else 0
-            rows.append((r["seconds"], steps))
+    for r in episodes(path):
+        plan = r.get("executed_plan", "")
+        rows.append((r["seconds"], len([s for s in plan.split(", ") if s])))
     return rows
 
 

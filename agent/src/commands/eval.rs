@@ -308,23 +308,6 @@ fn report_with(
     Ok(())
 }
 
-/// `--goal-parser-from`'s encoder and parser, read before the model so that a folder without
-/// a parser is named at once.
-pub fn borrowed_goal_reader(
-    dir: Option<&Path>,
-    planner: PlannerArg,
-) -> Result<Option<planner::scene_llm::GoalReader>> {
-    let Some(dir) = dir else { return Ok(None) };
-    anyhow::ensure!(
-        planner == PlannerArg::SceneLlm,
-        "--goal-parser-from applies to --planner scene-llm only"
-    );
-    Ok(Some(
-        planner::scene_llm::GoalReader::load(dir)
-            .with_context(|| format!("--goal-parser-from {}", dir.display()))?,
-    ))
-}
-
 /// The checkpoint a model planner loads (default: the bundled one), and the model if the
 /// planner is Scene-LLM.
 pub fn load_model(
@@ -372,7 +355,11 @@ fn eval(statics: &StaticData, args: &EvalCmd) -> Result<()> {
             args.selection.flags()
         );
     }
-    let reader = borrowed_goal_reader(args.goal_parser_from.as_deref(), args.planner)?;
+    anyhow::ensure!(
+        args.goal_parser_from.is_none() || args.planner == PlannerArg::SceneLlm,
+        "--goal-parser-from applies to --planner scene-llm only"
+    );
+    let reader = super::borrowed_goal_reader(args.goal_parser_from.as_deref())?;
     let (mut model, checkpoint) = load_model(statics, args.planner, args.checkpoint.as_deref())?;
     if let Some(m) = &mut model {
         if let Some(r) = reader {

@@ -15,6 +15,19 @@ pub mod tasks;
 pub mod train;
 pub mod view;
 
+/// `--goal-parser-from`'s encoder and parser, read before the model so that a folder without
+/// a parser is named at once.
+pub fn borrowed_goal_reader(
+    dir: Option<&Path>,
+) -> anyhow::Result<Option<planner::scene_llm::GoalReader>> {
+    use anyhow::Context;
+    dir.map(|d| {
+        planner::scene_llm::GoalReader::load(d)
+            .with_context(|| format!("--goal-parser-from {}", d.display()))
+    })
+    .transpose()
+}
+
 /// `--data-dir`, or the bundled ALFRED folder.
 pub fn data_dir(given: Option<&Path>) -> anyhow::Result<PathBuf> {
     Ok(agent::data::data_dir_or_bundled(given)?)

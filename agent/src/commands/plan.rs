@@ -78,13 +78,7 @@ impl PlanArgs {
         let model = match self.planner {
             PlannerKind::Symbolic => None,
             _ => {
-                let reader = match &self.goal_parser_from {
-                    Some(from) => Some(
-                        planner::scene_llm::GoalReader::load(from)
-                            .with_context(|| format!("--goal-parser-from {}", from.display()))?,
-                    ),
-                    None => None,
-                };
+                let reader = super::borrowed_goal_reader(self.goal_parser_from.as_deref())?;
                 let dir = agent::data::checkpoint_or_bundled(self.checkpoint.as_deref())?;
                 let mut m = SceneLlm::load(&dir, &statics.constants)?;
                 if let Some(r) = reader {
