@@ -407,6 +407,19 @@ fn ignored_combinations_are_refused() {
     );
     fails(
         scene_llm()
+            .args([
+                "plan",
+                "--planner",
+                "symbolic",
+                "--goal-parser-from",
+                "data/model",
+            ])
+            .output()
+            .unwrap(),
+        &["--goal-parser-from does not apply to --planner symbolic"],
+    );
+    fails(
+        scene_llm()
             .args(["eval", "--planner", "oracle", "--checkpoint", "data/model"])
             .output()
             .unwrap(),

@@ -147,6 +147,7 @@ impl PlanArgs {
             (self.checkpoint.is_some(), "--checkpoint"),
             (self.no_goal_constraint, "--no-goal-constraint"),
             (self.no_seen_places, "--no-seen-places"),
+            (self.goal_parser_from.is_some(), "--goal-parser-from"),
         ] {
             anyhow::ensure!(
                 !given,

@@ -158,6 +158,18 @@ pub struct BackboneArgs {
     /// the checkpoint then holds them).
     #[arg(long, conflicts_with = "lora_rank")]
     pub full_finetune: bool,
+    /// A new projection on a pretrained backbone: words starts each class's voxels on the
+    /// LLM's embedding of the class's name (`planner::model::word_init`); random is the small
+    /// random draw (the SmolLM2 checkpoints up to step 220, whose 3D tokens collapsed).
+    #[arg(long, value_enum, default_value = "words")]
+    pub projection_init: ProjectionInit,
+}
+
+/// How a new projection on a pretrained backbone starts.
+#[derive(Clone, Copy, Debug, PartialEq, clap::ValueEnum)]
+pub enum ProjectionInit {
+    Words,
+    Random,
 }
 
 impl BackboneArgs {
@@ -353,7 +365,16 @@ fn trainer_for(
     {
         let backbone = spec.resolve()?;
         eprintln!("loading {}", backbone.name());
-        Trainer::pretrained(backbone, dim, config, args.seed)?
+        let mut trainer = Trainer::pretrained(backbone, dim, config, args.seed)?;
+        if args.backbone.projection_init == ProjectionInit::Words {
+            let table = planner::SemanticTable::load(&envs::bundled::SEMANTIC.require()?)?;
+            let error = trainer.model_mut().align_projection_to_words(&table)?;
+            eprintln!(
+                "projection started on the words of {} classes (worst relative error {error:.4})",
+                table.names.len()
+            );
+        }
+        trainer
     } else {
         let tokenizer =
             vocab::word_level_tokenizer(corpus(statics, &set.pairs).iter().map(String::as_str), 1)?;

@@ -15,6 +15,7 @@ pub mod projector;
 pub mod q8;
 pub mod rows;
 pub mod scene_llm;
+pub mod word_init;
 
 pub use card::ModelCard;
 pub use llama::{Cache, Llama, LlamaConfig, Ops};

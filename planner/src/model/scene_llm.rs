@@ -11,10 +11,11 @@ use candle_nn::{VarBuilder, VarMap};
 use tokenizers::Tokenizer;
 
 use super::init::{seeded_init, seeded_lora_init};
-use super::{AdapterFiles, Llama, LlamaConfig, LoraConfig, ModelCard, Projector};
+use super::{word_init, AdapterFiles, Llama, LlamaConfig, LoraConfig, ModelCard, Projector};
 use crate::backbone::{Backbone, Base};
 use crate::checkpoint::ADAPTER;
 use crate::error::{PlannerError, Result};
+use crate::semantic::{class_phrase, SemanticTable};
 use crate::vocab;
 
 /// The language model, the projections and their parameters (LLM, projection, goal
@@ -401,6 +402,57 @@ impl SceneLlmModel {
         let rows = goal.len() / dim;
         let g = Tensor::from_slice(&goal[..rows * dim], (rows, dim), &self.device)?;
         projector.scene_block(&g)
+    }
+
+    /// Start the projection on the LLM's words ([`super::word_init`]): each class of `table`
+    /// (the one the features were made with) onto the mean input embedding of its phrase as
+    /// the "I saw" spells it (" butter knife"). Returns the fit's worst relative error.
+    pub fn align_projection_to_words(&mut self, table: &SemanticTable) -> Result<f64> {
+        let (dim, feature_dim, hidden) = (
+            table.dim,
+            self.card.feature_dim,
+            self.card.model.hidden_size,
+        );
+        let mut targets = Vec::with_capacity(table.names.len() * hidden);
+        for name in &table.names {
+            let phrase = format!(" {}", class_phrase(name));
+            let ids = self
+                .tokenizer
+                .encode(phrase.as_str(), false)
+                .map_err(|e| PlannerError::Tokenizer {
+                    path: "<tokenizer>".into(),
+                    message: format!("{phrase:?}: {e}"),
+                })?
+                .get_ids()
+                .to_vec();
+            if ids.is_empty() {
+                return Err(PlannerError::Tokenizer {
+                    path: "<tokenizer>".into(),
+                    message: format!("class {name}: {phrase:?} has no tokens"),
+                });
+            }
+            targets.extend(self.embed(&ids)?.mean(0)?.to_vec1::<f32>()?);
+        }
+        let data = envs::sync::lock(self.proj.data());
+        let var = |name: &str| {
+            data.get(name).ok_or_else(|| PlannerError::Table {
+                path: "<projection>".into(),
+                message: format!("no variable {name}"),
+            })
+        };
+        let fc1 = var("fc1.weight")?;
+        let current = fc1.as_tensor().flatten_all()?.to_vec1::<f32>()?;
+        let fit = word_init::fit(&table.vectors, &targets, dim, feature_dim, hidden, &current)?;
+        fc1.set(&Tensor::from_vec(
+            fit.fc1,
+            (hidden, feature_dim),
+            &self.device,
+        )?)?;
+        var("fc2.weight")?.set(&Tensor::from_vec(fit.fc2, (hidden, hidden), &self.device)?)?;
+        for bias in ["fc1.bias", "fc2.bias"] {
+            var(bias)?.set(&Tensor::zeros(hidden, DType::F32, &self.device)?)?;
+        }
+        Ok(fit.worst_relative_error)
     }
 
     /// Token embeddings, (T, H).

@@ -282,3 +282,105 @@ fn a_checkpoint_finds_its_base_beside_it_by_a_relative_path() {
         "{e}"
     );
 }
+
+#[test]
+fn a_projection_started_on_the_words_maps_each_class_to_its_embedding() {
+    let dir = tempfile::tempdir().unwrap();
+    let (backbone, original) = base(&dir.path().join("base"));
+    // Four classes whose phrases are single words of the base's tokenizer; semantic rows
+    // of unit norm, correlated as real class vectors are (all share a common part).
+    let names: Vec<String> = ["W3", "W7", "W12", "W20"].map(String::from).to_vec();
+    let dim = 5;
+    let mut vectors = Vec::new();
+    for (k, _) in names.iter().enumerate() {
+        let row: Vec<f32> = (0..dim)
+            .map(|i| 0.6 + if i == k { 1.0 } else { 0.1 * (i + k) as f32 })
+            .collect();
+        let norm = row.iter().map(|v| v * v).sum::<f32>().sqrt();
+        vectors.extend(row.iter().map(|v| v / norm));
+    }
+    let table = crate::SemanticTable::new("test", dim, names.clone(), vectors).unwrap();
+    let mut t = Trainer::pretrained(backbone, dim + 6, config(Stage::One), 3).unwrap();
+    let worst = t.model_mut().align_projection_to_words(&table).unwrap();
+    assert!(worst < 0.05, "{worst}");
+
+    // The target, computed apart: the base's own embedding row of the class's word.
+    let tokenizer = t.model().tokenizer().clone();
+    let embedding = |word: &str| -> Vec<f32> {
+        let id = tokenizer.token_to_id(word).unwrap();
+        let ids = Tensor::new(&[id], &Device::Cpu)
+            .unwrap()
+            .unsqueeze(0)
+            .unwrap();
+        original
+            .embed_ids(&ids)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap()
+    };
+    let project = |semantic: Vec<f32>| -> Vec<f32> {
+        let mut f = semantic;
+        f.extend([0.3, 0.5, 0.1, 1.5, 0.9, -2.0]); // colour and position
+        let x = Tensor::from_vec(f, (1, dim + 6), &Device::Cpu).unwrap();
+        t.model()
+            .projector
+            .forward(&x)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap()
+    };
+    let relative = |a: &[f32], b: &[f32]| {
+        let d: f32 = a.iter().zip(b).map(|(x, y)| (x - y).powi(2)).sum();
+        let n: f32 = b.iter().map(|y| y * y).sum();
+        (d / n).sqrt()
+    };
+    for (k, name) in names.iter().enumerate() {
+        let got = project(table.row(k).to_vec());
+        let want = embedding(&name.to_lowercase());
+        assert!(
+            relative(&got, &want) < 0.05,
+            "{name}: {}",
+            relative(&got, &want)
+        );
+    }
+    // A voxel of two classes, 3:1, lands on the same mixture of their words.
+    let mixed: Vec<f32> = table
+        .row(0)
+        .iter()
+        .zip(table.row(2))
+        .map(|(a, b)| 0.75 * a + 0.25 * b)
+        .collect();
+    let want: Vec<f32> = embedding("w3")
+        .iter()
+        .zip(embedding("w12"))
+        .map(|(a, b)| 0.75 * a + 0.25 * b)
+        .collect();
+    assert!(relative(&project(mixed), &want) < 0.05);
+    // And it still trains.
+    let first = t.step(&examples()).unwrap();
+    for _ in 0..5 {
+        t.step(&examples()).unwrap();
+    }
+    assert!(t.loss(&examples()[0]).unwrap().to_scalar::<f32>().unwrap() < first);
+}
+
+#[test]
+fn a_table_with_more_classes_than_hidden_pairs_is_refused_by_name() {
+    let dir = tempfile::tempdir().unwrap();
+    let (backbone, _) = base(&dir.path().join("base"));
+    // The base's 32 hidden units hold 16 class pairs; 17 classes do not fit.
+    let names: Vec<String> = (0..17).map(|i| format!("W{i}")).collect();
+    let vectors = (0..17 * 3).map(|i| (i % 7) as f32 + 1.0).collect();
+    let table = crate::SemanticTable::new("test", 3, names, vectors).unwrap();
+    let mut t = Trainer::pretrained(backbone, 9, config(Stage::One), 3).unwrap();
+    let e = t
+        .model_mut()
+        .align_projection_to_words(&table)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("17 classes need 34 hidden units"), "{e}");
+}
