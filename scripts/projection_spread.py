@@ -6,6 +6,7 @@
 FEATURES is a training folder's `features.safetensors` (blocks of 390-wide voxel features; the
 first 50 blocks are read). For each projection (`Linear → GELU(tanh) → Linear`, as
 `planner::model::projector`): the mean norm of the projected tokens, the norm of their mean, and
+the mean norm of what is left of each once their mean is taken away (the part that differs), and
 the mean cosine between 500 of them drawn by a fixed seed, beside the same cosine of the input
 features. Tokens whose cosine is near 1 are one shared vector plus a small part that differs:
 little for the language model to read a room from. Needs numpy and safetensors.
@@ -38,6 +39,7 @@ def main():
         y = g @ p["fc2.weight"].T + p["fc2.bias"]
         print(f"{path}: token norm {np.linalg.norm(y, axis=1).mean():.2f}, "
               f"norm of their mean {np.linalg.norm(y.mean(0)):.2f}, "
+              f"part that differs {np.linalg.norm(y - y.mean(0), axis=1).mean():.2f}, "
               f"mean cosine {mean_cosine(y, idx):.3f}")
 
 

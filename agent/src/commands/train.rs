@@ -368,9 +368,10 @@ fn trainer_for(
         let mut trainer = Trainer::pretrained(backbone, dim, config, args.seed)?;
         if args.backbone.projection_init == ProjectionInit::Words {
             let table = planner::SemanticTable::load(&envs::bundled::SEMANTIC.require()?)?;
-            let error = trainer.model_mut().align_projection_to_words(&table)?;
+            let (rank, error) = trainer.model_mut().align_projection_to_words(&table)?;
             eprintln!(
-                "projection started on the words of {} classes (worst relative error {error:.4})",
+                "projection started on the words of {} classes, rank {rank} (worst relative \
+                 error {error:.4})",
                 table.names.len()
             );
         }

@@ -406,8 +406,8 @@ impl SceneLlmModel {
 
     /// Start the projection on the LLM's words ([`super::word_init`]): each class of `table`
     /// (the one the features were made with) onto the mean input embedding of its phrase as
-    /// the "I saw" spells it (" butter knife"). Returns the fit's worst relative error.
-    pub fn align_projection_to_words(&mut self, table: &SemanticTable) -> Result<f64> {
+    /// the "I saw" spells it (" butter knife"). Returns the fit's rank and worst relative error.
+    pub fn align_projection_to_words(&mut self, table: &SemanticTable) -> Result<(usize, f64)> {
         let (dim, feature_dim, hidden) = (
             table.dim,
             self.card.feature_dim,
@@ -452,7 +452,7 @@ impl SceneLlmModel {
         for bias in ["fc1.bias", "fc2.bias"] {
             var(bias)?.set(&Tensor::zeros(hidden, DType::F32, &self.device)?)?;
         }
-        Ok(fit.worst_relative_error)
+        Ok((fit.rank, fit.worst_relative_error))
     }
 
     /// Token embeddings, (T, H).

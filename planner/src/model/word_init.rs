@@ -10,8 +10,9 @@
 //!
 //! How: the ridge fit `u = s·Sᵀ(SSᵀ + λI)⁻¹` turns a semantic vector `s` into class coordinates
 //! (one-hot for a table row). Each coordinate takes a pair of hidden units, `+u` and `−u`; as
-//! `GELU(x) − GELU(−x) = x`, the second layer's columns `+e_c` and `−e_c` give back `Σ u_c·e_c`
-//! exactly, with no bias and no offset common to every token. The remaining hidden units keep
+//! `GELU(x) − GELU(−x) = x` (candle's tanh form too), the second layer's columns `+e_c` and
+//! `−e_c` give back `Σ u_c·e_c` exactly, with no bias and no offset common to every token. A base
+//! too narrow for a pair per class (a test's random Llama) gets the best map of rank `hidden / 2`. The remaining hidden units keep
 //! their random first-layer rows (colour and position reach the output through them once
 //! training moves their zero second-layer columns).
 
@@ -25,18 +26,22 @@ pub const RIDGE: f64 = 1e-3;
 /// The two layers' weights, candle's (out, in) row-major layout.
 #[derive(Clone, Debug, PartialEq)]
 pub struct WordAlignedWeights {
-    /// (hidden, feature_dim): rows `2c` and `2c + 1` are `±` class `c`'s coordinate.
+    /// (hidden, feature_dim): rows `2j` and `2j + 1` are `±` coordinate `j`.
     pub fc1: Vec<f32>,
-    /// (hidden, hidden): columns `2c` and `2c + 1` are `±` class `c`'s embedding.
+    /// (hidden, hidden): columns `2j` and `2j + 1` are `±` coordinate `j`'s output.
     pub fc2: Vec<f32>,
+    /// Coordinates used: the number of classes, or `hidden / 2` where the base is too narrow
+    /// for one pair per class (then the best map of that rank, by the SVD).
+    pub rank: usize,
     /// Largest distance, over the table's rows, between a row's projection and its target,
-    /// over the target's norm (the ridge's price; about `RIDGE` for well-separated rows).
+    /// over the target's norm (the ridge's price, about `RIDGE` for well-separated rows, and
+    /// the rank's where it is cut).
     pub worst_relative_error: f64,
 }
 
 /// Fit on `classes` (C rows of `dim` semantic values) and `targets` (C rows of `hidden`
 /// embedding values). `fc1` gives the first layer's current weights (hidden × feature_dim);
-/// the rows it does not overwrite stay. Needs `2C ≤ hidden` and `dim ≤ feature_dim`.
+/// the rows it does not overwrite stay. Needs `dim ≤ feature_dim`.
 pub fn fit(
     classes: &[f32],
     targets: &[f32],
@@ -50,7 +55,7 @@ pub fn fit(
         message,
     };
     let c = classes.len() / dim.max(1);
-    if dim == 0 || classes.len() != c * dim || targets.len() != c * hidden {
+    if dim == 0 || c == 0 || classes.len() != c * dim || targets.len() != c * hidden {
         return Err(bad(format!(
             "{} semantic values for {dim} dims and {} target values for {hidden} dims do not \
              make whole rows of the same classes",
@@ -58,48 +63,62 @@ pub fn fit(
             targets.len()
         )));
     }
-    if 2 * c > hidden || dim > feature_dim || fc1.len() != hidden * feature_dim {
+    if dim > feature_dim || hidden < 2 || fc1.len() != hidden * feature_dim {
         return Err(bad(format!(
-            "{c} classes need {} hidden units and {dim} semantic dims a feature of at least \
-             that many; the projection has {hidden} hidden units over {feature_dim} features",
-            2 * c
+            "{dim} semantic dims need a feature of at least that many and two hidden units; \
+             the projection has {hidden} hidden units over {feature_dim} features"
         )));
     }
     let s = DMatrix::from_row_iterator(c, dim, classes.iter().map(|&v| f64::from(v)));
+    let e = DMatrix::from_row_iterator(c, hidden, targets.iter().map(|&v| f64::from(v)));
     let gram = &s * s.transpose() + DMatrix::identity(c, c) * RIDGE;
     let chol = gram.cholesky().ok_or_else(|| {
         bad("the semantic rows' Gram matrix is not positive definite".to_string())
     })?;
     // Sᵀ(SSᵀ + λI)⁻¹, dim × C: column c reads class c's coordinate off a semantic vector.
     let reader = s.transpose() * chol.inverse();
+    // Coordinates (dim × k) and their outputs (k × hidden): one per class where it fits,
+    // else the largest singular directions of the whole map.
+    let (coords, outputs) = if 2 * c <= hidden {
+        (reader, e.clone())
+    } else {
+        let k = hidden / 2;
+        let svd = (&reader * &e).svd(true, true);
+        let (Some(u), Some(v_t)) = (svd.u, svd.v_t) else {
+            return Err(bad("the SVD of the class map failed".to_string()));
+        };
+        // nalgebra sorts singular values in decreasing order.
+        let scaled = u.columns(0, k) * DMatrix::from_diagonal(&svd.singular_values.rows(0, k));
+        (scaled, v_t.rows(0, k).into_owned())
+    };
+    let rank = coords.ncols();
     let mut w1 = fc1.to_vec();
-    for class in 0..c {
-        for (sign, unit) in [(1.0, 2 * class), (-1.0, 2 * class + 1)] {
+    for j in 0..rank {
+        for (sign, unit) in [(1.0, 2 * j), (-1.0, 2 * j + 1)] {
             let row = &mut w1[unit * feature_dim..(unit + 1) * feature_dim];
             row.fill(0.0);
             for (i, r) in row.iter_mut().take(dim).enumerate() {
-                *r = (sign * reader[(i, class)]) as f32;
+                *r = (sign * coords[(i, j)]) as f32;
             }
         }
     }
     let mut w2 = vec![0.0f32; hidden * hidden];
-    for class in 0..c {
+    for j in 0..rank {
         for out in 0..hidden {
-            let e = targets[class * hidden + out];
-            w2[out * hidden + 2 * class] = e;
-            w2[out * hidden + 2 * class + 1] = -e;
+            let v = outputs[(j, out)] as f32;
+            w2[out * hidden + 2 * j] = v;
+            w2[out * hidden + 2 * j + 1] = -v;
         }
     }
-    // What the layers give a table row, in closed form: (S·reader)·E.
-    let coords = &s * &reader;
-    let e = DMatrix::from_row_iterator(c, hidden, targets.iter().map(|&v| f64::from(v)));
-    let fitted = &coords * &e;
+    // What the layers give a table row, in closed form: S·coords·outputs.
+    let fitted = &s * &coords * &outputs;
     let worst_relative_error = (0..c)
         .map(|k| (fitted.row(k) - e.row(k)).norm() / e.row(k).norm().max(1e-12))
         .fold(0.0, f64::max);
     Ok(WordAlignedWeights {
         fc1: w1,
         fc2: w2,
+        rank,
         worst_relative_error,
     })
 }

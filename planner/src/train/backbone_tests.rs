@@ -301,7 +301,8 @@ fn a_projection_started_on_the_words_maps_each_class_to_its_embedding() {
     }
     let table = crate::SemanticTable::new("test", dim, names.clone(), vectors).unwrap();
     let mut t = Trainer::pretrained(backbone, dim + 6, config(Stage::One), 3).unwrap();
-    let worst = t.model_mut().align_projection_to_words(&table).unwrap();
+    let (rank, worst) = t.model_mut().align_projection_to_words(&table).unwrap();
+    assert_eq!(rank, 4);
     assert!(worst < 0.05, "{worst}");
 
     // The target, computed apart: the base's own embedding row of the class's word.
@@ -369,18 +370,62 @@ fn a_projection_started_on_the_words_maps_each_class_to_its_embedding() {
 }
 
 #[test]
-fn a_table_with_more_classes_than_hidden_pairs_is_refused_by_name() {
+fn a_base_too_narrow_for_a_pair_per_class_gets_a_map_of_half_its_width() {
     let dir = tempfile::tempdir().unwrap();
-    let (backbone, _) = base(&dir.path().join("base"));
-    // The base's 32 hidden units hold 16 class pairs; 17 classes do not fit.
-    let names: Vec<String> = (0..17).map(|i| format!("W{i}")).collect();
-    let vectors = (0..17 * 3).map(|i| (i % 7) as f32 + 1.0).collect();
-    let table = crate::SemanticTable::new("test", 3, names, vectors).unwrap();
-    let mut t = Trainer::pretrained(backbone, 9, config(Stage::One), 3).unwrap();
-    let e = t
-        .model_mut()
-        .align_projection_to_words(&table)
-        .unwrap_err()
-        .to_string();
-    assert!(e.contains("17 classes need 34 hidden units"), "{e}");
+    let (backbone, original) = base(&dir.path().join("base"));
+    // The base's 32 hidden units hold 16 pairs; 17 classes (one-hot semantic rows, so the
+    // class map has rank 17) lose one direction.
+    let n = 17;
+    let names: Vec<String> = (0..n).map(|i| format!("W{}", i + 1)).collect();
+    let vectors = (0..n * n)
+        .map(|i| if i / n == i % n { 1.0 } else { 0.0 })
+        .collect();
+    let table = crate::SemanticTable::new("test", n, names, vectors).unwrap();
+    let mut t = Trainer::pretrained(backbone, n + 6, config(Stage::One), 3).unwrap();
+    let (rank, worst) = t.model_mut().align_projection_to_words(&table).unwrap();
+    assert_eq!(rank, 16);
+    assert!(worst > 1e-3 && worst < 1.0, "{worst}");
+    // Each class still lands nearest its own word among the 17.
+    let tokenizer = t.model().tokenizer().clone();
+    let words: Vec<Vec<f32>> = (0..n)
+        .map(|k| {
+            let id = tokenizer.token_to_id(&format!("w{}", k + 1)).unwrap();
+            let ids = Tensor::new(&[id], &Device::Cpu)
+                .unwrap()
+                .unsqueeze(0)
+                .unwrap();
+            original
+                .embed_ids(&ids)
+                .unwrap()
+                .flatten_all()
+                .unwrap()
+                .to_vec1()
+                .unwrap()
+        })
+        .collect();
+    let cosine = |a: &[f32], b: &[f32]| {
+        let dot: f32 = a.iter().zip(b).map(|(x, y)| x * y).sum();
+        let norm = |v: &[f32]| v.iter().map(|x| x * x).sum::<f32>().sqrt();
+        dot / (norm(a) * norm(b))
+    };
+    let mut nearest_own = 0;
+    for k in 0..n {
+        let mut f = table.row(k).to_vec();
+        f.extend([0.0; 6]);
+        let x = Tensor::from_vec(f, (1, n + 6), &Device::Cpu).unwrap();
+        let y: Vec<f32> = t
+            .model()
+            .projector
+            .forward(&x)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        let best = (0..n)
+            .max_by(|&a, &b| cosine(&y, &words[a]).total_cmp(&cosine(&y, &words[b])))
+            .unwrap();
+        nearest_own += usize::from(best == k);
+    }
+    assert!(nearest_own >= 15, "{nearest_own} of {n}");
 }
