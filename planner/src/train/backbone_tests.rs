@@ -283,6 +283,36 @@ fn a_checkpoint_finds_its_base_beside_it_by_a_relative_path() {
     );
 }
 
+/// The base's own embedding row of `word`, read apart from the projection.
+fn word_embedding(model: &SceneLlmModel, base: &Llama, word: &str) -> Vec<f32> {
+    let id = model.tokenizer().token_to_id(word).unwrap();
+    let ids = Tensor::new(&[id], &Device::Cpu)
+        .unwrap()
+        .unsqueeze(0)
+        .unwrap();
+    base.embed_ids(&ids)
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .to_vec1()
+        .unwrap()
+}
+
+/// The projection of one voxel: `semantic`, then colour and position.
+fn project(model: &SceneLlmModel, semantic: &[f32]) -> Vec<f32> {
+    let mut f = semantic.to_vec();
+    f.extend([0.3, 0.5, 0.1, 1.5, 0.9, -2.0]);
+    let x = Tensor::from_vec(f, (1, semantic.len() + 6), &Device::Cpu).unwrap();
+    model
+        .projector
+        .forward(&x)
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .to_vec1()
+        .unwrap()
+}
+
 #[test]
 fn a_projection_started_on_the_words_maps_each_class_to_its_embedding() {
     let dir = tempfile::tempdir().unwrap();
@@ -305,43 +335,14 @@ fn a_projection_started_on_the_words_maps_each_class_to_its_embedding() {
     assert_eq!(rank, 4);
     assert!(worst < 0.05, "{worst}");
 
-    // The target, computed apart: the base's own embedding row of the class's word.
-    let tokenizer = t.model().tokenizer().clone();
-    let embedding = |word: &str| -> Vec<f32> {
-        let id = tokenizer.token_to_id(word).unwrap();
-        let ids = Tensor::new(&[id], &Device::Cpu)
-            .unwrap()
-            .unsqueeze(0)
-            .unwrap();
-        original
-            .embed_ids(&ids)
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .to_vec1()
-            .unwrap()
-    };
-    let project = |semantic: Vec<f32>| -> Vec<f32> {
-        let mut f = semantic;
-        f.extend([0.3, 0.5, 0.1, 1.5, 0.9, -2.0]); // colour and position
-        let x = Tensor::from_vec(f, (1, dim + 6), &Device::Cpu).unwrap();
-        t.model()
-            .projector
-            .forward(&x)
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .to_vec1()
-            .unwrap()
-    };
     let relative = |a: &[f32], b: &[f32]| {
         let d: f32 = a.iter().zip(b).map(|(x, y)| (x - y).powi(2)).sum();
         let n: f32 = b.iter().map(|y| y * y).sum();
         (d / n).sqrt()
     };
     for (k, name) in names.iter().enumerate() {
-        let got = project(table.row(k).to_vec());
-        let want = embedding(&name.to_lowercase());
+        let got = project(t.model(), table.row(k));
+        let want = word_embedding(t.model(), &original, &name.to_lowercase());
         assert!(
             relative(&got, &want) < 0.05,
             "{name}: {}",
@@ -355,12 +356,12 @@ fn a_projection_started_on_the_words_maps_each_class_to_its_embedding() {
         .zip(table.row(2))
         .map(|(a, b)| 0.75 * a + 0.25 * b)
         .collect();
-    let want: Vec<f32> = embedding("w3")
+    let want: Vec<f32> = word_embedding(t.model(), &original, "w3")
         .iter()
-        .zip(embedding("w12"))
+        .zip(word_embedding(t.model(), &original, "w12"))
         .map(|(a, b)| 0.75 * a + 0.25 * b)
         .collect();
-    assert!(relative(&project(mixed), &want) < 0.05);
+    assert!(relative(&project(t.model(), &mixed), &want) < 0.05);
     // And it still trains.
     let first = t.step(&examples()).unwrap();
     for _ in 0..5 {
@@ -386,22 +387,8 @@ fn a_base_too_narrow_for_a_pair_per_class_gets_a_map_of_half_its_width() {
     assert_eq!(rank, 16);
     assert!(worst > 1e-3 && worst < 1.0, "{worst}");
     // Each class still lands nearest its own word among the 17.
-    let tokenizer = t.model().tokenizer().clone();
     let words: Vec<Vec<f32>> = (0..n)
-        .map(|k| {
-            let id = tokenizer.token_to_id(&format!("w{}", k + 1)).unwrap();
-            let ids = Tensor::new(&[id], &Device::Cpu)
-                .unwrap()
-                .unsqueeze(0)
-                .unwrap();
-            original
-                .embed_ids(&ids)
-                .unwrap()
-                .flatten_all()
-                .unwrap()
-                .to_vec1()
-                .unwrap()
-        })
+        .map(|k| word_embedding(t.model(), &original, &format!("w{}", k + 1)))
         .collect();
     let cosine = |a: &[f32], b: &[f32]| {
         let dot: f32 = a.iter().zip(b).map(|(x, y)| x * y).sum();
@@ -410,18 +397,7 @@ fn a_base_too_narrow_for_a_pair_per_class_gets_a_map_of_half_its_width() {
     };
     let mut nearest_own = 0;
     for k in 0..n {
-        let mut f = table.row(k).to_vec();
-        f.extend([0.0; 6]);
-        let x = Tensor::from_vec(f, (1, n + 6), &Device::Cpu).unwrap();
-        let y: Vec<f32> = t
-            .model()
-            .projector
-            .forward(&x)
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .to_vec1()
-            .unwrap();
+        let y = project(t.model(), table.row(k));
         let best = (0..n)
             .max_by(|&a, &b| cosine(&y, &words[a]).total_cmp(&cosine(&y, &words[b])))
             .unwrap();
