@@ -160,7 +160,7 @@ pub struct BackboneArgs {
     pub full_finetune: bool,
     /// A new projection on a pretrained backbone: words starts each class's voxels on the
     /// LLM's embedding of the class's name (`planner::model::word_init`); random is the small
-    /// random draw (the SmolLM2 checkpoints up to step 220, whose 3D tokens collapsed).
+    /// random draw (from which SmolLM2's 3D tokens collapsed to nearly one vector).
     #[arg(long, value_enum, default_value = "words")]
     pub projection_init: ProjectionInit,
 }

@@ -416,15 +416,7 @@ impl SceneLlmModel {
         let mut targets = Vec::with_capacity(table.names.len() * hidden);
         for name in &table.names {
             let phrase = format!(" {}", class_phrase(name));
-            let ids = self
-                .tokenizer
-                .encode(phrase.as_str(), false)
-                .map_err(|e| PlannerError::Tokenizer {
-                    path: "<tokenizer>".into(),
-                    message: format!("{phrase:?}: {e}"),
-                })?
-                .get_ids()
-                .to_vec();
+            let ids = vocab::encode(&self.tokenizer, &phrase)?;
             if ids.is_empty() {
                 return Err(PlannerError::Tokenizer {
                     path: "<tokenizer>".into(),

@@ -3,10 +3,10 @@
 //! class's phrase (" butter knife"), and a mixture of classes onto the same mixture of
 //! embeddings.
 //!
-//! Why: from the usual small random initialisation, SmolLM2's stage 1 learnt one fixed soft
-//! prompt (the 3D tokens' mean cosine rose from 0.32 in the features to 0.85, then 0.94 after
-//! stage 2; `scripts/projection_spread.py`) and its "I saw" came from the language prior. Started
-//! on the words, each token already says its class to the frozen model.
+//! Why: from the usual small random initialisation, SmolLM2's projection learnt one fixed soft
+//! prompt, nearly the same vector for every voxel (`scripts/projection_spread.py`; BENCHMARKS.md),
+//! and its "I saw" came from the language prior. Started on the words, each token already says
+//! its class to the frozen model.
 //!
 //! How: the ridge fit `u = s·Sᵀ(SSᵀ + λI)⁻¹` turns a semantic vector `s` into class coordinates
 //! (one-hot for a table row). Each coordinate takes a pair of hidden units, `+u` and `−u`; as
