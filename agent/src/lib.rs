@@ -12,6 +12,7 @@ pub mod files;
 pub mod http;
 pub mod interrupt;
 pub mod live;
+pub mod loss_chart;
 pub mod metrics;
 pub mod pictures;
 pub mod planning;

@@ -42,6 +42,12 @@ enum Command {
     /// too: tiny whole, a pretrained backbone by LoRA) on planning and frame pairs from expert
     /// data; resumes when OUT already holds a checkpoint.
     Train(train::TrainArgs),
+    /// Draw DIR/loss.png from DIR/loss.csv and DIR/valid.csv (a training folder or a bundled
+    /// checkpoint): each step's loss, its running mean and the validation loss, log scale.
+    Chart {
+        /// The folder.
+        dir: PathBuf,
+    },
     /// Static high-level planning: each episode's whole plan from the initial state, scored by
     /// exact match (HLP) against the ground truth.
     Plan(plan::PlanArgs),
@@ -129,6 +135,11 @@ fn run(cli: Cli) -> Result<()> {
         Command::View(args) => args.run(data_dir),
         Command::Replay(args) => args.run(data_dir),
         Command::Train(args) => args.run(data_dir),
+        Command::Chart { dir } => {
+            agent::loss_chart::write(&dir)?;
+            println!("wrote {}", dir.join("loss.png").display());
+            Ok(())
+        }
         Command::Plan(args) => args.run(data_dir),
         Command::Describe(args) => args.run(data_dir),
         Command::Eval(args) => args.run(data_dir),

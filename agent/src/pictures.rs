@@ -227,6 +227,9 @@ fn glyph(c: char) -> [&'static str; 7] {
         'a' => [
             ".....", ".....", ".###.", "....#", ".####", "#...#", ".####",
         ],
+        'c' => [
+            ".....", ".....", ".###.", "#....", "#....", "#...#", ".###.",
+        ],
         'd' => [
             "....#", "....#", ".####", "#...#", "#...#", "#...#", ".####",
         ],
@@ -260,14 +263,93 @@ fn glyph(c: char) -> [&'static str; 7] {
         't' => [
             ".#...", ".#...", "####.", ".#...", ".#...", ".#..#", "..##.",
         ],
+        'i' => [
+            "..#..", ".....", ".##..", "..#..", "..#..", "..#..", ".###.",
+        ],
+        'm' => [
+            ".....", ".....", "##.#.", "#.#.#", "#.#.#", "#.#.#", "#.#.#",
+        ],
+        'v' => [
+            ".....", ".....", "#...#", "#...#", "#...#", ".#.#.", "..#..",
+        ],
+        '0' => [
+            ".###.", "#...#", "#..##", "#.#.#", "##..#", "#...#", ".###.",
+        ],
+        '1' => [
+            "..#..", ".##..", "..#..", "..#..", "..#..", "..#..", ".###.",
+        ],
+        '2' => [
+            ".###.", "#...#", "....#", "...#.", "..#..", ".#...", "#####",
+        ],
+        '3' => [
+            "####.", "....#", "....#", ".###.", "....#", "....#", "####.",
+        ],
+        '4' => [
+            "...#.", "..##.", ".#.#.", "#..#.", "#####", "...#.", "...#.",
+        ],
+        '5' => [
+            "#####", "#....", "####.", "....#", "....#", "#...#", ".###.",
+        ],
+        '6' => [
+            "..##.", ".#...", "#....", "####.", "#...#", "#...#", ".###.",
+        ],
+        '7' => [
+            "#####", "....#", "...#.", "..#..", ".#...", ".#...", ".#...",
+        ],
+        '8' => [
+            ".###.", "#...#", "#...#", ".###.", "#...#", "#...#", ".###.",
+        ],
+        '9' => [
+            ".###.", "#...#", "#...#", ".####", "....#", "...#.", ".##..",
+        ],
+        '.' => [
+            ".....", ".....", ".....", ".....", ".....", ".##..", ".##..",
+        ],
+        ' ' => [
+            ".....", ".....", ".....", ".....", ".....", ".....", ".....",
+        ],
         _ => [
             "#####", "#...#", "#...#", "#...#", "#...#", "#...#", "#####",
         ],
     }
 }
 
+/// Width of `text` drawn by [`draw_text`] at `scale`, in pixels.
+pub(crate) fn text_width(text: &str, scale: usize) -> usize {
+    text.chars().count() * 6 * scale
+}
+
+/// `text` in 5×7 glyphs at `scale`, its top-left corner at (`left`, `top`), on an RGB8 picture
+/// `w` wide; what falls outside is left out.
+pub(crate) fn draw_text(
+    rgb: &mut [u8],
+    w: usize,
+    (left, top): (usize, usize),
+    text: &str,
+    scale: usize,
+    color: [u8; 3],
+) {
+    let h = rgb.len() / 3 / w.max(1);
+    for (k, c) in text.chars().enumerate() {
+        let at = left + k * 6 * scale;
+        for (gy, line) in glyph(c).iter().enumerate() {
+            for (gx, bit) in line.bytes().enumerate() {
+                if bit != b'#' {
+                    continue;
+                }
+                for d in 0..scale * scale {
+                    let (x, y) = (at + gx * scale + d % scale, top + gy * scale + d / scale);
+                    if x < w && y < h {
+                        rgb[(y * w + x) * 3..(y * w + x) * 3 + 3].copy_from_slice(&color);
+                    }
+                }
+            }
+        }
+    }
+}
+
 /// The picture with a legend below it: a swatch and a label per entry, one per row.
-fn with_legend(
+pub(crate) fn with_legend(
     w: usize,
     h: usize,
     rgb: Vec<u8>,
@@ -282,35 +364,15 @@ fn with_legend(
     for y in 0..h {
         out[y * nw * 3..(y * nw + w) * 3].copy_from_slice(&rgb[y * w * 3..(y + 1) * w * 3]);
     }
-    let mut put = |x: usize, y: usize, color: [u8; 3]| {
-        if x < nw && y < nh {
-            let i = (y * nw + x) * 3;
-            out[i..i + 3].copy_from_slice(&color);
-        }
-    };
     for (row, (label, color)) in entries.iter().enumerate() {
         let top = h + 4 + row * ROW + 3;
         for y in top..top + 14 {
             for x in 4..18 {
-                put(x, y, *color);
+                let i = (y * nw + x) * 3;
+                out[i..i + 3].copy_from_slice(color);
             }
         }
-        for (k, c) in label.chars().enumerate() {
-            let left = 24 + k * 6 * SCALE;
-            for (gy, line) in glyph(c).iter().enumerate() {
-                for (gx, bit) in line.bytes().enumerate() {
-                    if bit == b'#' {
-                        for d in 0..SCALE * SCALE {
-                            put(
-                                left + gx * SCALE + d % SCALE,
-                                top + gy * SCALE + d / SCALE,
-                                [0, 0, 0],
-                            );
-                        }
-                    }
-                }
-            }
-        }
+        draw_text(&mut out, nw, (24, top), label, SCALE, [0, 0, 0]);
     }
     (nw, nh, out)
 }

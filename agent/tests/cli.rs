@@ -581,3 +581,32 @@ fn a_demo_with_a_typed_goal_says_what_success_is_judged_on() {
         "{out}"
     );
 }
+
+/// `scene-llm chart DIR` redraws a folder's training curve from its CSVs; a folder without
+/// them is a clear error naming the file.
+#[test]
+fn chart_draws_a_folders_training_curve() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut loss = String::from("step,loss,lr\n");
+    for s in 1..=40 {
+        loss.push_str(&format!("{s},{},0.001\n", 3.0 / s as f64));
+    }
+    std::fs::write(dir.path().join("loss.csv"), loss).unwrap();
+    std::fs::write(dir.path().join("valid.csv"), "step,loss\n20,0.4\n40,0.2\n").unwrap();
+    let run = scene_llm().arg("chart").arg(dir.path()).output().unwrap();
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let (w, h) = png_size(&dir.path().join("loss.png"));
+    assert_eq!(w, 720);
+    assert!(h > 360, "the legend below the plot: {h}");
+    let empty = tempfile::tempdir().unwrap();
+    let run = scene_llm().arg("chart").arg(empty.path()).output().unwrap();
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(
+        !run.status.success() && stderr.contains("loss.csv: no such file"),
+        "{stderr}"
+    );
+}

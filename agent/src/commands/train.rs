@@ -17,7 +17,6 @@ use planner::train::{Example, Stage, TrainConfig, Trainer};
 use planner::vocab;
 
 use agent::data::StaticData;
-use agent::pictures;
 
 /// `train --lr` of a new run.
 pub const DEFAULT_LR: f64 = 1e-3;
@@ -538,12 +537,12 @@ fn run_steps(
         let stop = agent::interrupt::requested();
         if (step + 1).is_multiple_of(every) || step + 1 == last || stop {
             trainer.save(&args.out)?;
-            plot_loss(&log_path, &args.out.join("loss.png"))?;
             if !valid.is_empty() && !stop {
                 let loss = trainer.mean_loss(valid, args.batch)?;
                 record_validation(&args.out.join("valid.csv"), step + 1, loss)?;
                 progress.println(format!("step {}: validation loss {loss:.4}", step + 1));
             }
+            agent::loss_chart::write(&args.out)?;
         }
         if stop {
             progress.finish_and_clear();
@@ -594,39 +593,4 @@ fn record_validation(path: &Path, step: usize, loss: f32) -> Result<()> {
     writeln!(f, "{step},{loss}")?;
     f.flush()?;
     Ok(())
-}
-
-/// A PNG line plot of loss.csv (step on x, loss on y).
-fn plot_loss(csv: &Path, png: &Path) -> Result<()> {
-    let text = std::fs::read_to_string(csv)?;
-    let points: Vec<(f64, f64)> = text
-        .lines()
-        .skip(1)
-        .filter_map(|l| {
-            let mut f = l.split(',');
-            Some((f.next()?.parse().ok()?, f.next()?.parse().ok()?))
-        })
-        .collect();
-    let (w, h, pad) = (640usize, 320usize, 20usize);
-    let mut rgb = vec![255u8; w * h * 3];
-    let max_x = points.iter().map(|p| p.0).fold(1.0, f64::max);
-    let max_y = points.iter().map(|p| p.1).fold(1e-9, f64::max);
-    let mut put = |x: usize, y: usize, c: [u8; 3]| {
-        if x < w && y < h {
-            rgb[(y * w + x) * 3..(y * w + x) * 3 + 3].copy_from_slice(&c);
-        }
-    };
-    for x in pad..w - pad {
-        put(x, h - pad, [0, 0, 0]);
-    }
-    for y in pad..h - pad {
-        put(pad, y, [0, 0, 0]);
-    }
-    for &(sx, sy) in &points {
-        let x = pad + ((sx / max_x) * (w - 2 * pad) as f64) as usize;
-        let y = h - pad - ((sy / max_y) * (h - 2 * pad) as f64) as usize;
-        put(x, y, [200, 30, 30]);
-        put(x, y.saturating_sub(1), [200, 30, 30]);
-    }
-    pictures::write_rgb(png, w, h, &rgb)
 }
