@@ -6,7 +6,8 @@ use std::path::Path;
 
 use anyhow::{Context, Result};
 
-use crate::pictures::{draw_text, text_width, with_legend, write_rgb};
+use crate::files::write_atomic;
+use crate::pictures::{draw_text, png_bytes, text_width, with_legend};
 
 /// Steps the running mean covers.
 pub const MEAN_OF: usize = 10;
@@ -27,15 +28,17 @@ const INK: [u8; 3] = [0, 0, 0];
 
 /// `(step, loss)` from the first two columns of a training CSV (`loss.csv`: step, loss,
 /// learning rate; `valid.csv`: step, loss) after its header. A missing file is no points (a run
-/// before its first validation); a line without the header's columns or with a value that does
-/// not parse (one cut short by a crash) is skipped.
+/// before its first validation); a last line without its newline (cut short by a crash), a line
+/// without the header's columns and one with a value that does not parse are skipped.
 pub fn read_points(path: &Path) -> Result<Vec<(f64, f64)>> {
     let text = match std::fs::read_to_string(path) {
         Ok(t) => t,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
         Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
     };
-    let mut lines = text.lines();
+    // Every line the trainer writes ends with a newline.
+    let whole = text.rfind('\n').map_or("", |end| &text[..end]);
+    let mut lines = whole.lines();
     let columns = lines.next().map_or(0, |h| h.split(',').count());
     Ok(lines
         .filter(|l| l.split(',').count() == columns)
@@ -43,9 +46,14 @@ pub fn read_points(path: &Path) -> Result<Vec<(f64, f64)>> {
             let mut f = l.split(',');
             let step: f64 = f.next()?.trim().parse().ok()?;
             let loss: f64 = f.next()?.trim().parse().ok()?;
-            (step.is_finite() && loss.is_finite() && loss > 0.0).then_some((step, loss))
+            plotted(&(step, loss)).then_some((step, loss))
         })
         .collect())
+}
+
+/// A point a log axis can show: finite, loss above zero, step not below zero.
+fn plotted(&(step, loss): &(f64, f64)) -> bool {
+    step.is_finite() && step >= 0.0 && loss.is_finite() && loss > 0.0
 }
 
 /// `dir/loss.png` from `dir/loss.csv` and `dir/valid.csv` (a training folder or a bundle; the
@@ -61,7 +69,8 @@ pub fn write(dir: &Path) -> Result<()> {
     let train = read_points(&csv)?;
     let valid = read_points(&dir.join("valid.csv"))?;
     let (w, h, rgb) = render(&train, &valid);
-    write_rgb(&dir.join("loss.png"), w, h, &rgb)
+    // Replaced whole: a stop mid-write leaves the last picture, not half of one.
+    write_atomic(&dir.join("loss.png"), &png_bytes(w, h, &rgb)?)
 }
 
 /// Where the plot maps steps and losses: x from step 0 to the last, y from the largest loss
@@ -108,8 +117,12 @@ impl Axes {
     }
 }
 
-/// The chart with its legend: (width, height, RGB8).
+/// The chart with its legend: (width, height, RGB8). Points a log axis cannot show are left
+/// out.
 pub fn render(train: &[(f64, f64)], valid: &[(f64, f64)]) -> (usize, usize, Vec<u8>) {
+    let train: Vec<(f64, f64)> = train.iter().copied().filter(plotted).collect();
+    let valid: Vec<(f64, f64)> = valid.iter().copied().filter(plotted).collect();
+    let (train, valid) = (&train[..], &valid[..]);
     let axes = Axes::of(train.iter().chain(valid).copied());
     let mut rgb = vec![255u8; WIDTH * HEIGHT * 3];
     let mut put = |x: usize, y: usize, c: [u8; 3]| {
@@ -132,6 +145,16 @@ pub fn render(train: &[(f64, f64)], valid: &[(f64, f64)]) -> (usize, usize, Vec<
         put(axes.x(s), axes.y(l), STEP);
     }
     let mean = running_mean(train, MEAN_OF);
+    if let [(s, l)] = mean[..] {
+        // Too few steps for a line: the one mean as a dot.
+        for d in 0..9 {
+            put(
+                (axes.x(s) + d % 3).saturating_sub(1),
+                (axes.y(l) + d / 3).saturating_sub(1),
+                MEAN,
+            );
+        }
+    }
     for (points, color) in [(&mean[..], MEAN), (valid, VALID)] {
         for pair in points.windows(2) {
             let [(s0, l0), (s1, l1)] = [pair[0], pair[1]];
@@ -196,29 +219,42 @@ pub fn running_mean(points: &[(f64, f64)], n: usize) -> Vec<(f64, f64)> {
         .collect()
 }
 
-/// Losses to mark between `low` and `high`: 1, 2 and 5 times the powers of ten, or every
-/// digit's where fewer than two of those fall inside; with their labels ("0.5", "2").
+/// Losses to mark between `low` and `high`, with their labels ("0.5", "2"): 1, 2 and 5 times the
+/// powers of ten, else every digit's, else every tenth's (at most eight of them), the first of
+/// these that puts two or more inside.
 fn log_ticks(low: f64, high: f64) -> Vec<(f64, String)> {
-    let within = |mantissas: &[f64]| -> Vec<(f64, String)> {
-        let (first, last) = (low.log10().floor() as i32, high.log10().ceil() as i32);
+    let (first, last) = (low.log10().floor() as i32, high.log10().ceil() as i32);
+    // n · 10^p, computed so that 0.3 is the 0.3 a CSV parses (3 / 10, not 3 · 0.1).
+    let within = |ns: &[u32], shift: i32| -> Vec<(f64, String)> {
         (first..=last)
-            .flat_map(|e| mantissas.iter().map(move |&m| (m, e)))
-            .filter_map(|(m, e)| {
-                let v = m * 10f64.powi(e);
-                let decimals = usize::try_from(-e).unwrap_or(0);
+            .flat_map(|e| ns.iter().map(move |&n| (n, e + shift)))
+            .filter_map(|(n, p)| {
+                let v = if p < 0 {
+                    f64::from(n) / 10f64.powi(-p)
+                } else {
+                    f64::from(n) * 10f64.powi(p)
+                };
+                let decimals = usize::try_from(-p).unwrap_or(0);
                 (v >= low && v <= high).then(|| (v, format!("{v:.decimals$}")))
             })
             .collect()
     };
-    let coarse = within(&[1.0, 2.0, 5.0]);
+    let coarse = within(&[1, 2, 5], 0);
     if coarse.len() >= 2 {
-        coarse
-    } else {
-        within(&[1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0])
+        return coarse;
     }
+    let digits = within(&[1, 2, 3, 4, 5, 6, 7, 8, 9], 0);
+    if digits.len() >= 2 {
+        return digits;
+    }
+    let tenths: Vec<u32> = (10..100).collect();
+    let fine = within(&tenths, -1);
+    let every = fine.len().div_ceil(8).max(1);
+    fine.into_iter().step_by(every).collect()
 }
 
-/// Steps to mark from 0 to `last`: multiples of 1, 2 or 5 times a power of ten, at most eight.
+/// Steps to mark from 0 to `last`: multiples of 1, 2 or 5 times a power of ten, at most eight
+/// intervals.
 fn linear_ticks(last: f64) -> Vec<f64> {
     let raw = (last / 8.0).max(1.0);
     let power = 10f64.powi(raw.log10().floor() as i32);
@@ -267,7 +303,7 @@ mod tests {
     }
 
     /// A curve 4·e^(−s/30) + 0.3 over 100 steps and a validation loss 0.05 above it every 10:
-    /// the axes span the step-1 loss (4.169) down to the step-100 loss (0.4428), and each
+    /// the axes span the step-1 loss (4.169) down to the step-100 loss (0.4427), and each
     /// validation point's marker sits where a log axis over that span puts it.
     #[test]
     fn validation_points_sit_on_a_log_axis_over_the_losses_span() {
@@ -302,14 +338,34 @@ mod tests {
     fn ticks_are_round_numbers_inside_the_span() {
         let t: Vec<String> = log_ticks(0.25, 4.2).into_iter().map(|t| t.1).collect();
         assert_eq!(t, ["0.5", "1", "2"]);
-        // Too narrow for 1-2-5: every digit's.
+        // Too narrow for 1-2-5: every digit's; a top of exactly 0.3 keeps its tick.
         let t: Vec<String> = log_ticks(0.25, 0.45).into_iter().map(|t| t.1).collect();
         assert_eq!(t, ["0.3", "0.4"]);
+        let t: Vec<String> = log_ticks(0.15, 0.3).into_iter().map(|t| t.1).collect();
+        assert_eq!(t, ["0.2", "0.3"]);
+        // Too narrow for digits: tenths of them, 0.41 to 0.49, nine, so every second.
+        let t: Vec<String> = log_ticks(0.41, 0.49).into_iter().map(|t| t.1).collect();
+        assert_eq!(t, ["0.41", "0.43", "0.45", "0.47", "0.49"]);
         assert_eq!(
             linear_ticks(300.0),
             [0.0, 50.0, 100.0, 150.0, 200.0, 250.0, 300.0]
         );
         assert_eq!(linear_ticks(7.0), [0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0]);
+    }
+
+    /// One point, equal losses, and points no log axis shows still give a labelled scale.
+    #[test]
+    fn a_run_of_one_step_or_of_equal_losses_still_has_a_scale() {
+        for train in [
+            vec![(1.0, 2.5)],
+            vec![(1.0, 0.45), (2.0, 0.45), (3.0, 0.45)],
+        ] {
+            let axes = Axes::of(train.iter().copied());
+            assert!(log_ticks(axes.low, axes.high).len() >= 2, "{train:?}");
+            let bad = [(4.0, 0.0), (5.0, f64::NAN), (-1.0, 1.0)];
+            let with_bad: Vec<(f64, f64)> = train.iter().chain(&bad).copied().collect();
+            assert_eq!(render(&train, &[]).2, render(&with_bad, &bad).2);
+        }
     }
 
     #[test]
@@ -326,6 +382,11 @@ mod tests {
         let path = dir.path().join("loss.csv");
         std::fs::write(&path, "step,loss,lr\n1,2.5,0.001\n2,2.0,0.001\n3,1.").unwrap();
         assert_eq!(read_points(&path).unwrap(), [(1.0, 2.5), (2.0, 2.0)]);
+        // Both columns there, but the line has no end yet: its loss may be cut short.
+        let valid = dir.path().join("valid.csv");
+        std::fs::write(&valid, "step,loss\n10,0.5\n20,0.39").unwrap();
+        assert_eq!(read_points(&valid).unwrap(), [(10.0, 0.5)]);
+        std::fs::remove_file(&valid).unwrap();
         std::fs::write(&path, "step,loss,lr\n1,2.5,0.001\n2,x,0.001\n").unwrap();
         assert_eq!(read_points(&path).unwrap(), [(1.0, 2.5)]);
         assert!(read_points(&dir.path().join("valid.csv"))
