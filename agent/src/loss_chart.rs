@@ -10,7 +10,7 @@ use crate::files::write_atomic;
 use crate::pictures::{draw_text, png_bytes, text_width, with_legend};
 
 /// Steps the running mean covers.
-pub const MEAN_OF: usize = 10;
+const MEAN_OF: usize = 10;
 
 const WIDTH: usize = 720;
 const HEIGHT: usize = 360;
@@ -22,15 +22,16 @@ const RIGHT: usize = 16;
 
 const STEP: [u8; 3] = [240, 175, 175];
 const MEAN: [u8; 3] = [190, 30, 30];
-pub const VALID: [u8; 3] = [30, 80, 200];
+const VALID: [u8; 3] = [30, 80, 200];
 const GRID: [u8; 3] = [228, 228, 228];
 const INK: [u8; 3] = [0, 0, 0];
 
 /// `(step, loss)` from the first two columns of a training CSV (`loss.csv`: step, loss,
 /// learning rate; `valid.csv`: step, loss) after its header. A missing file is no points (a run
 /// before its first validation); a last line without its newline (cut short by a crash), a line
-/// without the header's columns and one with a value that does not parse are skipped.
-pub fn read_points(path: &Path) -> Result<Vec<(f64, f64)>> {
+/// without the header's columns and one with a value that does not parse are skipped
+/// ([`render`] leaves out what a log axis cannot show).
+fn read_points(path: &Path) -> Result<Vec<(f64, f64)>> {
     let text = match std::fs::read_to_string(path) {
         Ok(t) => t,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
@@ -44,9 +45,8 @@ pub fn read_points(path: &Path) -> Result<Vec<(f64, f64)>> {
         .filter(|l| l.split(',').count() == columns)
         .filter_map(|l| {
             let mut f = l.split(',');
-            let step: f64 = f.next()?.trim().parse().ok()?;
-            let loss: f64 = f.next()?.trim().parse().ok()?;
-            plotted(&(step, loss)).then_some((step, loss))
+            let step = f.next()?.trim().parse().ok()?;
+            Some((step, f.next()?.trim().parse().ok()?))
         })
         .collect())
 }
@@ -76,14 +76,14 @@ pub fn write(dir: &Path) -> Result<()> {
 /// Where the plot maps steps and losses: x from step 0 to the last, y from the largest loss
 /// (top) to the smallest (bottom), logarithmic.
 #[derive(Clone, Copy, Debug)]
-pub struct Axes {
-    pub last_step: f64,
-    pub low: f64,
-    pub high: f64,
+struct Axes {
+    last_step: f64,
+    low: f64,
+    high: f64,
 }
 
 impl Axes {
-    pub fn of(points: impl Iterator<Item = (f64, f64)>) -> Axes {
+    fn of(points: impl Iterator<Item = (f64, f64)>) -> Axes {
         let mut a = Axes {
             last_step: 1.0,
             low: f64::INFINITY,
@@ -104,13 +104,13 @@ impl Axes {
     }
 
     /// The pixel column of `step`.
-    pub fn x(&self, step: f64) -> usize {
+    fn x(&self, step: f64) -> usize {
         let span = (WIDTH - LEFT - RIGHT - 1) as f64;
         LEFT + ((step / self.last_step).clamp(0.0, 1.0) * span).round() as usize
     }
 
     /// The pixel row of `loss`.
-    pub fn y(&self, loss: f64) -> usize {
+    fn y(&self, loss: f64) -> usize {
         let span = (HEIGHT - TOP - BOTTOM - 1) as f64;
         let t = (self.high.ln() - loss.ln()) / (self.high.ln() - self.low.ln());
         TOP + (t.clamp(0.0, 1.0) * span).round() as usize
@@ -119,7 +119,7 @@ impl Axes {
 
 /// The chart with its legend: (width, height, RGB8). Points a log axis cannot show are left
 /// out.
-pub fn render(train: &[(f64, f64)], valid: &[(f64, f64)]) -> (usize, usize, Vec<u8>) {
+fn render(train: &[(f64, f64)], valid: &[(f64, f64)]) -> (usize, usize, Vec<u8>) {
     let train: Vec<(f64, f64)> = train.iter().copied().filter(plotted).collect();
     let valid: Vec<(f64, f64)> = valid.iter().copied().filter(plotted).collect();
     let (train, valid) = (&train[..], &valid[..]);
@@ -208,7 +208,7 @@ pub fn render(train: &[(f64, f64)], valid: &[(f64, f64)]) -> (usize, usize, Vec<
 
 /// The mean of each step's loss and the `n - 1` before it, from the `n`-th step on (all of
 /// them when there are fewer).
-pub fn running_mean(points: &[(f64, f64)], n: usize) -> Vec<(f64, f64)> {
+fn running_mean(points: &[(f64, f64)], n: usize) -> Vec<(f64, f64)> {
     let n = n.clamp(1, points.len().max(1));
     points
         .windows(n)
