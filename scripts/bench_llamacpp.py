@@ -3,9 +3,10 @@
 Prefill of a 500-token prompt and greedy decoding of 64 tokens, 2 threads, median of 3 runs.
 Needs llama-cpp-python 0.3 (`pip install llama-cpp-python`, built from source here).
 
-    python scripts/bench_llamacpp.py SmolLM2-135M-Instruct.Q4_1.gguf
+    python scripts/bench_llamacpp.py SmolLM2-135M-Instruct.Q4_1.gguf [more GGUF files]
 """
 
+import os
 import statistics
 import sys
 import time
@@ -23,7 +24,11 @@ TEXT = (
 
 
 def main() -> None:
-    path = sys.argv[1]
+    for path in sys.argv[1:]:
+        bench(path)
+
+
+def bench(path: str) -> None:
     llm = Llama(model_path=path, n_threads=2, n_threads_batch=2, n_ctx=1024, n_batch=512,
                 verbose=False)
     ids: list[int] = []
@@ -44,7 +49,7 @@ def main() -> None:
         if run > 0:  # the first run warms up
             prefills.append(prefill)
             decodes.append(decode)
-    print(f"| llama.cpp (llama-cpp-python, Q4_1 file, 2 threads) | "
+    print(f"| llama.cpp (llama-cpp-python, {os.path.basename(path)}, 2 threads) | "
           f"{PROMPT_TOKENS / statistics.median(prefills):.1f} | "
           f"{DECODE_TOKENS / statistics.median(decodes):.1f} | — | — |")
 

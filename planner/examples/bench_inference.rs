@@ -135,6 +135,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         ("f32 (rows)", None),
         ("**q8_0 (rows, the default)**", None),
         ("q4_0 (rows)", None),
+        ("q4_1 (rows, the file's own blocks)", None),
         ("q8_0 (graph)", Some(Some(GgmlDType::Q8_0))),
         ("q4_1 (graph)", Some(Some(GgmlDType::Q4_1))),
         ("q4_0 (graph)", Some(Some(GgmlDType::Q4_0))),
@@ -145,6 +146,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             None if name.starts_with("q4_0") => {
                 rows = llama.row_decoder()?;
                 rows.quantize(RowFormat::Q4_0)?
+            }
+            None if name.starts_with("q4_1") => {
+                rows = llama.row_decoder()?;
+                rows.quantize(RowFormat::Q4_1)?
             }
             None => {}
         }

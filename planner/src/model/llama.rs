@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 use std::path::Path;
 
 use super::lora::{self, Adapter, LoraConfig, Proj};
-use super::rows::{LayerRows, RowCache, RowDecoder, Weight};
+use super::rows::{LayerRows, RowCache, RowDecoder, Side, Weight};
 use crate::error::Result;
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -373,21 +373,40 @@ impl Llama {
         Ok(())
     }
 
-    /// The weights as plain f32 rows for [`RowDecoder`] (LoRA must be merged first: the rows
-    /// are the base weights).
+    /// The weights as plain f32 rows for [`RowDecoder`]. An adapter that is not merged is
+    /// merged into the f32 rows and also kept beside the base rows, for
+    /// [`RowFormat::Q4_1`](super::RowFormat::Q4_1) to quantise the base alone.
     pub fn row_decoder(&self) -> Result<RowDecoder> {
-        if self.adapted() > 0 {
-            return Err(crate::PlannerError::Table {
-                path: "<model>".into(),
-                message: "merge the LoRA adapter before building the row decoder".into(),
-            });
-        }
         let rows = |t: &Tensor| -> Result<Vec<f32>> {
             Ok(t.to_dtype(DType::F32)?.flatten_all()?.to_vec1::<f32>()?)
         };
         let stacked = |parts: &[&Proj]| -> Result<Weight> {
-            let w: Vec<&Tensor> = parts.iter().map(|p| p.base.weight()).collect();
-            Weight::new(&Tensor::cat(&w, 0)?)
+            let base: Vec<&Tensor> = parts.iter().map(|p| p.base.weight()).collect();
+            let (mut merged, mut sides) = (Vec::new(), Vec::new());
+            let mut offset = 0;
+            for p in parts {
+                let w = p.base.weight();
+                merged.push(match &p.lora {
+                    // The sum `Proj::merge` forms, so that merged rows are the same bits.
+                    Some(adapter) => {
+                        sides.push(Side {
+                            offset,
+                            a: rows(&adapter.a)?,
+                            b: rows(&adapter.b)?,
+                            rank: adapter.a.dim(0)?,
+                            scale: adapter.scale as f32,
+                        });
+                        (w + adapter.delta()?.to_dtype(w.dtype())?)?
+                    }
+                    None => w.clone(),
+                });
+                offset += w.dim(0)?;
+            }
+            let merged = Tensor::cat(&merged, 0)?;
+            if sides.is_empty() {
+                return Weight::new(&merged);
+            }
+            Weight::adapted(&merged, &Tensor::cat(&base, 0)?, sides)
         };
         let layers = self
             .blocks
@@ -396,10 +415,10 @@ impl Llama {
                 Ok(LayerRows {
                     attn_norm: rows(&b.attn_norm)?,
                     qkv: stacked(&[&b.q, &b.k, &b.v])?,
-                    o: Weight::new(b.o.base.weight())?,
+                    o: stacked(&[&b.o])?,
                     ffn_norm: rows(&b.ffn_norm)?,
                     gate_up: stacked(&[&b.gate, &b.up])?,
-                    down: Weight::new(b.down.base.weight())?,
+                    down: stacked(&[&b.down])?,
                 })
             })
             .collect::<Result<Vec<_>>>()?;

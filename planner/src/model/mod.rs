@@ -12,6 +12,7 @@ pub mod kernels;
 pub mod llama;
 pub mod lora;
 pub mod projector;
+pub mod q4;
 pub mod q8;
 pub mod rows;
 pub mod scene_llm;

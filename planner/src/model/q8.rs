@@ -58,36 +58,48 @@ impl Q8Rows {
 
     /// `out (m × n) = x (m × k) · Wᵀ`, each row of `x` quantised to q8_0 first.
     pub fn matmul(&self, x: &[f32], out: &mut [f32]) {
-        let (k, n) = (self.k, self.rows());
+        let k = self.k;
         let m = x.len() / k;
         let mut xq = vec![0i8; m * k];
         let mut xs = vec![0.0f32; m * k / BLOCK];
         quantize(x, &mut xq, &mut xs);
-        let threads = rayon::current_num_threads().max(1);
-        let chunk = n.div_ceil(threads).max(ROWS_PER_TASK);
-        // Outputs by weight row (n × m), so that each task writes one contiguous range.
-        let mut by_row = if m == 1 {
-            Vec::new()
-        } else {
-            vec![0.0f32; n * m]
-        };
-        let target: &mut [f32] = if m == 1 { out } else { &mut by_row };
-        target
-            .par_chunks_mut(chunk * m)
-            .enumerate()
-            .for_each(|(c, o)| {
-                for (j, row_out) in o.chunks_exact_mut(m).enumerate() {
-                    let r = c * chunk + j;
-                    let wq = &self.quants[r * k..(r + 1) * k];
-                    let ws = &self.scales[r * k / BLOCK..(r + 1) * k / BLOCK];
-                    dot_rows(wq, ws, &xq, &xs, row_out);
-                }
-            });
-        if m > 1 {
-            for (r, outs) in by_row.chunks_exact(m).enumerate() {
-                for (i, v) in outs.iter().enumerate() {
-                    out[i * n + r] = *v;
-                }
+        by_weight_row(self.rows(), m, out, |r, row_out| {
+            let wq = &self.quants[r * k..(r + 1) * k];
+            let ws = &self.scales[r * k / BLOCK..(r + 1) * k / BLOCK];
+            dot_rows(wq, ws, &xq, &xs, row_out);
+        });
+    }
+}
+
+/// `out (m × n)` filled by `row(r, outs)`, which writes weight row r's product with each of
+/// the m input rows into `outs`; the weight rows are split over rayon's threads, and each task
+/// writes one contiguous range (n × m), moved into place after.
+pub(super) fn by_weight_row(
+    n: usize,
+    m: usize,
+    out: &mut [f32],
+    row: impl Fn(usize, &mut [f32]) + Sync,
+) {
+    let threads = rayon::current_num_threads().max(1);
+    let chunk = n.div_ceil(threads).max(ROWS_PER_TASK);
+    let mut by_row = if m == 1 {
+        Vec::new()
+    } else {
+        vec![0.0f32; n * m]
+    };
+    let target: &mut [f32] = if m == 1 { out } else { &mut by_row };
+    target
+        .par_chunks_mut(chunk * m)
+        .enumerate()
+        .for_each(|(c, o)| {
+            for (j, row_out) in o.chunks_exact_mut(m).enumerate() {
+                row(c * chunk + j, row_out);
+            }
+        });
+    if m > 1 {
+        for (r, outs) in by_row.chunks_exact(m).enumerate() {
+            for (i, v) in outs.iter().enumerate() {
+                out[i * n + r] = *v;
             }
         }
     }
@@ -138,7 +150,7 @@ fn dot_rows_scalar(wq: &[i8], ws: &[f32], xq: &[i8], xs: &[f32], out: &mut [f32]
 /// The AVX2 kernel, through pulp's safe wrappers of the intrinsics (the workspace forbids
 /// unsafe code): compiled with AVX2 and FMA inside `V3::vectorize`.
 #[cfg(target_arch = "x86_64")]
-mod avx2 {
+pub(super) mod avx2 {
     use pulp::bytemuck;
     use pulp::x86::V3;
     use std::arch::x86_64::{__m256, __m256i};
@@ -147,7 +159,7 @@ mod avx2 {
 
     /// Input rows a group multiplies at once: one accumulator each, with the weight block and
     /// its magnitudes held in registers between them.
-    const GROUP: usize = 4;
+    pub(in crate::model) const GROUP: usize = 4;
 
     /// [`super::dot_rows`] on AVX2: the signs of each weight byte moved onto the input's
     /// (`sign`), so that `maddubs` multiplies unsigned magnitudes by signed inputs; q8_0 stays
@@ -165,21 +177,38 @@ mod avx2 {
         type Output = ();
 
         #[inline(always)]
-        fn with_simd<S: pulp::Simd>(self, _: S) {
-            let m = self.out.len();
-            let mut i = 0;
-            while i + GROUP <= m {
-                let mut acc = [0.0; GROUP];
-                group::<GROUP>(&self, i, &mut acc);
-                self.out[i..i + GROUP].copy_from_slice(&acc);
-                i += GROUP;
-            }
-            while i < m {
-                let mut acc = [0.0; 1];
-                group::<1>(&self, i, &mut acc);
-                self.out[i] = acc[0];
-                i += 1;
-            }
+        fn with_simd<S: pulp::Simd>(mut self, _: S) {
+            // The kernel reads the rest of `self` while the groups write `out`.
+            let out = std::mem::take(&mut self.out);
+            in_groups(
+                out,
+                |i, acc| group::<GROUP>(&self, i, acc),
+                |i, acc| group::<1>(&self, i, acc),
+            );
+        }
+    }
+
+    /// `out` filled a group of [`GROUP`] input rows at a time (`four(first, outputs)`), then
+    /// the rows left one by one (`one`).
+    #[inline(always)]
+    pub(in crate::model) fn in_groups(
+        out: &mut [f32],
+        mut four: impl FnMut(usize, &mut [f32; GROUP]),
+        mut one: impl FnMut(usize, &mut [f32; 1]),
+    ) {
+        let m = out.len();
+        let mut i = 0;
+        while i + GROUP <= m {
+            let mut acc = [0.0; GROUP];
+            four(i, &mut acc);
+            out[i..i + GROUP].copy_from_slice(&acc);
+            i += GROUP;
+        }
+        while i < m {
+            let mut acc = [0.0; 1];
+            one(i, &mut acc);
+            out[i] = acc[0];
+            i += 1;
         }
     }
 
@@ -220,7 +249,7 @@ mod avx2 {
 
     /// The eight lanes added.
     #[inline(always)]
-    fn sum(simd: V3, v: __m256) -> f32 {
+    pub(in crate::model) fn sum(simd: V3, v: __m256) -> f32 {
         let quad = simd.sse._mm_add_ps(
             simd.avx._mm256_castps256_ps128(v),
             simd.avx._mm256_extractf128_ps::<1>(v),
@@ -236,11 +265,12 @@ mod avx2 {
 }
 
 #[cfg(test)]
-mod tests {
+pub(super) mod tests {
     use super::*;
     use candle_core::quantized::k_quants::{BlockQ8_0, GgmlType};
 
-    fn values(n: usize, mut seed: u64) -> Vec<f32> {
+    /// `n` values from a fixed sequence, uniform over ±1.5.
+    pub(in crate::model) fn values(n: usize, mut seed: u64) -> Vec<f32> {
         (0..n)
             .map(|_| {
                 seed = seed

@@ -10,6 +10,7 @@
 
 use candle_core::quantized::k_quants::{BlockQ4_0, BlockQ8_0, GgmlType};
 
+use super::q4::Q4Rows;
 use super::q8::Q8Rows;
 use candle_core::{DType, Device, Tensor};
 use pulp::Simd;
@@ -21,12 +22,48 @@ use crate::error::{PlannerError, Result};
 
 /// A weight matrix (out × in), as rows for short passes and as a tensor for gemm.
 pub(super) struct Weight {
-    /// f32 rows; empty once `quantized` serves the short passes.
+    /// f32 rows (with any adapter merged); empty once `quantized` serves the short passes.
     rows: Vec<f32>,
     graph: Tensor,
     /// Quantised rows for short passes: a decoded token reads every weight once, and these
     /// are a quarter (q8_0) or less of f32's bytes (BENCHMARKS.md "The row decoder for SmolLM2").
     quantized: Option<Blocks>,
+    /// Where LoRA adapters sit on this matrix: the rows before them, which Q4_1 keeps as they
+    /// came (a GGUF's own blocks), with the adapters applied beside ([`Side`]).
+    base: Option<Vec<f32>>,
+    sides: Vec<Side>,
+}
+
+/// A LoRA adapter beside quantised base rows, on output rows `offset..offset + n` (q, k or v
+/// of the stacked matrix): `y += s · B (A x)`. Rank 8 on SmolLM2's q, k, v and o adds under 1%
+/// to a layer's multiply-adds.
+#[derive(Clone)]
+pub(super) struct Side {
+    pub offset: usize,
+    /// A (rank × in), B (n × rank).
+    pub a: Vec<f32>,
+    pub b: Vec<f32>,
+    pub rank: usize,
+    pub scale: f32,
+}
+
+impl Side {
+    /// `out (m × width) += s · B (A x)` for rows `x` of width `k`.
+    #[inline(always)]
+    fn add<S: Simd>(&self, simd: S, x: &[f32], k: usize, out: &mut [f32]) {
+        let m = x.len() / k;
+        let width = out.len() / m.max(1);
+        let n = self.b.len() / self.rank.max(1);
+        let mut ax = vec![0.0; m * self.rank];
+        matmul_t(simd, x, &self.a, k, &mut ax);
+        let mut bax = vec![0.0; m * n];
+        matmul_t(simd, &ax, &self.b, self.rank, &mut bax);
+        for (o, d) in out.chunks_exact_mut(width).zip(bax.chunks_exact(n)) {
+            for (v, add) in o[self.offset..self.offset + n].iter_mut().zip(d) {
+                *v += self.scale * add;
+            }
+        }
+    }
 }
 
 /// The block formats short passes can read.
@@ -37,6 +74,9 @@ enum Blocks {
     /// 18 bytes a block of 32, one input row at a time (candle's dot product against a q8_0
     /// copy of the row).
     Q4_0(Vec<BlockQ4_0>),
+    /// 4-bit steps with an f32 step and minimum a block of 32 ([`super::q4`]), several input
+    /// rows per pass.
+    Q4_1(Q4Rows),
 }
 
 /// The formats [`RowDecoder::quantize`] offers.
@@ -44,6 +84,9 @@ enum Blocks {
 pub enum RowFormat {
     Q8_0,
     Q4_0,
+    /// The projections in Q4_1 (a Q4_1 GGUF's own blocks, any adapter beside them) and the
+    /// head in q8_0 (SmolLM2's file keeps its embeddings, the tied head, in Q8_0).
+    Q4_1,
 }
 
 /// Rows a pass may have and still run on q8_0 copies: a token, or a speculative guess.
@@ -55,13 +98,14 @@ impl Blocks {
         match format {
             RowFormat::Q8_0 => Blocks::Q8_0(Q8Rows::new(rows, k)),
             RowFormat::Q4_0 => Blocks::Q4_0(quantize_as(rows)),
+            RowFormat::Q4_1 => Blocks::Q4_1(Q4Rows::new(rows, k)),
         }
     }
 
     /// Whether a pass of `m` rows runs on these copies.
     fn serves(&self, m: usize) -> bool {
         match self {
-            Blocks::Q8_0(_) => m <= Q8_PASS_ROWS,
+            Blocks::Q8_0(_) | Blocks::Q4_1(_) => m <= Q8_PASS_ROWS,
             Blocks::Q4_0(_) => m == 1,
         }
     }
@@ -71,6 +115,7 @@ impl Blocks {
         match self {
             Blocks::Q8_0(w) => w.matmul(x, out),
             Blocks::Q4_0(w) => q_matvec(w, x, out),
+            Blocks::Q4_1(w) => w.matmul(x, out),
         }
     }
 }
@@ -119,7 +164,34 @@ impl Weight {
             rows: graph.flatten_all()?.to_vec1::<f32>()?,
             graph,
             quantized: None,
+            base: None,
+            sides: Vec::new(),
         })
+    }
+
+    /// `merged` (out × in): `base` with the LoRA adapters `sides` on some of its rows, merged
+    /// (as [`super::lora::Proj::merge`] merges them). Prompts and f32 rows use `merged`;
+    /// [`RowFormat::Q4_1`] quantises `base` and keeps the adapters beside.
+    pub(super) fn adapted(merged: &Tensor, base: &Tensor, sides: Vec<Side>) -> Result<Weight> {
+        let mut weight = Weight::new(merged)?;
+        if sides.is_empty() {
+            return Ok(weight);
+        }
+        let (n, k) = weight.graph.dims2()?;
+        for side in &sides {
+            let rows = side.b.len() / side.rank.max(1);
+            if side.a.len() != side.rank * k || side.offset + rows > n {
+                return Err(PlannerError::Invalid(format!(
+                    "an adapter of rank {} on rows {}..{} does not fit a {n} × {k} weight",
+                    side.rank,
+                    side.offset,
+                    side.offset + rows
+                )));
+            }
+        }
+        weight.base = Some(base.to_dtype(DType::F32)?.flatten_all()?.to_vec1::<f32>()?);
+        weight.sides = sides;
+        Ok(weight)
     }
 
     /// Serve short passes from quantised copies of the rows (prompts keep f32 gemm).
@@ -129,9 +201,25 @@ impl Weight {
                 "{format:?} packs 32 weights a block; rows of {k} are not whole blocks"
             )));
         }
-        self.quantized = Some(Blocks::new(format, &self.rows, k));
-        self.rows = Vec::new();
+        self.quantized = Some(match (&self.base, format) {
+            (Some(base), RowFormat::Q4_1) => Blocks::new(format, base, k),
+            _ => {
+                self.sides.clear();
+                Blocks::new(format, &self.rows, k)
+            }
+        });
+        (self.rows, self.base) = (Vec::new(), None);
         Ok(())
+    }
+
+    #[cfg(test)]
+    pub(super) fn apply_for_test(&self, x: &[f32], k: usize, out: &mut [f32]) {
+        self.apply(pulp::Scalar::new(), x, k, out).unwrap();
+    }
+
+    #[cfg(test)]
+    pub(super) fn quantize_for_test(&mut self, format: RowFormat, k: usize) {
+        self.quantize(format, k).unwrap();
     }
 
     /// `out = x · Wᵀ` for rows `x` of width `k`.
@@ -141,6 +229,9 @@ impl Weight {
         match &self.quantized {
             Some(q) if q.serves(m) => {
                 q.matmul(x, out);
+                for side in &self.sides {
+                    side.add(simd, x, k, out);
+                }
                 return Ok(());
             }
             None if m <= 1 => {
@@ -262,7 +353,11 @@ impl RowDecoder {
             layer.down.quantize(format, ffn)?;
         }
         let head = self.head.as_deref().unwrap_or(&self.embed);
-        self.head_q = Some(Blocks::new(format, head, h));
+        let head_format = match format {
+            RowFormat::Q4_1 => RowFormat::Q8_0,
+            other => other,
+        };
+        self.head_q = Some(Blocks::new(head_format, head, h));
         Ok(())
     }
 

@@ -999,3 +999,178 @@ fn quantised_rows_decode_close_to_f32_and_long_prompts_match_the_graph() {
     let mut rows = small.row_decoder().unwrap();
     assert!(rows.quantize(super::RowFormat::Q8_0).is_err());
 }
+
+/// Every variable of `map` from a fixed sequence (candle's CPU generator takes no seed), so
+/// that a bound holds for these numbers, not for one draw: norms about 1, the rest about 0.
+fn fill_fixed(map: &VarMap, seed: &mut u64) {
+    let mut vars: Vec<(String, candle_core::Var)> = map
+        .data()
+        .lock()
+        .unwrap()
+        .iter()
+        .map(|(n, v)| (n.clone(), v.clone()))
+        .collect();
+    vars.sort_by(|a, b| a.0.cmp(&b.0));
+    for (name, var) in vars {
+        let centre = if name.contains("norm") { 1.0 } else { 0.0 };
+        let values: Vec<f32> = (0..var.elem_count())
+            .map(|_| {
+                *seed = seed
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                centre + ((*seed >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * 1.2
+            })
+            .collect();
+        var.set(&Tensor::from_vec(values, var.shape(), &Device::Cpu).unwrap())
+            .unwrap();
+    }
+}
+
+/// Q4_1 rows decode from the base weights' own blocks with the adapter beside them: against
+/// candle's graph over the same blocks (the base rounded to Q4_1 and the tied head to q8_0
+/// first, so that both read the same weights) with the adapter unmerged in f32, they differ
+/// only by the q8_0 rounding of each input row. That is a small part of what the adapter
+/// moves, and merging first and rounding the merged weights to Q4_1 moves the logits
+/// several times further (with these weights: 0.41, 10.6 and 6.1).
+#[test]
+fn q4_1_rows_keep_the_adapter_beside_the_bases_own_blocks() {
+    use candle_core::quantized::k_quants::{BlockQ8_0, GgmlType};
+    let mut s = setup(DType::F32);
+    let mut seed = 7;
+    fill_fixed(&s.varmap, &mut seed);
+    for (name, var) in s.varmap.data().lock().unwrap().iter() {
+        let w: Vec<f32> = var.as_tensor().flatten_all().unwrap().to_vec1().unwrap();
+        let k = var.dims()[var.dims().len() - 1];
+        let held = if name.ends_with("proj.weight") {
+            super::q4::Q4Rows::new(&w, k).dequantize()
+        } else if name.contains("embed_tokens") {
+            let mut blocks = vec![BlockQ8_0::zeros(); w.len() / 32];
+            BlockQ8_0::from_float(&w, &mut blocks);
+            let mut back = vec![0.0; w.len()];
+            BlockQ8_0::to_float(&blocks, &mut back);
+            back
+        } else {
+            continue;
+        };
+        var.set(&Tensor::from_vec(held, var.shape(), &Device::Cpu).unwrap())
+            .unwrap();
+    }
+    let ids = [1u32, 9, 4, 17, 3, 8, 2, 30, 41, 12];
+    let base = graph_logits(&s.llama, &ids);
+    let adapter = attach(&mut s, DType::F32);
+    fill_fixed(&adapter, &mut seed);
+    let want = graph_logits(&s.llama, &ids);
+    let max_diff = |a: &[Vec<f32>], b: &[Vec<f32>]| -> f32 {
+        a.iter()
+            .zip(b)
+            .flat_map(|(a, b)| a.iter().zip(b).map(|(x, y)| (x - y).abs()))
+            .fold(0.0, f32::max)
+    };
+    let moved = max_diff(&base, &want);
+    let decode = |rows: &super::RowDecoder| -> Vec<Vec<f32>> {
+        let mut cache = super::RowCache::default();
+        // Five positions in one pass (a group of four and one more), then one at a time.
+        let hidden = rows
+            .forward(&rows.embed(&ids[..5]).unwrap(), &mut cache)
+            .unwrap();
+        let mut got: Vec<Vec<f32>> = rows
+            .logits(&hidden)
+            .chunks(50)
+            .map(<[f32]>::to_vec)
+            .collect();
+        for id in &ids[5..] {
+            let hidden = rows
+                .forward(&rows.embed(&[*id]).unwrap(), &mut cache)
+                .unwrap();
+            got.push(rows.last_logits(&hidden));
+        }
+        got
+    };
+    let mut beside = s.llama.row_decoder().unwrap();
+    beside.quantize(super::RowFormat::Q4_1).unwrap();
+    let beside = max_diff(&decode(&beside), &want);
+    s.llama.merge_lora().unwrap();
+    let mut merged = s.llama.row_decoder().unwrap();
+    merged.quantize(super::RowFormat::Q4_1).unwrap();
+    let merged = max_diff(&decode(&merged), &want);
+    assert!(
+        beside < 0.1 * moved,
+        "beside {beside}; the adapter moves {moved}"
+    );
+    assert!(merged > 3.0 * beside, "merged {merged}, beside {beside}");
+}
+
+/// A quantised matrix with adapters beside it gives the base blocks' product plus each
+/// adapter's `s · B (A x)` on its own output rows, computed here in f64 from the same blocks.
+#[test]
+fn an_adapter_beside_q4_1_rows_adds_on_its_own_output_rows() {
+    use super::rows::{Side, Weight};
+    let (n, k, rank) = (96, 64, 2);
+    let values = |len: usize| -> Vec<f32> {
+        Tensor::randn(0f32, 1.0, len, &Device::Cpu)
+            .unwrap()
+            .to_vec1()
+            .unwrap()
+    };
+    let base = values(n * k);
+    // On q (rows 0..32) and v (64..96) of a stacked q, k, v.
+    let sides: Vec<Side> = [0usize, 64]
+        .iter()
+        .enumerate()
+        .map(|(i, &offset)| Side {
+            offset,
+            a: values(rank * k),
+            b: values(32 * rank),
+            rank,
+            scale: 0.5 + i as f32,
+        })
+        .collect();
+    let t = Tensor::from_slice(&base, (n, k), &Device::Cpu).unwrap();
+    // The merged weight serves prompts only: any matrix of the shape will do here.
+    let mut w = Weight::adapted(&t.zeros_like().unwrap(), &t, sides.clone()).unwrap();
+    let x = values(3 * k);
+    // By hand: the adapters' updates, in f64.
+    let mut delta = vec![0.0f64; 3 * n];
+    for side in &sides {
+        for i in 0..3 {
+            let xi = &x[i * k..(i + 1) * k];
+            let ax: Vec<f64> = (0..rank)
+                .map(|r| (0..k).map(|c| f64::from(side.a[r * k + c] * xi[c])).sum())
+                .collect();
+            for j in 0..32 {
+                let bax: f64 = (0..rank)
+                    .map(|r| f64::from(side.b[j * rank + r]) * ax[r])
+                    .sum();
+                delta[i * n + side.offset + j] += f64::from(side.scale) * bax;
+            }
+        }
+    }
+    w.quantize_for_test(super::RowFormat::Q4_1, k);
+    let blocks = super::q4::Q4Rows::new(&base, k);
+    let mut want = vec![0.0; 3 * n];
+    blocks.matmul(&x, &mut want);
+    let mut got = vec![0.0; 3 * n];
+    w.apply_for_test(&x, k, &mut got);
+    let mut moved = 0.0f64;
+    for (i, (g, b)) in got.iter().zip(&want).enumerate() {
+        let want = f64::from(*b) + delta[i];
+        assert!(
+            (f64::from(*g) - want).abs() < 1e-3,
+            "q4_1 {i}: {g} against {want}"
+        );
+        moved = moved.max(delta[i].abs());
+    }
+    assert!(moved > 1.0, "the adapters change the product: {moved}");
+    // Rows k (32..64) carry no adapter: there the product is the blocks' alone.
+    for i in 0..3 {
+        for j in 32..64 {
+            assert_eq!(got[i * n + j], want[i * n + j]);
+        }
+    }
+    // An adapter that does not fit the matrix is refused.
+    let wide = Side {
+        offset: 80,
+        ..sides[0].clone()
+    };
+    assert!(Weight::adapted(&t, &t, vec![wide]).is_err());
+}

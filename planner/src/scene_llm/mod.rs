@@ -132,7 +132,9 @@ pub struct SceneLlm {
 pub enum Decoding {
     /// Plain rows ([`RowDecoder`]): f32 weights (`f32`, the default for `tiny`), or
     /// quantised copies for short passes (`rows_q8_0`, the default for a pretrained backbone;
-    /// `rows_q4_0`; prompts keep f32 gemm; BENCHMARKS.md "The row decoder for SmolLM2").
+    /// `rows_q4_0`; `rows_q4_1`, a Q4_1 GGUF's own blocks with the adapter beside, exact to the
+    /// base and fastest a token, but slower in the loop than q8_0; prompts keep f32 gemm;
+    /// BENCHMARKS.md "The row decoder for SmolLM2", "Q4_1 rows").
     Rows(Option<RowFormat>),
     /// Candle's graph, decoding with f32 weights (`graph`: the path before the row decoder,
     /// kept to compare against) or quantised copies (`q8_0`, `q4_0`, `q4_1`; BENCHMARKS.md
@@ -149,13 +151,14 @@ pub fn decoding(pretrained: bool) -> Result<Decoding> {
         None | Some("") | Some("f32") => Decoding::Rows(None),
         Some("rows_q8_0") => Decoding::Rows(Some(RowFormat::Q8_0)),
         Some("rows_q4_0") => Decoding::Rows(Some(RowFormat::Q4_0)),
+        Some("rows_q4_1") => Decoding::Rows(Some(RowFormat::Q4_1)),
         Some("graph") => Decoding::Graph(None),
         Some("q8_0") => Decoding::Graph(Some(GgmlDType::Q8_0)),
         Some("q4_0") => Decoding::Graph(Some(GgmlDType::Q4_0)),
         Some("q4_1") => Decoding::Graph(Some(GgmlDType::Q4_1)),
         Some(other) => {
             return Err(PlannerError::Invalid(format!(
-                "SCENE_LLM_DECODE is {other:?}; use f32, rows_q8_0, rows_q4_0, graph, q8_0, q4_0 or q4_1"
+                "SCENE_LLM_DECODE is {other:?}; use f32, rows_q8_0, rows_q4_0, rows_q4_1, graph, q8_0, q4_0 or q4_1"
             )))
         }
     })
@@ -263,10 +266,8 @@ impl SceneLlm {
         constants: &Constants,
         decoding: Decoding,
     ) -> Result<SceneLlm> {
-        // LoRA folded into the base: inference runs one matmul per projection.
-        let mut model = SceneLlmModel::load(dir)
-            .and_then(SceneLlmModel::merged)
-            .in_context(|| format!("loading {}", dir.display()))?;
+        let model = SceneLlmModel::load(dir).in_context(|| format!("loading {}", dir.display()))?;
+        // The rows take the adapter before it is merged: Q4_1 keeps it beside the base.
         let rows = match decoding {
             Decoding::Rows(format) => {
                 let mut rows = model.llama.row_decoder()?;
@@ -276,14 +277,18 @@ impl SceneLlm {
                 }
                 Some(rows)
             }
-            Decoding::Graph(weights) => {
-                model
-                    .llama
-                    .quantize_decoding(weights)
-                    .in_context(|| format!("quantising {} for decoding", dir.display()))?;
-                None
-            }
+            Decoding::Graph(_) => None,
         };
+        // LoRA folded into the base: the graph runs one matmul per projection.
+        let mut model = model
+            .merged()
+            .in_context(|| format!("loading {}", dir.display()))?;
+        if let Decoding::Graph(weights) = decoding {
+            model
+                .llama
+                .quantize_decoding(weights)
+                .in_context(|| format!("quantising {} for decoding", dir.display()))?;
+        }
         let words = step_words(constants);
         let step_end = model.tokenizer().token_to_id(STEP_END).ok_or_else(|| {
             PlannerError::data(
