@@ -5,7 +5,7 @@
 //! SmolLM2-135M ships its projections in Q4_1. Dequantised and quantised again here, a
 //! block comes back exactly as the file has it (its smallest step is 0 and its largest 15, so
 //! the minimum and the step are found again), so decoding reads the file's own 4-bit weights:
-//! 0.75 bytes a weight against q8_0's 1.125 (BENCHMARKS.md "Q4_1 rows"). A block's product
+//! 0.75 bytes a weight against q8_0's 1.125 (BENCHMARKS.md "SmolLM2 on the 140, and Q4_1 rows"). A block's product
 //! with a q8_0 input block `x = s·p` is `d·s·Σ q·p + m·s·Σ p`; the input's sums `s·Σ p` are
 //! computed once per row.
 
@@ -71,18 +71,21 @@ impl Q4Rows {
 
     /// `out (m × n) = x (m × k) · Wᵀ`, each row of `x` quantised to q8_0 first.
     pub fn matmul(&self, x: &[f32], out: &mut [f32]) {
-        let k = self.k;
-        let (m, nb) = (x.len() / k, k / BLOCK);
         let quantized = Quantized::new(x);
         let input = quantized.input();
-        q8::by_weight_row(self.rows(), m, out, |r, row_out| {
-            let weights = Row {
-                nibbles: &self.nibbles[r * k / 2..(r + 1) * k / 2],
-                steps: &self.steps[r * nb..(r + 1) * nb],
-                mins: &self.mins[r * nb..(r + 1) * nb],
-            };
-            dot_rows(&weights, &input, row_out);
+        q8::by_weight_row(self.rows(), x.len() / self.k, out, |r, row_out| {
+            dot_rows(&self.row(r), &input, row_out);
         });
+    }
+
+    /// Weight row r's blocks.
+    fn row(&self, r: usize) -> Row<'_> {
+        let (k, nb) = (self.k, self.k / BLOCK);
+        Row {
+            nibbles: &self.nibbles[r * k / 2..(r + 1) * k / 2],
+            steps: &self.steps[r * nb..(r + 1) * nb],
+            mins: &self.mins[r * nb..(r + 1) * nb],
+        }
     }
 }
 
@@ -315,17 +318,12 @@ mod tests {
                         "{m} {i} {r}: {got} against candle's {want}"
                     );
                     let mut scalar = [0.0];
-                    let row = Row {
-                        nibbles: &q.nibbles[r * k / 2..(r + 1) * k / 2],
-                        steps: &q.steps[r * nb..(r + 1) * nb],
-                        mins: &q.mins[r * nb..(r + 1) * nb],
-                    };
                     let one = Input {
                         xq: &input.xq[i * k..(i + 1) * k],
                         xs: &input.xs[i * nb..(i + 1) * nb],
                         sums: &input.sums[i * nb..(i + 1) * nb],
                     };
-                    dot_rows_scalar(&row, &one, &mut scalar);
+                    dot_rows_scalar(&q.row(r), &one, &mut scalar);
                     assert!(
                         (scalar[0] - got).abs() <= 1e-4 * magnitude.max(1.0),
                         "scalar {m} {i} {r}: {} against {got}",

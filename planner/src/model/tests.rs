@@ -1001,7 +1001,8 @@ fn quantised_rows_decode_close_to_f32_and_long_prompts_match_the_graph() {
 }
 
 /// Every variable of `map` from a fixed sequence (candle's CPU generator takes no seed), so
-/// that a bound holds for these numbers, not for one draw: norms about 1, the rest about 0.
+/// that a bound holds for these numbers, not for one draw: norms about 1, the rest about 0,
+/// within ±0.6; each variable, in name order, takes the next `seed`.
 fn fill_fixed(map: &VarMap, seed: &mut u64) {
     let mut vars: Vec<(String, candle_core::Var)> = map
         .data()
@@ -1012,14 +1013,11 @@ fn fill_fixed(map: &VarMap, seed: &mut u64) {
         .collect();
     vars.sort_by(|a, b| a.0.cmp(&b.0));
     for (name, var) in vars {
+        *seed += 1;
         let centre = if name.contains("norm") { 1.0 } else { 0.0 };
-        let values: Vec<f32> = (0..var.elem_count())
-            .map(|_| {
-                *seed = seed
-                    .wrapping_mul(6364136223846793005)
-                    .wrapping_add(1442695040888963407);
-                centre + ((*seed >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * 1.2
-            })
+        let values: Vec<f32> = super::q8::tests::values(var.elem_count(), *seed)
+            .into_iter()
+            .map(|v| centre + 0.4 * v)
             .collect();
         var.set(&Tensor::from_vec(values, var.shape(), &Device::Cpu).unwrap())
             .unwrap();
@@ -1031,7 +1029,7 @@ fn fill_fixed(map: &VarMap, seed: &mut u64) {
 /// first, so that both read the same weights) with the adapter unmerged in f32, they differ
 /// only by the q8_0 rounding of each input row. That is a small part of what the adapter
 /// moves, and merging first and rounding the merged weights to Q4_1 moves the logits
-/// several times further (with these weights: 0.41, 10.6 and 6.1).
+/// several times further (with these weights: 0.29, 6.7 and 2.6).
 #[test]
 fn q4_1_rows_keep_the_adapter_beside_the_bases_own_blocks() {
     use candle_core::quantized::k_quants::{BlockQ8_0, GgmlType};

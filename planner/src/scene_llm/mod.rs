@@ -134,7 +134,7 @@ pub enum Decoding {
     /// quantised copies for short passes (`rows_q8_0`, the default for a pretrained backbone;
     /// `rows_q4_0`; `rows_q4_1`, a Q4_1 GGUF's own blocks with the adapter beside, exact to the
     /// base and fastest a token, but slower in the loop than q8_0; prompts keep f32 gemm;
-    /// BENCHMARKS.md "The row decoder for SmolLM2", "Q4_1 rows").
+    /// BENCHMARKS.md "The row decoder for SmolLM2", "SmolLM2 on the 140, and Q4_1 rows").
     Rows(Option<RowFormat>),
     /// Candle's graph, decoding with f32 weights (`graph`: the path before the row decoder,
     /// kept to compare against) or quantised copies (`q8_0`, `q4_0`, `q4_1`; BENCHMARKS.md
